@@ -1,0 +1,3 @@
+from sail_rig.cli import main
+
+raise SystemExit(main())
