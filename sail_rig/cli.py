@@ -12,6 +12,7 @@ import sys
 
 COMMANDS = [
     "sail_rig.commands.demo",
+    "sail_rig.commands.emulate",
 ]
 
 

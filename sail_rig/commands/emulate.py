@@ -1,0 +1,56 @@
+"""``sail-rig emulate DEVICE``: serve a wire-level simulated device.
+
+Prints the device path (``--pty``) or URL (``--tcp``) to open on its first
+line, then serves until interrupted.  Each emulator module registered in
+``EMULATORS`` provides ``add_arguments(parser)`` (its fault options) and
+``serve(args, transport, host, port, announce)``, where ``announce(url)``
+prints the first line.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+
+NAME = "emulate"
+HELP = "Serve a wire-level simulated device (ESP301, AZ Modbus drives, SS-330)."
+
+EMULATORS: dict[str, str] = {
+    # "esp301": "sim_backends.esp301_emulator",
+    # "modbus": "sim_backends.modbus_emulator",
+    # "ss330": "sim_backends.nsp_emulator",
+}
+
+
+def add_arguments(parser):
+    sub = parser.add_subparsers(dest="device", metavar="DEVICE", required=True)
+    for name, modname in EMULATORS.items():
+        mod = importlib.import_module(modname)
+        p = sub.add_parser(name, help=mod.__doc__.splitlines()[0] if mod.__doc__ else name)
+        g = p.add_mutually_exclusive_group()
+        g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (default)")
+        g.add_argument("--tcp", metavar="HOST:PORT", help="serve on TCP, e.g. 127.0.0.1:5020")
+        mod.add_arguments(p)
+        p.set_defaults(_emulator=mod)
+
+
+def _announce(url: str) -> None:
+    print(url, flush=True)
+
+
+def run(args) -> int:
+    from sim_backends.link import parse_hostport
+
+    # SIGTERM ends the serve loop like Ctrl-C does.
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    host, port = ("127.0.0.1", 0)
+    transport = "pty"
+    if args.tcp:
+        transport = "tcp"
+        host, port = parse_hostport(args.tcp)
+    try:
+        args._emulator.serve(args, transport, host, port, _announce)
+    except KeyboardInterrupt:
+        print("emulator stopped", file=sys.stderr)
+    return 0
