@@ -1,0 +1,390 @@
+"""The HDF5 run file: one survey's samples, written point by point (the only I/O of the core).
+
+Layout (the CONVENTIONS minimum, then what sail-rig adds)::
+
+    /                     attrs format="sail-rig-run", format_version=1, software_version,
+                          created, note, plan (JSON), rig_config (TOML text), sensor_id, simulated
+    /samples/joints_deg   (n, 3) float64  measured joint angles at capture
+    /samples/image        (n, 256) uint16 (or float32) the image as read
+    /samples/ring         (n,) int32
+    /samples/time         (n,) float64    POSIX seconds at capture
+    /samples/point        (n,) int32      plan point of the sample; written last, -1 = incomplete
+    /samples/...          further per-sample fields (commanded joints, telemetry, retries)
+    /rings/zeta_lo_deg, /rings/zeta_hi_deg (K,) float64, /rings/count (K,) int32
+    /plan/...             the plan's points (targets, rings, planned directions)
+    /truth/...            simulated runs only: the simulator's truth per sample, and its parameters
+
+Every sample is written and flushed before the next move, in SWMR mode so that
+another process can read the file while it grows.  A writer killed mid-sample
+leaves at most one last row with ``point == -1``; readers ignore it and
+``RunWriter.reopen`` drops it.  A file left open by a killed writer is marked
+"open for write" by HDF5; ``recover`` copies it through a SWMR reader into a
+clean file in place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import h5py
+import numpy as np
+
+FORMAT = "sail-rig-run"
+FORMAT_VERSION = 1
+N_PIXELS = 256
+
+REQUIRED = {
+    "samples/joints_deg": (2, 3),
+    "samples/image": (2, None),
+    "samples/ring": (1, None),
+    "samples/time": (1, None),
+    "rings/zeta_lo_deg": (1, None),
+    "rings/zeta_hi_deg": (1, None),
+    "rings/count": (1, None),
+}
+
+
+class RunFileError(Exception):
+    """A run file that cannot be used: says which file and what is wrong with it."""
+
+    def __init__(self, path, message: str):
+        super().__init__(f"{path}: {message}")
+        self.path = str(path)
+
+
+@dataclass(frozen=True)
+class SampleField:
+    """A per-sample dataset: trailing shape, dtype and the fill of a row not yet written."""
+
+    shape: tuple[int, ...]
+    dtype: Any
+    fill: Any = 0
+
+
+# The per-sample datasets sail-rig writes; ``point`` is always written last.
+SAMPLE_FIELDS: dict[str, SampleField] = {
+    "joints_deg": SampleField((3,), "f8", np.nan),
+    "commanded_deg": SampleField((3,), "f8", np.nan),
+    "image": SampleField((N_PIXELS,), "u2", 0),
+    "ring": SampleField((), "i4", -1),
+    "time": SampleField((), "f8", np.nan),
+    "exposure": SampleField((), "f8", np.nan),
+    "brightness": SampleField((4,), "f8", np.nan),  # min, max, integrated, target
+    "temperature_c": SampleField((), "f8", np.nan),
+    "sensor_sun_vector": SampleField((3,), "f8", np.nan),
+    "has_sensor_sun_vector": SampleField((), "u1", 0),
+    "retries": SampleField((), "i4", 0),
+    "point": SampleField((), "i4", -1),
+}
+
+TRUTH_FIELDS: dict[str, SampleField] = {
+    "sun_vector": SampleField((3,), "f8", np.nan),
+    "joints_deg": SampleField((3,), "f8", np.nan),
+}
+
+
+def _json(obj) -> str:
+    return json.dumps(obj, sort_keys=True, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+
+
+class RunWriter:
+    """Appends samples to a run file, flushing each one (use as a context manager)."""
+
+    def __init__(self, h5: h5py.File, path: Path):
+        self._f = h5
+        self.path = path
+        self._samples = h5["samples"]
+        self._truth = h5["truth"] if "truth" in h5 else None
+        self._n = int(self._samples["point"].shape[0])
+
+    # Creation ------------------------------------------------------------
+    @classmethod
+    def create(cls, path, *, rings: Mapping[str, Any], plan: Mapping[str, Any] | None = None,
+               plan_points: Mapping[str, Any] | None = None, attrs: Mapping[str, Any] | None = None,
+               truth: Mapping[str, Any] | None = None, image_dtype="u2",
+               overwrite: bool = False) -> "RunWriter":
+        """A new run file. ``rings``: zeta_lo_deg, zeta_hi_deg, count; ``plan``: JSON-able
+        parameters; ``plan_points``: per-point arrays of the plan; ``truth``: JSON-able
+        simulator parameters (makes the /truth group)."""
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise RunFileError(path, "exists already (use --resume to continue it, or choose another name)")
+        tmp = path.with_name(path.name + ".creating")
+        f = h5py.File(tmp, "w", libver="latest")
+        try:
+            f.attrs["format"] = FORMAT
+            f.attrs["format_version"] = FORMAT_VERSION
+            from sail_rig import __version__
+
+            f.attrs["software_version"] = __version__
+            f.attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            f.attrs["plan"] = _json(dict(plan or {}))
+            for k, v in (attrs or {}).items():
+                f.attrs[k] = v if isinstance(v, (str, int, float, bool, np.ndarray)) else _json(v)
+            g = f.create_group("rings")
+            g["zeta_lo_deg"] = np.asarray(rings["zeta_lo_deg"], dtype="f8")
+            g["zeta_hi_deg"] = np.asarray(rings["zeta_hi_deg"], dtype="f8")
+            g["count"] = np.asarray(rings["count"], dtype="i4")
+            pg = f.create_group("plan")
+            for k, v in (plan_points or {}).items():
+                pg[k] = np.asarray(v)
+            s = f.create_group("samples")
+            for name, fld in SAMPLE_FIELDS.items():
+                dtype = image_dtype if name == "image" else fld.dtype
+                s.create_dataset(name, shape=(0,) + fld.shape, maxshape=(None,) + fld.shape, dtype=dtype,
+                                 chunks=(64,) + fld.shape, fillvalue=fld.fill)
+            if truth is not None:
+                t = f.create_group("truth")
+                t.attrs["parameters"] = _json(dict(truth))
+                for name, fld in TRUTH_FIELDS.items():
+                    t.create_dataset(name, shape=(0,) + fld.shape, maxshape=(None,) + fld.shape, dtype=fld.dtype,
+                                     chunks=(64,) + fld.shape, fillvalue=fld.fill)
+            f.close()
+        except BaseException:
+            f.close()
+            tmp.unlink(missing_ok=True)
+            raise
+        os.replace(tmp, path)
+        return cls._open_for_append(path)
+
+    @classmethod
+    def _open_for_append(cls, path: Path) -> "RunWriter":
+        f = h5py.File(path, "a", libver="latest")
+        f.swmr_mode = True
+        return cls(f, path)
+
+    @classmethod
+    def reopen(cls, path) -> "RunWriter":
+        """Open an existing run to continue it: recover a crashed file, drop an incomplete row."""
+        path = Path(path)
+        recover(path)
+        with h5py.File(path, "a", libver="latest") as f:
+            if f.attrs.get("format") != FORMAT:
+                raise RunFileError(path, "is not a sail-rig run file that can be resumed")
+            s = f["samples"]
+            point = s["point"][...]
+            done = int(np.argmax(point < 0)) if np.any(point < 0) else point.size
+            if done < point.size:
+                for ds in s.values():
+                    ds.resize(done, axis=0)
+                if "truth" in f:
+                    for ds in f["truth"].values():
+                        ds.resize(done, axis=0)
+        return cls._open_for_append(path)
+
+    # Writing ---------------------------------------------------------------
+    @property
+    def n_samples(self) -> int:
+        return self._n
+
+    def recorded_points(self) -> np.ndarray:
+        return self._samples["point"][: self._n]
+
+    def append(self, sample: Mapping[str, Any], truth: Mapping[str, Any] | None = None) -> int:
+        """Write one sample (the fields of SAMPLE_FIELDS; ``point`` required) and flush.
+
+        Returns the row index.  ``point`` is written after everything else, so a row
+        is complete exactly when its point is set.
+        """
+        if "point" not in sample:
+            raise ValueError("a sample needs its plan point")
+        unknown = set(sample) - set(SAMPLE_FIELDS)
+        if unknown:
+            raise ValueError(f"unknown sample fields {sorted(unknown)}")
+        image = np.asarray(sample.get("image"))
+        if image.shape != (N_PIXELS,):
+            raise ValueError(f"image must have shape ({N_PIXELS},), got {image.shape}")
+        i = self._n
+        groups = [self._samples] + ([self._truth] if self._truth is not None else [])
+        for g in groups:
+            for ds in g.values():
+                ds.resize(i + 1, axis=0)
+        for name, value in sample.items():
+            if name != "point" and value is not None:
+                self._samples[name][i] = value
+        if self._truth is not None and truth:
+            for name, value in truth.items():
+                self._truth[name][i] = value
+        for g in groups:
+            for ds in g.values():
+                ds.flush()
+        self._samples["point"][i] = int(sample["point"])
+        self._samples["point"].flush()
+        self._f.flush()
+        self._n = i + 1
+        return i
+
+    def close(self) -> None:
+        if self._f.id.valid:
+            self._f.flush()
+            self._f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def recover(path) -> bool:
+    """Make a file left open by a killed writer openable again (True if it was needed).
+
+    HDF5 marks a file open for (SWMR) write in its superblock; after a crash the
+    mark stays.  A SWMR reader still opens it: copy everything through one into a
+    new file and put that in its place.
+    """
+    path = Path(path)
+    try:
+        with h5py.File(path, "r"):
+            return False
+    except OSError as exc:
+        if "already open for write" not in str(exc):
+            raise RunFileError(path, f"cannot be opened: {exc}") from exc
+    tmp = path.with_name(path.name + ".recovering")
+    with h5py.File(path, "r", swmr=True) as src, h5py.File(tmp, "w", libver="latest") as dst:
+        for k, v in src.attrs.items():
+            dst.attrs[k] = v
+        for name in src:
+            src.copy(src[name], dst, name=name)
+    os.replace(tmp, path)
+    return True
+
+
+# Reading -------------------------------------------------------------------
+
+
+@dataclass
+class Truth:
+    sun_vector: np.ndarray
+    joints_deg: np.ndarray
+    parameters: dict
+
+
+@dataclass
+class RunData:
+    """A run file's samples (complete rows only) and metadata."""
+
+    path: str
+    joints_deg: np.ndarray
+    image: np.ndarray
+    ring: np.ndarray
+    time: np.ndarray
+    zeta_lo_deg: np.ndarray
+    zeta_hi_deg: np.ndarray
+    count: np.ndarray
+    attrs: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)  # further per-sample datasets
+    plan_points: dict = field(default_factory=dict)
+    truth: Truth | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.ring.size)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Eq. 48 solid angle of each sample, from its ring's bounds and planned count."""
+        lo = np.radians(self.zeta_lo_deg)
+        hi = np.radians(self.zeta_hi_deg)
+        per_ring = 2 * np.pi / np.maximum(self.count, 1) * (np.cos(lo) - np.cos(hi))
+        return per_ring[self.ring]
+
+    @property
+    def zeta_max_deg(self) -> float:
+        return float(np.max(self.zeta_hi_deg))
+
+    @property
+    def plan(self) -> dict:
+        try:
+            return json.loads(self.attrs.get("plan", "{}"))
+        except (TypeError, ValueError):
+            return {}
+
+
+def _open_for_read(path: Path) -> h5py.File:
+    try:
+        return h5py.File(path, "r")
+    except FileNotFoundError:
+        raise RunFileError(path, "no such file") from None
+    except OSError as exc:
+        if "already open for write" in str(exc) or "file locking" in str(exc).lower():
+            try:
+                return h5py.File(path, "r", swmr=True)  # being written by a survey, or crashed
+            except OSError as exc2:
+                raise RunFileError(path, f"cannot be opened: {exc2}") from exc2
+        raise RunFileError(path, f"is not an HDF5 file or is damaged: {exc}") from exc
+
+
+def read_run(path) -> RunData:
+    """Read a run file (the CONVENTIONS minimum suffices); complete samples only."""
+    path = Path(path)
+    with _open_for_read(path) as f:
+        for name, (ndim, width) in REQUIRED.items():
+            if name not in f:
+                raise RunFileError(path, f"has no dataset /{name}")
+            ds = f[name]
+            if not isinstance(ds, h5py.Dataset) or ds.ndim != ndim or (width and ds.shape[-1] != width):
+                want = f"({'n, ' if ndim == 2 else ''}{width or 'n'})" if ndim == 2 else "(n,)"
+                raise RunFileError(path, f"/{name} has shape {getattr(ds, 'shape', '?')}, expected {want}")
+        s = f["samples"]
+        image = s["image"][...]
+        if image.ndim != 2 or image.shape[1] != N_PIXELS:
+            raise RunFileError(path, f"/samples/image has shape {image.shape}, expected (n, {N_PIXELS})")
+        n = image.shape[0]
+        if "point" in s:
+            point = s["point"][:n]
+            complete = point >= 0
+        else:
+            complete = np.ones(n, dtype=bool)
+        lengths = {k: s[k].shape[0] for k in ("joints_deg", "ring", "time")}
+        if any(v < n for v in lengths.values()):
+            raise RunFileError(path, f"sample datasets disagree in length: image {n}, "
+                               + ", ".join(f"{k} {v}" for k, v in lengths.items()))
+        rings = f["rings"]
+        k = rings["count"].shape[0]
+        if rings["zeta_lo_deg"].shape[0] != k or rings["zeta_hi_deg"].shape[0] != k:
+            raise RunFileError(path, "/rings datasets disagree in length")
+        ring = s["ring"][:n][complete].astype(np.int64)
+        if ring.size and (ring.min() < 0 or ring.max() >= k):
+            raise RunFileError(path, f"/samples/ring refers to rings outside 0..{k - 1}")
+        extra = {name: s[name][:n][complete] for name in s if name not in ("joints_deg", "image", "ring", "time")}
+        truth = None
+        if "truth" in f:
+            t = f["truth"]
+            params = json.loads(t.attrs.get("parameters", "{}"))
+            truth = Truth(sun_vector=t["sun_vector"][:n][complete], joints_deg=t["joints_deg"][:n][complete],
+                          parameters=params)
+        plan_points = {name: f["plan"][name][...] for name in f["plan"]} if "plan" in f else {}
+        return RunData(
+            path=str(path),
+            joints_deg=s["joints_deg"][:n][complete].astype(float),
+            image=image[complete],
+            ring=ring,
+            time=s["time"][:n][complete].astype(float),
+            zeta_lo_deg=rings["zeta_lo_deg"][...].astype(float),
+            zeta_hi_deg=rings["zeta_hi_deg"][...].astype(float),
+            count=rings["count"][...].astype(np.int64),
+            attrs={k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()},
+            extra=extra,
+            plan_points=plan_points,
+            truth=truth,
+        )
+
+
+def write_minimal_run(path, joints_deg, image, ring, time, zeta_lo_deg, zeta_hi_deg, count) -> None:
+    """Write exactly the CONVENTIONS minimum layout (what another tool would write)."""
+    with h5py.File(path, "w") as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["format_version"] = FORMAT_VERSION
+        f["samples/joints_deg"] = np.asarray(joints_deg, dtype="f8")
+        f["samples/image"] = np.asarray(image)
+        f["samples/ring"] = np.asarray(ring, dtype="i4")
+        f["samples/time"] = np.asarray(time, dtype="f8")
+        f["rings/zeta_lo_deg"] = np.asarray(zeta_lo_deg, dtype="f8")
+        f["rings/zeta_hi_deg"] = np.asarray(zeta_hi_deg, dtype="f8")
+        f["rings/count"] = np.asarray(count, dtype="i4")
