@@ -1,0 +1,396 @@
+"""The sequencer: runs a plan's points step by step, with a durable record at every point.
+
+Per point: move, settle, capture, record (written and flushed), checkpoint.
+At a checkpoint a requested pause takes effect (the stage is stopped and the
+engine holds until resume or abort).  ``abort()`` stops the stage at once,
+from any thread.  Suspenders hold the plan while a condition is bad (a dark
+image with the lamp required; a sensor that stopped answering) and let it go
+on when the condition clears, re-taking the point.  Observers get events
+through a dispatcher thread, so an observer that is slow or raises never
+stops or slows the acquisition.
+
+The engine knows devices only through the interfaces of ``drivers``: a
+``Stage`` (move -> status with ``wait``; stop; abort; actual/commanded
+positions) and a ``SunSensor`` (capture -> Frame).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Protocol
+
+import numpy as np
+
+from drivers.errors import DeviceError, MoveCancelled
+
+from .plans import Capture, Move, Plan, Point, Record, Settle
+
+log = logging.getLogger("sail_rig.sequencer")
+
+
+class State(str, enum.Enum):
+    IDLE = "idle"
+    RUNNING = "running"
+    PAUSED = "paused"
+    SUSPENDED = "suspended"
+    FINISHED = "finished"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class Event:
+    kind: str
+    point: int | None = None
+    n_done: int = 0
+    n_total: int = 0
+    data: dict = field(default_factory=dict)
+    time: float = 0.0  # wall-clock time.time() when emitted
+
+
+Observer = Callable[[Event], Any]
+
+
+class Dispatcher:
+    """Delivers events to observers on a thread of its own; never blocks the caller."""
+
+    def __init__(self, observers: Iterable[Observer] = (), maxsize: int = 10000):
+        self.observers = list(observers)
+        self._q: queue.Queue = queue.Queue(maxsize=maxsize)
+        self.dropped = 0
+        self.errors = 0
+        self._thread = threading.Thread(target=self._loop, name="sequencer-events", daemon=True)
+        self._thread.start()
+
+    def emit(self, event: Event) -> None:
+        try:
+            self._q.put_nowait(event)
+        except queue.Full:
+            self.dropped += 1
+
+    def _loop(self) -> None:
+        while True:
+            ev = self._q.get()
+            if ev is None:
+                return
+            for obs in list(self.observers):
+                try:
+                    obs(ev)
+                except Exception:  # an observer's failure is its own
+                    self.errors += 1
+                    log.exception("observer %r failed on %s", obs, ev.kind)
+
+    def close(self, timeout: float = 5.0) -> None:
+        try:
+            self._q.put(None, timeout=timeout)
+        except queue.Full:
+            return
+        self._thread.join(timeout)
+
+
+class Suspender(Protocol):
+    def check(self, frame, point: Point) -> str | None:
+        """A reason to hold the plan for this frame, or None."""
+
+
+@dataclass
+class DarkImageSuspender:
+    """Holds the plan while the image is dark (lamp off) at a point that needs the lamp."""
+
+    min_contrast_counts: float = 150.0
+
+    def check(self, frame, point: Point) -> str | None:
+        if not point.lamp_required:
+            return None
+        img = np.asarray(frame.image, dtype=float)
+        if not np.all(np.isfinite(img)):
+            return None
+        contrast = float(img.max() - np.median(img))
+        if contrast < self.min_contrast_counts:
+            return f"dark image (contrast {contrast:.0f} counts): lamp off?"
+        return None
+
+
+class SensorNotAnswering(Exception):
+    pass
+
+
+@dataclass
+class EngineSettings:
+    capture_retries: int = 3  # further tries of a capture that failed with a device error
+    suspend_poll_s: float = 2.0  # how often a suspended plan re-checks its condition
+    suspend_timeout_s: float = 900.0  # give up (fail, resumable) after this long suspended
+    move_timeout_s: float | None = None  # last-resort wait on a move; None: from the move's own estimate
+
+
+@dataclass
+class RunSummary:
+    state: State
+    n_recorded: int
+    n_total: int
+    n_this_run: int
+    elapsed_s: float
+    modelled_s: float
+    retries: int
+    suspensions: int
+    message: str = ""
+
+
+class Engine:
+    """Runs ``plan`` on ``stage`` and ``sensor``, recording to ``writer`` (a RunWriter)."""
+
+    def __init__(self, plan: Plan, stage, sensor, writer, *, clock=None, observers: Iterable[Observer] = (),
+                 suspenders: Iterable[Suspender] | None = None, settings: EngineSettings | None = None,
+                 truth: Callable[[Any], dict | None] | None = None):
+        self.plan = plan
+        self.stage = stage
+        self.sensor = sensor
+        self.writer = writer
+        self.clock = clock
+        self.settings = settings or EngineSettings()
+        self.suspenders = list(suspenders) if suspenders is not None else [DarkImageSuspender()]
+        self.truth = truth or _truth_from_frame
+        self.events = Dispatcher(observers)
+        self.state = State.IDLE
+        self._pause = threading.Event()
+        self._abort = threading.Event()
+        self._wake = threading.Event()
+        self._lock = threading.Lock()
+        self.retries = 0
+        self.suspensions = 0
+        self.current_point: Point | None = None
+
+    # ------------------------------------------------------------- control (any thread)
+    def pause(self) -> None:
+        """Finish the current point, then hold with the stage stopped."""
+        self._pause.set()
+
+    def resume(self) -> None:
+        self._pause.clear()
+        self._wake.set()
+
+    def abort(self) -> None:
+        """Stop the stage now; the current point is not recorded; the file stays consistent."""
+        self._abort.set()
+        self._wake.set()
+        try:
+            self.stage.abort()
+        except Exception:
+            log.exception("stage abort failed; trying stop")
+            try:
+                self.stage.stop()
+            except Exception:
+                log.exception("stage stop failed too")
+
+    @property
+    def abort_requested(self) -> bool:
+        return self._abort.is_set()
+
+    # ------------------------------------------------------------- helpers
+    def _now(self) -> float:
+        return self.clock.now() if self.clock is not None else time.monotonic()
+
+    def _sleep(self, dt: float) -> None:
+        """Modelled wait; wakes early on abort or resume."""
+        if dt <= 0:
+            return
+        if self.clock is not None and not getattr(self.clock, "real", False):
+            self.clock.sleep(dt)
+        else:
+            self._wake.wait(dt)
+            self._wake.clear()
+
+    def _emit(self, kind: str, point: Point | None = None, **data) -> None:
+        self.events.emit(Event(kind, None if point is None else point.index, self.writer.n_samples,
+                               self.plan.n, data, time.time()))
+
+    def _set_state(self, state: State, point: Point | None = None, **data) -> None:
+        self.state = state
+        self._emit("state", point, state=state.value, **data)
+
+    # ------------------------------------------------------------- the run
+    def run(self) -> RunSummary:
+        """Run every point not yet recorded. Blocks; call from a worker thread for a GUI."""
+        t_wall = time.monotonic()
+        t_model = self._now()
+        n_before = self.writer.n_samples
+        todo = self.plan.remaining(self.writer.recorded_points())
+        self._set_state(State.RUNNING)
+        self._emit("run_started", todo=len(todo))
+        message = ""
+        try:
+            for point in todo:
+                if self._abort.is_set():
+                    break
+                self.current_point = point
+                self._run_point(point)
+                if self._abort.is_set():
+                    break
+                self._checkpoint(point)
+            state = State.ABORTED if self._abort.is_set() else State.FINISHED
+            if state is State.ABORTED:
+                message = "aborted by the operator"
+        except _Aborted:
+            state, message = State.ABORTED, "aborted by the operator"
+        except KeyboardInterrupt:
+            self.abort()
+            state, message = State.ABORTED, "interrupted (Ctrl-C)"
+        except (DeviceError, SensorNotAnswering, OSError) as exc:
+            self._stop_stage()
+            state = State.FAILED
+            where = f"at point {self.current_point.index}" if self.current_point else ""
+            message = f"{type(exc).__name__} {where}: {exc}"
+            self._emit("fault", self.current_point, message=message, fatal=True)
+        except BaseException as exc:
+            self._stop_stage()
+            state = State.FAILED
+            message = f"internal error: {exc!r}"
+            self._emit("fault", self.current_point, message=message, fatal=True)
+            self._finish(state, message, t_wall, t_model, n_before)
+            raise
+        return self._finish(state, message, t_wall, t_model, n_before)
+
+    def _finish(self, state, message, t_wall, t_model, n_before) -> RunSummary:
+        self._set_state(state, message=message)
+        summary = RunSummary(state=state, n_recorded=self.writer.n_samples, n_total=self.plan.n,
+                             n_this_run=self.writer.n_samples - n_before, elapsed_s=time.monotonic() - t_wall,
+                             modelled_s=self._now() - t_model, retries=self.retries,
+                             suspensions=self.suspensions, message=message)
+        self._emit("run_finished", summary=summary)
+        self.events.close()
+        return summary
+
+    def _stop_stage(self) -> None:
+        try:
+            self.stage.stop()
+        except Exception:
+            log.exception("stage stop failed; aborting")
+            try:
+                self.stage.abort()
+            except Exception:
+                log.exception("stage abort failed")
+
+    def _check_abort(self) -> None:
+        if self._abort.is_set():
+            raise _Aborted()
+
+    def _run_point(self, point: Point) -> None:
+        self._emit("point_started", point, target_deg=point.target_deg, ring=point.ring)
+        frame = None
+        point_retries = 0
+        for step in point.steps():
+            self._check_abort()
+            if isinstance(step, Move):
+                self._move(point, step)
+            elif isinstance(step, Settle):
+                self._sleep(step.seconds)
+            elif isinstance(step, Capture):
+                frame, point_retries = self._capture(point)
+            elif isinstance(step, Record):
+                self._check_abort()
+                self._record(point, frame, point_retries)
+
+    def _move(self, point: Point, step: Move) -> None:
+        status = self.stage.move(step.target_deg)
+        self._emit("moving", point, target_deg=step.target_deg, expected_s=getattr(status, "expected_s", 0.0))
+        timeout = self.settings.move_timeout_s
+        if timeout is None:
+            timeout = 3.0 * getattr(status, "expected_s", 10.0) + 30.0
+        try:
+            status.wait(timeout)
+        except MoveCancelled:
+            if self._abort.is_set():
+                raise _Aborted() from None
+            raise
+
+    def _capture(self, point: Point):
+        """Capture a frame, retrying device errors and holding while a suspender objects."""
+        retries = 0
+        suspended_since = None
+        reason = None
+        while True:
+            self._check_abort()
+            try:
+                frame = self.sensor.capture()
+            except DeviceError as exc:
+                frame = None
+                gone = "Gone" in type(exc).__name__ or isinstance(exc, TimeoutError)
+                retries += 1
+                self.retries += 1
+                self._emit("retry", point, reason=f"{type(exc).__name__}: {exc}", attempt=retries)
+                if not gone and retries <= self.settings.capture_retries:
+                    continue
+                if not gone:
+                    raise
+                reason = f"sensor not answering ({exc})"
+            else:
+                retries += int(getattr(frame, "retries", 0) or 0)
+                reason = None
+                for s in self.suspenders:
+                    reason = s.check(frame, point)
+                    if reason:
+                        break
+                if reason is None:
+                    if suspended_since is not None:
+                        self._set_state(State.RUNNING, point)
+                        self._emit("unsuspended", point, after_s=self._now() - suspended_since)
+                        continue  # the condition cleared: take the point afresh
+                    return frame, retries
+            # Suspend: hold with the stage at rest, re-check periodically.
+            if suspended_since is None:
+                suspended_since = self._now()
+                self.suspensions += 1
+                self._set_state(State.SUSPENDED, point, reason=reason)
+                self._emit("suspended", point, reason=reason)
+            if self._now() - suspended_since > self.settings.suspend_timeout_s:
+                raise SensorNotAnswering(f"suspended for {self.settings.suspend_timeout_s:.0f} s: {reason}")
+            self._sleep(self.settings.suspend_poll_s)
+
+    def _record(self, point: Point, frame, retries: int) -> None:
+        actual = np.asarray(self.stage.actual_deg(), dtype=float)
+        commanded = np.asarray(self.stage.commanded_deg(), dtype=float)
+        sv = getattr(frame, "sun_vector", None)
+        sample = {
+            "point": point.index, "ring": point.ring, "image": np.asarray(frame.image),
+            "joints_deg": actual, "commanded_deg": commanded,
+            "time": float(frame.timestamp) if getattr(frame, "timestamp", 0) else time.time(),
+            "exposure": float(getattr(frame, "exposure", np.nan)),
+            "brightness": [getattr(frame, "min_brightness", np.nan), getattr(frame, "max_brightness", np.nan),
+                           getattr(frame, "integrated_brightness", np.nan),
+                           getattr(frame, "extras", {}).get("target_brightness", np.nan)],
+            "temperature_c": float(getattr(frame, "temperature_c", np.nan)),
+            "sensor_sun_vector": sv if sv is not None else [np.nan] * 3,
+            "has_sensor_sun_vector": sv is not None,
+            "retries": retries,
+        }
+        truth = self.truth(frame)
+        self.writer.append(sample, truth=truth)
+        self._emit("recorded", point, joints_deg=actual.tolist(), image=np.asarray(frame.image).copy(),
+                   retries=retries, ring=point.ring)
+
+    def _checkpoint(self, point: Point) -> None:
+        if not self._pause.is_set():
+            return
+        self._stop_stage()
+        self._set_state(State.PAUSED, point)
+        while self._pause.is_set() and not self._abort.is_set():
+            self._wake.wait(0.1)
+            self._wake.clear()
+        if not self._abort.is_set():
+            self._set_state(State.RUNNING, point)
+
+
+class _Aborted(Exception):
+    pass
+
+
+def _truth_from_frame(frame) -> dict | None:
+    extras = getattr(frame, "extras", None) or {}
+    if "truth_sun_vector" not in extras:
+        return None
+    return {"sun_vector": extras["truth_sun_vector"], "joints_deg": extras.get("truth_joints_deg", [np.nan] * 3)}

@@ -1,0 +1,187 @@
+"""Plans: what the sequencer runs, as a list of points, each a short sequence of steps.
+
+A plan is data: its parameters (stored in the run file, so that ``--resume``
+rebuilds the same plan) and its points, each with the joint targets that
+present one sun direction to the sensor.  ``Point.steps()`` gives the small
+steps of one point (move, settle, capture, record); the engine runs them and
+checkpoints after each record.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from sail_rig.kinematics import LabParams, joints_for_sun
+from sail_rig.survey import ring_grid
+
+from .ordering import order_points
+
+
+# ----------------------------------------------------------------------------- steps
+@dataclass(frozen=True)
+class Move:
+    target_deg: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Settle:
+    seconds: float
+
+
+@dataclass(frozen=True)
+class Capture:
+    lamp_required: bool = True  # a dark frame with the lamp on is a fault to suspend on
+
+
+@dataclass(frozen=True)
+class Record:
+    pass
+
+
+Step = Move | Settle | Capture | Record
+
+
+@dataclass(frozen=True)
+class Point:
+    """One plan point: index in the plan (the run file's ``point``), ring, targets."""
+
+    index: int
+    ring: int
+    target_deg: tuple[float, float, float]
+    zeta_deg: float = float("nan")
+    az_deg: float = float("nan")
+    settle_s: float = 0.0
+    lamp_required: bool = True
+
+    def steps(self) -> list[Step]:
+        steps: list[Step] = [Move(self.target_deg)]
+        if self.settle_s > 0:
+            steps.append(Settle(self.settle_s))
+        steps += [Capture(self.lamp_required), Record()]
+        return steps
+
+
+@dataclass(frozen=True)
+class LimitViolation:
+    point: int
+    axis: str
+    target_deg: float
+    limit_deg: float
+
+    def __str__(self) -> str:
+        side = "above" if self.target_deg > self.limit_deg else "below"
+        return (f"point {self.point}: axis {self.axis} target {self.target_deg:.3f} deg "
+                f"{side} limit {self.limit_deg:.3f} deg")
+
+
+@dataclass
+class Plan:
+    """A plan's name, parameters (JSON-able), rings (for the run file) and ordered points."""
+
+    name: str
+    parameters: dict
+    points: list[Point]
+    rings: dict = field(default_factory=dict)  # zeta_lo_deg, zeta_hi_deg, count
+
+    @property
+    def n(self) -> int:
+        return len(self.points)
+
+    def remaining(self, recorded: Iterable[int] = ()) -> list[Point]:
+        """The points not yet recorded, in plan order."""
+        done = set(int(i) for i in recorded)
+        return [p for p in self.points if p.index not in done]
+
+    def preflight(self, limits, names: Sequence[str] = ("X", "Y", "Z")) -> list[LimitViolation]:
+        """Every target outside the software limits (``limits``: per axis ``lo_deg``/``hi_deg``)."""
+        bad = []
+        for p in self.points:
+            for axis, v, lim in zip(names, p.target_deg, limits):
+                if not np.isfinite(v) or v > lim.hi_deg:
+                    bad.append(LimitViolation(p.index, axis, v, lim.hi_deg))
+                elif v < lim.lo_deg:
+                    bad.append(LimitViolation(p.index, axis, v, lim.lo_deg))
+        return bad
+
+    def targets_deg(self) -> np.ndarray:
+        """(n, 3) targets indexed by point index."""
+        out = np.full((self.n, 3), np.nan)
+        for p in self.points:
+            out[p.index] = p.target_deg
+        return out
+
+    def plan_points(self) -> dict:
+        """Per-point arrays for the run file's /plan group, indexed by point index."""
+        pts = sorted(self.points, key=lambda p: p.index)
+        return {"targets_deg": np.array([p.target_deg for p in pts]),
+                "ring": np.array([p.ring for p in pts], dtype=np.int32),
+                "zeta_deg": np.array([p.zeta_deg for p in pts]),
+                "az_deg": np.array([p.az_deg for p in pts]),
+                "order": np.array([p.index for p in self.points], dtype=np.int32)}
+
+
+# ----------------------------------------------------------------------------- plans
+def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_offset: float = 0.0,
+                settle_s: float = 0.2, theta1_deg: float = 0.0, lab: LabParams | None = None,
+                order: str = "serpentine", velocity_deg_s=(10.0, 10.0, 20.0), acceleration_deg_s2=(20.0, 20.0, 40.0),
+                name: str = "ring_survey") -> Plan:
+    """The CONVENTIONS ring survey, visiting order chosen to minimise motion time.
+
+    Targets come from the inverse kinematics of Eq. 51 with ``lab`` (the nominal
+    mounting unless a calibration is given): theta1 held, theta2 tilting to the
+    ring, theta3 sweeping each ring.  ``order``: "serpentine" (default) or "grid".
+    """
+    grid = ring_grid(n, zeta_max_deg, n_rings, az_offset)
+    joints = np.degrees(joints_for_sun(grid.sun_vectors, lab or LabParams(), theta1=np.radians(theta1_deg)))
+    pts = [Point(index=i, ring=int(grid.ring[i]), target_deg=tuple(float(x) for x in joints[i]),
+                 zeta_deg=float(np.degrees(grid.zeta[i])), az_deg=float(np.degrees(grid.az[i])), settle_s=settle_s)
+           for i in range(grid.n)]
+    ordered = order_points(pts, order, velocity_deg_s, acceleration_deg_s2)
+    params = {"plan": name, "n": n, "zeta_max_deg": zeta_max_deg, "n_rings": n_rings, "az_offset": az_offset,
+              "settle_s": settle_s, "theta1_deg": theta1_deg, "order": order,
+              "lab": asdict(lab) if lab is not None else None,
+              "velocity_deg_s": list(velocity_deg_s), "acceleration_deg_s2": list(acceleration_deg_s2)}
+    rings = {"zeta_lo_deg": np.degrees(grid.zeta_lo), "zeta_hi_deg": np.degrees(grid.zeta_hi), "count": grid.count}
+    return Plan(name=name, parameters=params, points=ordered, rings=rings)
+
+
+def evaluation_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, **kw) -> Plan:
+    """A survey of the same rings at half-step azimuth offsets: points the calibration never saw."""
+    return ring_survey(n, zeta_max_deg, n_rings, az_offset=0.5, name="evaluation_survey", **kw)
+
+
+def dark_frames(n: int = 10, target_deg=(0.0, 0.0, 0.0), settle_s: float = 0.0) -> Plan:
+    """``n`` frames with the lamp off, at one position (dark-current characterisation)."""
+    pts = [Point(index=i, ring=0, target_deg=tuple(float(x) for x in target_deg), settle_s=settle_s,
+                 lamp_required=False) for i in range(n)]
+    return Plan(name="dark_frames", parameters={"plan": "dark_frames", "n": n, "target_deg": list(target_deg),
+                                                "settle_s": settle_s},
+                points=pts, rings={"zeta_lo_deg": [0.0], "zeta_hi_deg": [0.0], "count": [n]})
+
+
+def single_capture(target_deg=(0.0, 0.0, 0.0), settle_s: float = 0.2) -> Plan:
+    """One frame at one position."""
+    pts = [Point(index=0, ring=0, target_deg=tuple(float(x) for x in target_deg), settle_s=settle_s)]
+    return Plan(name="single_capture", parameters={"plan": "single_capture", "target_deg": list(target_deg),
+                                                   "settle_s": settle_s},
+                points=pts, rings={"zeta_lo_deg": [0.0], "zeta_hi_deg": [0.0], "count": [1]})
+
+
+def plan_from_parameters(params: dict) -> Plan:
+    """Rebuild a plan from the parameters stored in a run file (for ``--resume``)."""
+    kind = params.get("plan")
+    kw = {k: v for k, v in params.items() if k != "plan"}
+    if kind in ("ring_survey", "evaluation_survey"):
+        lab = kw.pop("lab", None)
+        kw["lab"] = LabParams(**lab) if lab else None
+        kw["velocity_deg_s"] = tuple(kw.get("velocity_deg_s", (10.0, 10.0, 20.0)))
+        kw["acceleration_deg_s2"] = tuple(kw.get("acceleration_deg_s2", (20.0, 20.0, 40.0)))
+        return ring_survey(name=kind, **kw)
+    if kind == "dark_frames":
+        return dark_frames(**kw)
+    if kind == "single_capture":
+        return single_capture(**kw)
+    raise ValueError(f"run file names an unknown plan {kind!r}")
