@@ -1,0 +1,111 @@
+"""In-process simulated sun sensors implementing ``drivers.sensor.SunSensor``.
+
+- :class:`SimSensor`: a sensor over an :class:`ImageSource` that takes a
+  realistic time per capture (measurement plus line transfer) on an
+  injectable clock (``now()`` POSIX seconds, ``sleep(dt)``); with a
+  :class:`ManualClock` the time is virtual and tests run instantly.
+- :class:`MockSensor`: answers at once, no clock at all.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Protocol
+
+from drivers.sensor import Frame, SensorSettings, updated_settings
+from sim_backends.image_source import ImageSource, SimMeasurement, StandInPeaksSource
+
+
+class Clock(Protocol):
+    def now(self) -> float:
+        """POSIX seconds."""
+        ...
+
+    def sleep(self, dt: float) -> None:
+        ...
+
+
+class SystemClock:
+    def now(self) -> float:
+        return time.time()
+
+    def sleep(self, dt: float) -> None:
+        if dt > 0:
+            time.sleep(dt)
+
+
+class ManualClock:
+    """Virtual time: ``sleep`` advances ``now`` at once (thread-safe)."""
+
+    def __init__(self, start: float = 1_800_000_000.0):
+        self._t = float(start)
+        self._lock = threading.Lock()
+
+    def now(self) -> float:
+        with self._lock:
+            return self._t
+
+    def sleep(self, dt: float) -> None:
+        with self._lock:
+            self._t += max(0.0, float(dt))
+
+    advance = sleep
+
+
+def frame_from_measurement(m: SimMeasurement, timestamp: float, **extras) -> Frame:
+    return Frame(image=m.image.copy(), exposure=int(m.exposure), min_brightness=int(m.min_brightness),
+                 max_brightness=int(m.max_brightness),
+                 integrated_brightness=int(m.integrated_brightness),
+                 temperature_c=float(m.temperature_c), timestamp=float(timestamp),
+                 sun_vector=None if m.sun_vector is None else m.sun_vector.copy(), retries=0,
+                 extras={"fit_quality": m.fit_quality, "geometry_quality": m.geometry_quality, **extras})
+
+
+class SimSensor:
+    """Simulated SS-330 in process: ``capture()`` takes ``measurement_s +
+    transfer_s`` of clock time (defaults: 20 ms measurement, the 115200-baud
+    line time of one capture, about 60 ms)."""
+
+    def __init__(self, source: ImageSource | None = None, *, measurement_s: float = 0.02,
+                 transfer_s: float = 0.06, clock: Clock | None = None,
+                 settings: SensorSettings | None = None, ident: str = "SS-330 sim (in-process)"):
+        self.source = source if source is not None else StandInPeaksSource()
+        self.measurement_s = float(measurement_s)
+        self.transfer_s = float(transfer_s)
+        self.clock = clock if clock is not None else SystemClock()
+        self._settings = settings or SensorSettings()
+        self._ident = ident
+        self.captures = 0
+        self.closed = False
+
+    def identify(self) -> str:
+        return self._ident
+
+    def capture(self) -> Frame:
+        t0 = self.clock.now()
+        self.clock.sleep(self.measurement_s)
+        m = self.source.measure()
+        self.clock.sleep(self.transfer_s)
+        self.captures += 1
+        return frame_from_measurement(m, t0, capture_s=self.clock.now() - t0)
+
+    def read_settings(self) -> SensorSettings:
+        return self._settings
+
+    def configure(self, **changes: int) -> SensorSettings:
+        self._settings = updated_settings(self._settings, changes)
+        return self._settings
+
+    def close(self) -> None:
+        self.closed = True
+
+
+class MockSensor(SimSensor):
+    """Instant sensor: no measurement time, timestamps from the system clock
+    (or ``clock``); frames from ``source`` (the stand-in by default)."""
+
+    def __init__(self, source: ImageSource | None = None, *, clock: Clock | None = None,
+                 settings: SensorSettings | None = None):
+        super().__init__(source, measurement_s=0.0, transfer_s=0.0, clock=clock,
+                         settings=settings, ident="SS-330 mock")
