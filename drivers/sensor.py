@@ -95,12 +95,16 @@ class SunSensor(Protocol):
         ...
 
 
-def updated_settings(current: SensorSettings, changes: dict[str, int]) -> SensorSettings:
-    """``current`` with ``changes`` applied; unknown names are a ``ValueError``."""
+def check_setting_names(changes) -> None:
     known = set(SensorSettings.__dataclass_fields__)
     bad = set(changes) - known
     if bad:
         raise ValueError(f"unknown sensor settings {sorted(bad)}; known: {sorted(known)}")
+
+
+def updated_settings(current: SensorSettings, changes: dict[str, int]) -> SensorSettings:
+    """``current`` with ``changes`` applied; unknown names are a ``ValueError``."""
+    check_setting_names(changes)
     new = replace(current, **{k: int(v) for k, v in changes.items()})
     if not 0 < new.min_exposure <= new.max_exposure:
         raise ValueError(f"need 0 < min_exposure <= max_exposure, got {new}")

@@ -27,7 +27,8 @@ import numpy as np
 
 from drivers import nsp
 from drivers.nsp import CHANNELS, Cmd, NspCrcError, NspError, NspFrameError, NspNack, Packet
-from drivers.sensor import Frame, SensorGone, SensorSettings, SensorTimeout, updated_settings
+from drivers.sensor import (Frame, SensorGone, SensorSettings, SensorTimeout, check_setting_names,
+                            updated_settings)
 
 log = logging.getLogger(__name__)
 
@@ -272,6 +273,7 @@ class SS330:
         return SensorSettings(**v)
 
     def configure(self, **changes: int) -> SensorSettings:
+        check_setting_names(changes)
         new = updated_settings(self.read_settings(), changes)
         ch = CHANNELS[nsp.CH_SETTINGS]
         payload = bytes([ch.number]) + ch.pack(min_exposure=new.min_exposure,
