@@ -132,11 +132,15 @@ class NspEmulator:
                 self._pending = self.source.measure()
                 self.stats.measurements += 1
 
-    def _measurement(self) -> SimMeasurement:
+    def _settle(self) -> None:
+        """A measurement whose time is up is done: go code 0, its data current."""
         if self._go_code != nsp.GO_DONE and time.monotonic() >= self._t_done:
             self._go_code = nsp.GO_DONE
             self._current = self._pending
-        if self._current is None:
+
+    def _measurement(self) -> SimMeasurement:
+        self._settle()
+        if self._current is None:  # telemetry before any go: measure once
             self._current = self.source.measure()
         return self._current
 
@@ -161,7 +165,7 @@ class NspEmulator:
         if len(data) == 2 and data[0] == nsp.GO_CHANNEL:
             if data[1] != nsp.GO_DEFAULT:
                 return None
-            self._measurement()  # settle a finished measurement first
+            self._settle()
             self._go_code = nsp.GO_DEFAULT
             self._t_done = time.monotonic() + self.measurement_s
             return req.reply(src=self.address)
@@ -191,7 +195,7 @@ class NspEmulator:
         if len(data) != 1:
             return None
         if n == nsp.GO_CHANNEL:
-            self._measurement()
+            self._settle()
             return bytes([n]) + ch.pack(go_code=self._go_code)
         if n == nsp.CH_SETTINGS:
             s = self.settings
