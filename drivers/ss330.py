@@ -27,10 +27,17 @@ import numpy as np
 
 from drivers import nsp
 from drivers.nsp import CHANNELS, Cmd, NspCrcError, NspError, NspFrameError, NspNack, Packet
-from drivers.sensor import (Frame, SensorGone, SensorSettings, SensorTimeout, check_setting_names,
+from drivers.sensor import (Frame, SensorError, SensorGone, SensorSettings, SensorTimeout, check_setting_names,
                             updated_settings)
 
 log = logging.getLogger(__name__)
+
+try:  # a pty/tty whose other end went away fails tcflush with termios.error (not an OSError)
+    import termios
+
+    _PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, termios.error)
+except ImportError:  # pragma: no cover - not POSIX
+    _PORT_ERRORS = (OSError,)
 
 
 @dataclass(frozen=True)
@@ -97,8 +104,11 @@ class SS330:
         if self._ser is None:
             import serial
 
-            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate,
-                                              timeout=self._chunk_s, write_timeout=self.timeout_s)
+            try:
+                self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate,
+                                                  timeout=self._chunk_s, write_timeout=self.timeout_s)
+            except (OSError, ValueError) as exc:
+                raise SensorError(f"cannot open SS-330 port {self.port}: {exc}") from exc
             self._ser_timeout = self._chunk_s
         return self
 
@@ -145,14 +155,16 @@ class SS330:
                     self.retry_count += 1
                     log.info("%s: retrying %s (attempt %d/%d) after %s", self.port, what,
                              attempt + 1, attempts, last)
-                self._ser.reset_input_buffer()
-                self._decoder.reset()
-                self._ser.write(wire)
                 try:
+                    self._ser.reset_input_buffer()
+                    self._decoder.reset()
+                    self._ser.write(wire)
                     ans = self._await(req, accept)
                 except (NspCrcError, NspFrameError, SensorTimeout) as exc:
                     last = exc
                     continue
+                except _PORT_ERRORS as exc:  # serial.SerialException included: the port went away
+                    raise SensorGone(f"SS-330 at {self.port}: port failed during {what}: {exc}") from exc
                 if not ans.ack:
                     raise NspNack(f"SS-330 at {self.port} refused {what} (NACK)", ans)
                 return ans, attempt

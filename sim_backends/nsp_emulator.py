@@ -12,13 +12,15 @@ Faults (constructor ``faults=Faults(...)``, CLI flags, or forced per reply
 with ``inject(kind, n)``): ``crc`` (reply with a corrupted CRC), ``drop`` (no
 reply), ``noise`` (random bytes, FEND/FESC included, before the reply),
 ``slow`` (reply ``slow_s`` late, from a timer), and a sensor that stops
-answering after ``stop_after`` replies or on ``stop_answering()``.
+answering after ``stop_after`` replies or on ``stop_answering()`` (SIGUSR1
+to the ``emulate`` process; SIGUSR2 resumes).
 """
 
 from __future__ import annotations
 
 import argparse
 import random
+import signal
 import struct
 import threading
 import time
@@ -83,7 +85,6 @@ class NspEmulator:
         self._pending: SimMeasurement | None = None
         self._current: SimMeasurement | None = None
         self._timers: list[threading.Timer] = []
-        self.replied = threading.Event()  # set on every reply sent (tests wait on it)
 
     # ------------------------------------------------------------ test hooks
     def inject(self, kind: str, n: int = 1) -> None:
@@ -250,17 +251,13 @@ class NspEmulator:
             wire = bytes(self._rng.randrange(256) for _ in range(self.faults.noise_bytes)) + wire
         self.stats.replies += 1
         if fault == "slow":
-            t = threading.Timer(self.faults.slow_s, self._late, (reply, wire))
+            t = threading.Timer(self.faults.slow_s, reply, (wire,))
             t.daemon = True
             self._timers = [x for x in self._timers if x.is_alive()] + [t]
             t.start()
             return
         reply(wire)
-        self.replied.set()
 
-    def _late(self, reply: Reply, wire: bytes) -> None:
-        reply(wire)
-        self.replied.set()
 
 
 # ---------------------------------------------------------------- CLI
@@ -296,6 +293,9 @@ def serve(args, transport: str, host: str, port: int, announce) -> None:
     dev = from_args(args)
     server = PtyServer(dev) if transport == "pty" else TcpServer(dev, host, port)
     server.start()
+    if hasattr(signal, "SIGUSR1"):  # "stops answering on command": kill -USR1 / -USR2
+        signal.signal(signal.SIGUSR1, lambda *_: dev.stop_answering())
+        signal.signal(signal.SIGUSR2, lambda *_: dev.resume())
     try:
         announce(server.url)
         forever = threading.Event()

@@ -14,7 +14,7 @@ import pytest
 
 from drivers import nsp
 from drivers.nsp import Cmd, NspCrcError, NspNack
-from drivers.sensor import SensorGone, SensorSettings
+from drivers.sensor import SensorError, SensorGone, SensorSettings
 from drivers.ss330 import SS330
 from sim_backends.image_source import SimMeasurement, StandInPeaksSource
 from sim_backends.link import PtyServer, TcpServer
@@ -237,6 +237,33 @@ def test_fault_stop_answering_on_command_and_resume(pty):
             d.ping()
         emu.resume()
         assert d.ping().startswith("SS-330")
+
+
+def test_port_that_goes_away_is_sensor_gone(pty):
+    emu = NspEmulator()
+    srv = pty(emu)
+    with SS330(srv.url, timeout_s=0.2, retries=1) as d:
+        d.ping()
+        srv.stop()
+        with pytest.raises(SensorGone, match="PING"):
+            d.ping()
+
+
+def test_missing_port_is_a_sensor_error():
+    with pytest.raises(SensorError, match="/dev/nonexistent-ss330"):
+        SS330("/dev/nonexistent-ss330").ping()
+
+
+def test_driver_does_not_busy_wait(pty):
+    """CPU time of a capture that waits 0.3 s for the sensor stays far below 0.3 s."""
+    srv = pty(NspEmulator(measurement_s=0.3))
+    with SS330(srv.url, poll_first_s=0.25, poll_interval_s=0.01, timeout_s=1.0) as d:
+        d.ping()
+        c0, t0 = time.process_time(), time.monotonic()
+        d.capture()
+        cpu, wall = time.process_time() - c0, time.monotonic() - t0
+    assert wall >= 0.3
+    assert cpu < 0.5 * wall  # the emulator thread's CPU is included
 
 
 # ---------------------------------------------------------------- CLI
