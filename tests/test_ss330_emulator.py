@@ -66,7 +66,10 @@ def pty():
         emu.close()
 
 
-FAST = dict(poll_first_s=0.03, timeout_s=0.25, retries=3)
+# Generous reply timeout where timeouts are not under test (a loaded CI box
+# must not turn into spurious retries); TIMING where a fault costs a timeout.
+FAST = dict(poll_first_s=0.03, timeout_s=2.0, retries=3)
+TIMING = dict(poll_first_s=0.03, timeout_s=0.5, retries=3)
 
 
 def test_ping_init_capture_over_link(link):
@@ -166,7 +169,7 @@ def test_fault_crc_retried(pty):
 def test_fault_dropped_frames_retried(pty):
     emu = NspEmulator(RampSource())
     srv = pty(emu)
-    with SS330(srv.url, **FAST) as d:
+    with SS330(srv.url, **TIMING) as d:
         emu.inject("drop", 1)
         f = d.capture()
     assert f.retries == 1 and d.stats["timeouts"] == 1
@@ -186,13 +189,17 @@ def test_fault_noise_between_frames_resynchronises(pty):
 
 
 def test_fault_slow_reply_times_out_and_retries(pty):
-    emu = NspEmulator(RampSource(), faults=Faults(slow_s=0.5))
+    emu = NspEmulator(RampSource(), faults=Faults(slow_s=0.8))
     srv = pty(emu)
-    with SS330(srv.url, **FAST) as d:
-        emu.inject("slow", 1)  # the go ACK comes after the driver's 0.25 s timeout
+    with SS330(srv.url, **TIMING) as d:
+        emu.inject("slow", 1)  # the go ACK comes after the driver's 0.5 s timeout
         f1 = d.capture()
-        f2 = d.capture()  # the late ACK must not confuse the next capture
+        (late,) = emu._timers
+        late.join(timeout=5)  # the late ACK is now on the line, unread
+        assert not late.is_alive()
+        f2 = d.capture()  # ... and must not confuse the next capture
     assert f1.retries == 1 and f2.retries == 0
+    assert emu.stats.injected["slow"] == 1
     assert np.array_equal(f2.image, emu._current.image)
 
 
