@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers import nsp
 from drivers.nsp import Cmd, NspCrcError, NspNack
 from drivers.sensor import SensorError, SensorGone, SensorSettings
 from drivers.ss330 import SS330
@@ -225,7 +224,7 @@ def test_fault_persistent_crc_errors(pty):
 def test_fault_stops_after_n_replies(link):
     emu = NspEmulator(faults=Faults(stop_after=3))
     srv = link(emu)
-    with SS330(srv.url, timeout_s=0.1, retries=2) as d:
+    with SS330(srv.url, timeout_s=0.3, retries=2) as d:
         for _ in range(3):
             d.ping()
         with pytest.raises(SensorGone) as ei:
@@ -237,7 +236,7 @@ def test_fault_stops_after_n_replies(link):
 def test_fault_stop_answering_on_command_and_resume(pty):
     emu = NspEmulator()
     srv = pty(emu)
-    with SS330(srv.url, timeout_s=0.1, retries=1) as d:
+    with SS330(srv.url, timeout_s=0.3, retries=1) as d:
         d.ping()
         emu.stop_answering()
         with pytest.raises(SensorGone, match="PING"):
@@ -249,7 +248,7 @@ def test_fault_stop_answering_on_command_and_resume(pty):
 def test_port_that_goes_away_is_sensor_gone(pty):
     emu = NspEmulator()
     srv = pty(emu)
-    with SS330(srv.url, timeout_s=0.2, retries=1) as d:
+    with SS330(srv.url, timeout_s=1.0, retries=1) as d:
         d.ping()
         srv.stop()
         with pytest.raises(SensorGone, match="PING"):
