@@ -101,3 +101,18 @@ def test_emulator_protocol_level_go_code_timing():
     n = len(out)
     emu.on_bytes(Packet.request(0x39, 0x11, Cmd.PING, poll=False).encode(), lambda b: out.extend(dec.feed(b)))
     assert len(out) == n
+
+
+def test_cli_fault_flags_reach_the_emulator():
+    from sail_rig.cli import build_parser
+    from sim_backends.nsp_emulator import from_args
+
+    args = build_parser().parse_args(
+        ["emulate", "ss330", "--tcp", "127.0.0.1:0", "--crc-error-p", "0.5", "--drop-p", "0.1",
+         "--noise-p", "0.2", "--noise-bytes", "3", "--slow-p", "0.05", "--slow-s", "6",
+         "--stop-after", "7", "--seed", "2", "--measurement-ms", "50", "--address", "0x3a"])
+    emu = from_args(args)
+    f = emu.faults
+    assert (f.crc_error_p, f.drop_p, f.noise_p, f.noise_bytes, f.slow_p, f.slow_s, f.stop_after, f.seed) == (
+        0.5, 0.1, 0.2, 3, 0.05, 6.0, 7, 2)
+    assert emu.measurement_s == 0.05 and emu.address == 0x3A
