@@ -1,0 +1,265 @@
+"""The rig configuration (TOML): ``[stage]``, ``[sensor]``, optional ``[sim]``.
+
+A file holding only the minimum keys of CONVENTIONS works; everything else
+has a default.  Errors (TOML syntax, unknown keys, wrong types, missing
+ports) raise ``ConfigError`` naming the dotted key and the file's line.
+
+Full ``[stage]`` example::
+
+    [stage]
+    driver = "esp301"          # "esp301" | "modbus" | "sim" | "mock"
+    port = "/dev/ttyUSB0"      # device path or pyserial URL; modbus TCP: "tcp://HOST:PORT"
+    baudrate = 19200
+    timeout_s = 0.5            # every read
+    retries = 2                # queries only; moves are never retried
+    rtscts = false
+    poll_interval_s = 0.005
+    timeout_factor = 1.5       # stall timeout = factor * profile time + margin
+    timeout_margin_s = 1.0
+    position_tolerance_deg = 0.05
+    home_mode = 0              # ESP301 nOR mode
+    [stage.axes.X]             # also Y, Z
+    number = 1                 # ESP301 axis number / Modbus station id
+    lo_deg = -180.0
+    hi_deg = 180.0
+    velocity_deg_s = 20.0
+    acceleration_deg_s2 = 40.0
+    settle_s = 0.05
+    steps_per_deg = 100.0      # Modbus drives
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sail_rig.cli import UserError
+
+AXIS_NAMES = ("X", "Y", "Z")
+
+
+class ConfigError(UserError):
+    """A bad rig configuration; the message names the key and the line."""
+
+    def __init__(self, message: str, key: str | None = None, line: int | None = None,
+                 path: str | None = None):
+        self.key, self.line, self.path = key, line, path
+        where = path or "config"
+        if line:
+            where += f", line {line}"
+        super().__init__(f"{where}: {key + ': ' if key else ''}{message}")
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    name: str = "X"
+    number: int = 1  # ESP301 axis number or Modbus station id
+    lo_deg: float = -180.0
+    hi_deg: float = 180.0
+    velocity_deg_s: float = 20.0
+    acceleration_deg_s2: float = 40.0
+    settle_s: float = 0.05
+    steps_per_deg: float = 100.0
+
+
+def _default_axes() -> tuple[AxisConfig, ...]:
+    return tuple(AxisConfig(name=n, number=i + 1) for i, n in enumerate(AXIS_NAMES))
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    driver: str = "sim"
+    port: str | None = None
+    baudrate: int = 19200
+    timeout_s: float = 0.5
+    retries: int = 2
+    rtscts: bool = False
+    poll_interval_s: float = 0.005
+    timeout_factor: float = 1.5
+    timeout_margin_s: float = 1.0
+    position_tolerance_deg: float = 0.05
+    home_mode: int = 0
+    axes: tuple[AxisConfig, ...] = field(default_factory=_default_axes)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    driver: str = "sim"  # "ss330" | "sim"
+    port: str | None = None
+    baudrate: int = 115200
+    address: int = 0x39
+    host_address: int = 0x11
+    timeout_s: float = 3.0
+    retries: int = 2
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    seed: int = 1
+    velocity_deg_s: float = 20.0
+    acceleration_deg_s2: float = 40.0
+    settle_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    stage: StageConfig = field(default_factory=StageConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    path: str | None = None
+
+
+STAGE_DRIVERS = ("esp301", "modbus", "sim", "mock")
+SENSOR_DRIVERS = ("ss330", "sim")
+
+
+def sim_config() -> RigConfig:
+    """The all-simulated rig (``--sim``)."""
+    return RigConfig(stage=StageConfig(driver="sim"), sensor=SensorConfig(driver="sim"))
+
+
+# --------------------------------------------------------------------------- line lookup
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?")
+_KEY = re.compile(r"^\s*([A-Za-z0-9_\-\"'.]+?)\s*=")
+
+
+def _norm(k: str) -> str:
+    return ".".join(p.strip().strip("\"'") for p in k.split("."))
+
+
+def line_of(text: str, dotted: str) -> int | None:
+    """1-based line of a dotted key (or of its table header); None if not found."""
+    table = ""
+    header_line = None
+    for n, line in enumerate(text.splitlines(), 1):
+        m = _HEADER.match(line)
+        if m:
+            table = _norm(m.group(1))
+            if table == dotted:
+                return n
+            if header_line is None and dotted.startswith(table + "."):
+                pass
+            continue
+        m = _KEY.match(line)
+        if m:
+            full = _norm(m.group(1)) if not table else table + "." + _norm(m.group(1))
+            if full == dotted:
+                return n
+    # fallback: a table that holds the key, or the last component anywhere
+    parent = dotted.rpartition(".")[0]
+    if parent:
+        return line_of(text, parent)
+    return header_line
+
+
+# --------------------------------------------------------------------------- parsing
+class _Reader:
+    def __init__(self, text: str, path: str | None):
+        self.text, self.path = text, path
+
+    def error(self, key: str, msg: str) -> ConfigError:
+        return ConfigError(msg, key, line_of(self.text, key), self.path)
+
+    def build(self, cls, data: dict, prefix: str, skip: tuple[str, ...] = (), **fixed):
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        kw: dict[str, Any] = dict(fixed)
+        for key, value in data.items():
+            dotted = f"{prefix}.{key}"
+            if key in skip:
+                continue
+            if key not in fields or key in fixed or key == "path":
+                known = ", ".join(k for k in fields if k not in fixed and k != "path")
+                raise self.error(dotted, f"unknown key (known: {known})")
+            kw[key] = self.check_type(dotted, value, fields[key])
+        return cls(**kw)
+
+    def check_type(self, dotted: str, value, f: dataclasses.Field):
+        t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        ok = {
+            "str": isinstance(value, str),
+            "str | None": isinstance(value, str),
+            "int": isinstance(value, int) and not isinstance(value, bool),
+            "float": isinstance(value, (int, float)) and not isinstance(value, bool),
+            "bool": isinstance(value, bool),
+        }.get(t)
+        if ok is None:  # pragma: no cover - a field type the table does not know
+            raise self.error(dotted, f"cannot read a value of type {t}")
+        if not ok:
+            want = {"str | None": "a string", "str": "a string", "int": "an integer",
+                    "float": "a number", "bool": "true or false"}[t]
+            raise self.error(dotted, f"expected {want}, got {type(value).__name__} {value!r}")
+        return float(value) if t == "float" else value
+
+
+def parse_config(text: str, path: str | None = None) -> RigConfig:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise ConfigError(f"not valid TOML: {exc}", None, int(m.group(1)) if m else None, path) from None
+    r = _Reader(text, path)
+    for key in data:
+        if key not in ("stage", "sensor", "sim"):
+            raise r.error(key, "unknown section (known: stage, sensor, sim)")
+        if not isinstance(data[key], dict):
+            raise r.error(key, "expected a table")
+    stage = _parse_stage(r, data.get("stage", {}))
+    sensor = r.build(SensorConfig, data.get("sensor", {}), "sensor")
+    if sensor.driver not in SENSOR_DRIVERS:
+        raise r.error("sensor.driver", f"unknown driver {sensor.driver!r} (known: {', '.join(SENSOR_DRIVERS)})")
+    if sensor.driver != "sim" and not sensor.port:
+        raise r.error("sensor.port", f"missing: driver {sensor.driver!r} needs a port")
+    for k in ("address", "host_address"):
+        if not 0 <= getattr(sensor, k) <= 255:
+            raise r.error(f"sensor.{k}", "must be 0..255")
+    sim = r.build(SimConfig, data.get("sim", {}), "sim")
+    return RigConfig(stage=stage, sensor=sensor, sim=sim, path=path)
+
+
+def _parse_stage(r: _Reader, data: dict) -> StageConfig:
+    axes_data = data.get("axes", {})
+    if not isinstance(axes_data, dict):
+        raise r.error("stage.axes", "expected a table of axes X, Y, Z")
+    axes = list(_default_axes())
+    for name, ad in axes_data.items():
+        if name not in AXIS_NAMES:
+            raise r.error(f"stage.axes.{name}", "unknown axis (known: X, Y, Z)")
+        if not isinstance(ad, dict):
+            raise r.error(f"stage.axes.{name}", "expected a table")
+        i = AXIS_NAMES.index(name)
+        base = dataclasses.asdict(axes[i])
+        base.pop("name")
+        ax = r.build(AxisConfig, ad, f"stage.axes.{name}", name=name)
+        merged = {**base, **{k: getattr(ax, k) for k in ad}}
+        axes[i] = AxisConfig(name=name, **merged)
+        if not axes[i].lo_deg < axes[i].hi_deg:
+            raise r.error(f"stage.axes.{name}.lo_deg", "lo_deg must be below hi_deg")
+        for k in ("velocity_deg_s", "acceleration_deg_s2", "steps_per_deg"):
+            if not getattr(axes[i], k) > 0:
+                raise r.error(f"stage.axes.{name}.{k}", "must be > 0")
+    st = r.build(StageConfig, data, "stage", skip=("axes",), axes=tuple(axes))
+    if st.driver not in STAGE_DRIVERS:
+        raise r.error("stage.driver", f"unknown driver {st.driver!r} (known: {', '.join(STAGE_DRIVERS)})")
+    if st.driver in ("esp301", "modbus") and not st.port:
+        raise r.error("stage.port", f"missing: driver {st.driver!r} needs a port")
+    if st.timeout_s <= 0:
+        raise r.error("stage.timeout_s", "must be > 0")
+    if not 0 <= st.retries <= 10:
+        raise r.error("stage.retries", "must be 0..10")
+    numbers = [a.number for a in st.axes]
+    if len(set(numbers)) != len(numbers):
+        raise r.error("stage.axes", f"axis numbers must differ, got {numbers}")
+    return st
+
+
+def load_config(path: str | Path) -> RigConfig:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read: {exc.strerror}", path=str(p)) from None
+    return parse_config(text, str(p))

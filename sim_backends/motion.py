@@ -1,0 +1,339 @@
+"""Shared motion model of a three-axis rotary table, on an injectable clock.
+
+Used by the in-process simulated stage and by the wire-level emulators
+(ESP301, AZ Modbus), so that all of them move alike.  Per axis: trapezoidal
+profile from velocity and acceleration, settle time, command resolution,
+repeatability noise (from an explicit ``numpy.random.Generator``), hard
+limits, and fault flags (stall, limit switch, drive alarm).
+
+Another layer (the sensor simulator) reads ``MotionModel.actual_deg(t)``
+at capture time.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+import numpy as np
+
+AXES = ("X", "Y", "Z")
+
+
+class Clock(Protocol):
+    def now(self) -> float: ...
+
+    def sleep(self, dt: float) -> None: ...
+
+
+class RealClock:
+    """Wall time (monotonic)."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, dt: float) -> None:
+        if dt > 0:
+            time.sleep(dt)
+
+
+class SimClock:
+    """Simulated time: ``sleep`` advances time instantly.  Thread-safe."""
+
+    def __init__(self, start: float = 0.0):
+        self._t = float(start)
+        self._lock = threading.Lock()
+
+    def now(self) -> float:
+        with self._lock:
+            return self._t
+
+    def sleep(self, dt: float) -> None:
+        if dt > 0:
+            self.advance(dt)
+
+    def advance(self, dt: float) -> None:
+        with self._lock:
+            self._t += float(dt)
+
+
+@dataclass
+class AxisParams:
+    velocity_deg_s: float = 20.0
+    acceleration_deg_s2: float = 40.0
+    settle_s: float = 0.05
+    resolution_deg: float = 0.001
+    repeatability_deg: float = 0.002  # 1 sigma
+    hard_lo_deg: float = -190.0
+    hard_hi_deg: float = 190.0
+
+
+class FaultKind:
+    STALL = "stall"  # the axis accepts moves but never gets there
+    LIMIT = "limit"  # the limit switch trips half way
+    ALARM = "alarm"  # the drive alarms at the start of a move
+
+
+@dataclass
+class _Phase:
+    t0: float
+    p0: float
+    v0: float
+    a: float
+    dur: float
+
+
+@dataclass
+class AxisState:
+    params: AxisParams
+    phases: list[_Phase] = field(default_factory=list)
+    pos_deg: float = 0.0  # position at rest (end of last profile)
+    commanded_deg: float = 0.0
+    t_end: float = 0.0  # end of the profile (before settling)
+    enabled: bool = True
+    stalled: bool = False  # a stalled move in progress (never done)
+    limit_tripped: str | None = None  # "+" / "-" once a limit switch tripped
+    alarm: int = 0  # drive alarm code, 0 none
+    homed: bool = False
+    faults: set = field(default_factory=set)  # armed FaultKind values
+
+
+def trapezoid_time(distance_deg: float, v: float, a: float) -> float:
+    """Time of a rest-to-rest trapezoidal (or triangular) move."""
+    d = abs(distance_deg)
+    if d == 0:
+        return 0.0
+    if d >= v * v / a:
+        return d / v + v / a
+    return 2.0 * math.sqrt(d / a)
+
+
+def _trapezoid(t0: float, p0: float, p1: float, v: float, a: float) -> list[_Phase]:
+    d = p1 - p0
+    s = 1.0 if d >= 0 else -1.0
+    d = abs(d)
+    if d == 0:
+        return []
+    if d >= v * v / a:
+        ta = v / a
+        tc = (d - v * v / a) / v
+        vp = v
+    else:
+        ta = math.sqrt(d / a)
+        tc = 0.0
+        vp = a * ta
+    da = 0.5 * a * ta * ta
+    return [
+        _Phase(t0, p0, 0.0, s * a, ta),
+        _Phase(t0 + ta, p0 + s * da, s * vp, 0.0, tc),
+        _Phase(t0 + ta + tc, p0 + s * (da + vp * tc), s * vp, -s * a, ta),
+    ]
+
+
+def _eval(phases: list[_Phase], rest: float, t: float) -> tuple[float, float]:
+    """Position and velocity at time t."""
+    for ph in phases:
+        if t < ph.t0:
+            return ph.p0, 0.0
+        if t <= ph.t0 + ph.dur:
+            dt = t - ph.t0
+            return ph.p0 + ph.v0 * dt + 0.5 * ph.a * dt * dt, ph.v0 + ph.a * dt
+    return rest, 0.0
+
+
+class MotionError(Exception):
+    """A command the model refuses (motor off, alarm active)."""
+
+    def __init__(self, axis: int, reason: str):
+        self.axis, self.reason = axis, reason
+        super().__init__(f"axis {axis}: {reason}")
+
+
+class MotionModel:
+    """Three rotary axes; ``axis`` arguments are 0-based indices."""
+
+    def __init__(
+        self,
+        params: Sequence[AxisParams] | None = None,
+        clock: Clock | None = None,
+        rng: np.random.Generator | None = None,
+        n_axes: int = 3,
+    ):
+        params = list(params) if params is not None else [AxisParams() for _ in range(n_axes)]
+        self.clock: Clock = clock if clock is not None else RealClock()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.axes = [AxisState(p) for p in params]
+        self.lock = threading.RLock()
+
+    @property
+    def n_axes(self) -> int:
+        return len(self.axes)
+
+    # ---- state ----------------------------------------------------------
+    def _pos(self, i: int, t: float) -> tuple[float, float]:
+        ax = self.axes[i]
+        return _eval(ax.phases, ax.pos_deg, t)
+
+    def actual_deg(self, t: float | None = None) -> np.ndarray:
+        """Actual joint angles (deg) at time t (default now), shape (n_axes,)."""
+        with self.lock:
+            t = self.clock.now() if t is None else t
+            return np.array([self._pos(i, t)[0] for i in range(self.n_axes)])
+
+    def commanded_deg(self) -> np.ndarray:
+        with self.lock:
+            return np.array([ax.commanded_deg for ax in self.axes])
+
+    def is_moving(self, i: int, t: float | None = None) -> bool:
+        """True while the profile runs (not counting settle)."""
+        with self.lock:
+            t = self.clock.now() if t is None else t
+            ax = self.axes[i]
+            return ax.stalled or t < ax.t_end
+
+    def is_done(self, i: int, t: float | None = None) -> bool:
+        """Motion done: profile finished and settled (a stalled axis is never done)."""
+        with self.lock:
+            t = self.clock.now() if t is None else t
+            ax = self.axes[i]
+            self._check_trip(i, t)
+            return not ax.stalled and t >= ax.t_end + ax.params.settle_s
+
+    def _check_trip(self, i: int, t: float) -> None:
+        ax = self.axes[i]
+        if getattr(ax, "_pending_trip", None) and t >= ax.t_end:
+            ax.limit_tripped = ax._pending_trip
+            ax._pending_trip = None
+
+    def done_time(self, i: int) -> float:
+        with self.lock:
+            ax = self.axes[i]
+            return math.inf if ax.stalled else ax.t_end + ax.params.settle_s
+
+    def poll_faults(self, i: int) -> None:
+        with self.lock:
+            self._check_trip(i, self.clock.now())
+
+    # ---- commands -------------------------------------------------------
+    def arm_fault(self, i: int, kind: str) -> None:
+        with self.lock:
+            self.axes[i].faults.add(kind)
+
+    def clear_fault(self, i: int, kind: str | None = None) -> None:
+        with self.lock:
+            ax = self.axes[i]
+            if kind is None:
+                ax.faults.clear()
+            else:
+                ax.faults.discard(kind)
+
+    def set_enabled(self, i: int, on: bool) -> None:
+        with self.lock:
+            if not on:
+                self._halt(i, self.clock.now())
+            self.axes[i].enabled = bool(on)
+
+    def set_velocity(self, i: int, v_deg_s: float) -> None:
+        with self.lock:
+            if not v_deg_s > 0:
+                raise ValueError("velocity must be > 0")
+            self.axes[i].params.velocity_deg_s = float(v_deg_s)
+
+    def set_acceleration(self, i: int, a_deg_s2: float) -> None:
+        with self.lock:
+            if not a_deg_s2 > 0:
+                raise ValueError("acceleration must be > 0")
+            self.axes[i].params.acceleration_deg_s2 = float(a_deg_s2)
+
+    def move_to(self, i: int, target_deg: float) -> None:
+        """Start an absolute move of axis i (starts from wherever it is now)."""
+        with self.lock:
+            ax = self.axes[i]
+            p = ax.params
+            t = self.clock.now()
+            if not ax.enabled:
+                raise MotionError(i, "motor off")
+            if ax.alarm:
+                raise MotionError(i, f"alarm {ax.alarm:#x} active")
+            if FaultKind.ALARM in ax.faults:
+                ax.alarm = 0x10  # excessive position deviation
+                raise MotionError(i, "drive alarm")
+            cmd = round(float(target_deg) / p.resolution_deg) * p.resolution_deg
+            ax.commanded_deg = cmd
+            ax.limit_tripped = None
+            ax._pending_trip = None
+            p0, v0 = self._pos(i, t)
+            if v0 != 0.0:  # retarget while moving: finish at rest first (simple model)
+                self._halt(i, t)
+                p0 = ax.pos_deg
+            if FaultKind.STALL in ax.faults:
+                ax.phases, ax.pos_deg, ax.stalled, ax.t_end = [], p0, True, t
+                return
+            final = cmd + float(self.rng.normal(0.0, p.repeatability_deg))
+            trip = None
+            if final > p.hard_hi_deg:
+                final, trip = p.hard_hi_deg, "+"
+            elif final < p.hard_lo_deg:
+                final, trip = p.hard_lo_deg, "-"
+            if FaultKind.LIMIT in ax.faults:
+                final = p0 + 0.5 * (final - p0)
+                trip = "+" if cmd >= p0 else "-"
+            ax.phases = _trapezoid(t, p0, final, p.velocity_deg_s, p.acceleration_deg_s2)
+            ax.pos_deg = final
+            ax.t_end = t + sum(ph.dur for ph in ax.phases)
+            ax.stalled = False
+            ax._pending_trip = trip
+
+    def move_by(self, i: int, delta_deg: float) -> None:
+        with self.lock:
+            self.move_to(i, self.axes[i].commanded_deg + float(delta_deg))
+
+    def home(self, i: int) -> None:
+        with self.lock:
+            self.move_to(i, 0.0)
+            self.axes[i].homed = True
+
+    def _halt(self, i: int, t: float) -> None:
+        ax = self.axes[i]
+        p, _ = self._pos(i, t)
+        ax.phases, ax.pos_deg, ax.t_end, ax.stalled = [], p, t, False
+        ax._pending_trip = None
+
+    def stop(self, i: int) -> None:
+        """Decelerate to rest at the axis acceleration."""
+        with self.lock:
+            ax = self.axes[i]
+            t = self.clock.now()
+            p0, v0 = self._pos(i, t)
+            ax.stalled = False
+            ax._pending_trip = None
+            if v0 == 0.0:
+                self._halt(i, t)
+                return
+            a = ax.params.acceleration_deg_s2
+            dur = abs(v0) / a
+            ph = _Phase(t, p0, v0, -math.copysign(a, v0), dur)
+            ax.phases = [ph]
+            ax.pos_deg = p0 + v0 * dur + 0.5 * ph.a * dur * dur
+            ax.t_end = t + dur
+
+    def abort(self, i: int | None = None) -> None:
+        """Emergency: halt at once (all axes when i is None)."""
+        with self.lock:
+            t = self.clock.now()
+            for k in range(self.n_axes) if i is None else [i]:
+                self._halt(k, t)
+
+    def reset_alarm(self, i: int) -> None:
+        with self.lock:
+            ax = self.axes[i]
+            ax.alarm = 0
+            ax.faults.discard(FaultKind.ALARM)
+            ax.limit_tripped = None
+
+    def trapezoid_time(self, i: int, distance_deg: float) -> float:
+        p = self.axes[i].params
+        return trapezoid_time(distance_deg, p.velocity_deg_s, p.acceleration_deg_s2)
