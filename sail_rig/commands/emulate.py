@@ -17,8 +17,8 @@ NAME = "emulate"
 HELP = "Serve a wire-level simulated device (ESP301, AZ Modbus drives, SS-330)."
 
 EMULATORS: dict[str, str] = {
-    # "esp301": "sim_backends.esp301_emulator",
-    # "modbus": "sim_backends.modbus_emulator",
+    "esp301": "sim_backends.esp301_emulator",
+    "modbus": "sim_backends.modbus_emulator",
     # "ss330": "sim_backends.nsp_emulator",
 }
 

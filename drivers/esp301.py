@@ -1,0 +1,304 @@
+"""Newport ESP300/ESP301 driver (ASCII over RS-232, pyserial device path or URL).
+
+Every command the driver (and the emulator) speaks is one line of
+``COMMANDS``; error codes are ``ERRORS``.  A vendor document that differs is
+matched by editing these two tables.
+
+Wire rules (PROTOCOLS section 2): the host ends a line with CR, the
+controller answers each query with one line ending CR LF; several commands
+share a line separated by ``;``.  The driver appends ``TB?`` to every line
+holding a command that can fail and raises ``AxisError`` for a non-zero
+code; every read has a timeout; queries are retried (bounded), moves never.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from drivers.errors import AxisError, DeviceError, DeviceTimeout, ProtocolError
+from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, PolledStage
+
+
+@dataclass(frozen=True)
+class Command:
+    fmt: str                 # "{n}" axis number, "{v}" parameter
+    query: bool = False      # the controller answers one line
+    can_fail: bool = False   # check the error FIFO after it
+    parse: Callable[[str], object] | None = None
+    axis: bool = True        # takes an axis number
+
+
+def _tb(text: str) -> tuple[int, int, str]:
+    code, ts, msg = (p.strip() for p in text.split(",", 2))
+    return int(code), int(ts), msg
+
+
+# name -> command.  Mnemonics and formats: PROTOCOLS section 2.
+COMMANDS: dict[str, Command] = {
+    "move_abs":      Command("{n}PA{v:.4f}", can_fail=True),
+    "move_rel":      Command("{n}PR{v:.4f}", can_fail=True),
+    "actual":        Command("{n}TP?", query=True, parse=float),
+    "desired":       Command("{n}DP?", query=True, parse=float),
+    "motion_done":   Command("{n}MD?", query=True, parse=int),
+    "motor_on":      Command("{n}MO", can_fail=True),
+    "motor_off":     Command("{n}MF", can_fail=True),
+    "motor_state":   Command("{n}MO?", query=True, parse=int),
+    "home":          Command("{n}OR{v:d}", can_fail=True),
+    "stop":          Command("{n}ST", can_fail=True),
+    "abort":         Command("AB", axis=False),
+    "set_velocity":  Command("{n}VA{v:.4f}", can_fail=True),
+    "velocity":      Command("{n}VA?", query=True, parse=float),
+    "set_accel":     Command("{n}AC{v:.4f}", can_fail=True),
+    "accel":         Command("{n}AC?", query=True, parse=float),
+    "set_left":      Command("{n}SL{v:.4f}", can_fail=True),
+    "left_limit":    Command("{n}SL?", query=True, parse=float),
+    "set_right":     Command("{n}SR{v:.4f}", can_fail=True),
+    "right_limit":   Command("{n}SR?", query=True, parse=float),
+    "units":         Command("{n}SN?", query=True, parse=int),
+    "error_code":    Command("TE?", query=True, parse=int, axis=False),
+    "error":         Command("TB?", query=True, parse=_tb, axis=False),
+    "version":       Command("VE?", query=True, parse=str, axis=False),
+    "ident":         Command("{n}ID?", query=True, parse=str),
+}
+
+UNIT_DEGREE = 7
+NO_ERROR = "NO ERROR DETECTED"
+
+# General codes 1..99; axis codes are 100 * axis + code.
+ERRORS: dict[int, str] = {
+    0: NO_ERROR,
+    6: "COMMAND DOES NOT EXIST",
+    7: "PARAMETER OUT OF RANGE",
+    9: "AXIS NUMBER OUT OF RANGE",
+    37: "AXIS NUMBER MISSING",
+    38: "COMMAND PARAMETER MISSING",
+}
+AXIS_ERRORS: dict[int, str] = {
+    2: "AMPLIFIER FAULT DETECTED",
+    3: "FOLLOWING ERROR THRESHOLD EXCEEDED",
+    4: "POSITIVE HARDWARE LIMIT DETECTED",
+    5: "NEGATIVE HARDWARE LIMIT DETECTED",
+    6: "POSITIVE SOFTWARE LIMIT DETECTED",
+    7: "NEGATIVE SOFTWARE LIMIT DETECTED",
+    13: "MOTOR NOT ENABLED",
+}
+ERR_AMPLIFIER, ERR_HW_POS, ERR_HW_NEG, ERR_SW_POS, ERR_SW_NEG, ERR_MOTOR_OFF = 2, 4, 5, 6, 7, 13
+ERR_NO_COMMAND, ERR_AXIS_RANGE, ERR_AXIS_MISSING, ERR_PARAM_MISSING = 6, 9, 37, 38
+
+
+def render(name: str, n: int | None = None, v=None) -> str:
+    """One command as text, e.g. ``render("move_abs", 1, 10.0) == "1PA10.0000"``."""
+    c = COMMANDS[name]
+    return c.fmt.format(n=n if n is not None else "", v=v)
+
+
+class Esp301Stage(PolledStage):
+    """Three axes of an ESP301.  ``port``: device path or pyserial URL, or an open serial-like object."""
+
+    def __init__(self, port, *, baudrate: int = 19200, timeout_s: float = 0.5, retries: int = 2,
+                 rtscts: bool = False, axis_numbers: Sequence[int] = (1, 2, 3),
+                 names: Sequence[str] = AXIS_NAMES,
+                 limits: Sequence[AxisLimits] | None = None,
+                 velocity_deg_s: Sequence[float] = (20.0,) * 3,
+                 acceleration_deg_s2: Sequence[float] = (40.0,) * 3,
+                 settle_s: Sequence[float] | float = 0.0,
+                 settings: MotionSettings | None = None, home_mode: int = 0,
+                 configure: bool = True):
+        super().__init__(names, limits or [AxisLimits(-180.0, 180.0)] * len(names),
+                         velocity_deg_s, acceleration_deg_s2, settle_s, settings)
+        self.axis_numbers = tuple(int(n) for n in axis_numbers)
+        self.timeout_s, self.retries, self.home_mode = float(timeout_s), int(retries), int(home_mode)
+        self._wlock = threading.Lock()  # writes only: abort() never waits for a read
+        if isinstance(port, str):
+            import serial
+
+            try:
+                self.port = serial.serial_for_url(port, baudrate=baudrate, timeout=timeout_s,
+                                                  write_timeout=timeout_s, rtscts=rtscts)
+            except (serial.SerialException, ValueError) as exc:
+                raise DeviceError(f"cannot open {port}: {exc}") from None
+        else:
+            self.port = port
+        self._owns_port = isinstance(port, str)
+        if configure:
+            self.configure()
+
+    @classmethod
+    def from_config(cls, config) -> "Esp301Stage":
+        axes = config.axes
+        settings = MotionSettings(config.poll_interval_s, config.timeout_factor,
+                                  config.timeout_margin_s, config.position_tolerance_deg)
+        return cls(config.port, baudrate=config.baudrate, timeout_s=config.timeout_s,
+                   retries=config.retries, rtscts=config.rtscts,
+                   axis_numbers=[a.number for a in axes], names=[a.name for a in axes],
+                   limits=[AxisLimits(a.lo_deg, a.hi_deg) for a in axes],
+                   velocity_deg_s=[a.velocity_deg_s for a in axes],
+                   acceleration_deg_s2=[a.acceleration_deg_s2 for a in axes],
+                   settle_s=[a.settle_s for a in axes], settings=settings, home_mode=config.home_mode)
+
+    # ------------------------------------------------------------------ wire
+    def _write(self, line: str) -> None:
+        data = (line + "\r").encode("ascii")
+        with self._wlock:
+            try:
+                self.port.write(data)
+                self.port.flush()
+            except Exception as exc:  # serial.SerialException, OSError, write timeout
+                raise DeviceError(f"write failed: {exc}") from None
+
+    def _readline(self) -> str:
+        try:
+            raw = self.port.read_until(b"\n")
+        except Exception as exc:
+            raise DeviceError(f"read failed: {exc}") from None
+        if not raw.endswith(b"\n"):
+            raise DeviceTimeout(f"no reply within {self.timeout_s} s (got {raw!r})")
+        try:
+            return raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            raise ProtocolError(f"garbled reply {raw!r}") from None
+
+    def _resync(self) -> None:
+        """After a failed read: discard anything arriving until the line is quiet for one timeout."""
+        try:
+            self.port.reset_input_buffer()
+            while self.port.read_until(b"\n"):
+                pass
+        except Exception:
+            pass
+
+    def _transact(self, line: str, parsers: list) -> list:
+        self._write(line)
+        out = []
+        for p in parsers:
+            text = self._readline()
+            try:
+                out.append(p(text))
+            except (ValueError, TypeError):
+                raise ProtocolError(f"cannot parse reply {text!r} to {line!r}") from None
+        return out
+
+    def query(self, cmds: list[tuple[str, int | None]]) -> list:
+        """Queries only (retried): ``[("actual", 1), ("error", None)]`` -> parsed replies."""
+        parts, parsers = [], []
+        for name, n in cmds:
+            c = COMMANDS[name]
+            assert c.query, name
+            parts.append(render(name, n))
+            parsers.append(c.parse)
+        line = ";".join(parts)
+        last: DeviceError | None = None
+        for _ in range(self.retries + 1):
+            try:
+                return self._transact(line, parsers)
+            except (DeviceTimeout, ProtocolError) as exc:
+                last = exc
+                self._resync()
+        assert last is not None
+        raise last
+
+    def command(self, cmds: list[tuple[str, int | None, object]]) -> None:
+        """Non-query commands, sent once (never retried); the error FIFO is read after them."""
+        parts = [render(name, n, v) for name, n, v in cmds]
+        check = any(COMMANDS[name].can_fail for name, _, _ in cmds)
+        if not check:
+            self._write(";".join(parts))
+            return
+        try:
+            (err,) = self._transact(";".join(parts + ["TB?"]), [_tb])
+        except (DeviceTimeout, ProtocolError):
+            self._resync()
+            (err,) = self.query([("error", None)])  # a query: retried
+        self._raise_error(err)
+
+    def _raise_error(self, err: tuple[int, int, str]) -> None:
+        code, _, msg = err
+        if code == 0:
+            return
+        axis = None
+        if code >= 100:
+            n = code // 100
+            axis = self.names[self.axis_numbers.index(n)] if n in self.axis_numbers else str(n)
+        raise AxisError(axis, code, msg)
+
+    def read_errors(self) -> list[tuple[int, int, str]]:
+        """Empty the controller's error FIFO (at most 10 entries)."""
+        out = []
+        for _ in range(10):
+            (err,) = self.query([("error", None)])
+            if err[0] == 0:
+                break
+            out.append(err)
+        return out
+
+    # ------------------------------------------------------------------ setup
+    def configure(self) -> None:
+        """Check the controller, clear old errors, set speeds and the controller's own limits."""
+        with self._io:
+            self._resync()
+            (ver,) = self.query([("version", None)])
+            if "ESP30" not in ver:
+                raise DeviceError(f"not an ESP300/301: VE? answered {ver!r}")
+            self.version = ver
+            self.read_errors()
+            units = self.query([("units", n) for n in self.axis_numbers])
+            for n, u in zip(self.axis_numbers, units):
+                if u != UNIT_DEGREE:
+                    raise DeviceError(f"axis {n}: units {u}, expected {UNIT_DEGREE} (degree)")
+            cmds = []
+            for n, v, a, lim in zip(self.axis_numbers, self._v, self._a, self._limits):
+                cmds += [("set_velocity", n, v), ("set_accel", n, a),
+                         ("set_left", n, lim.lo_deg), ("set_right", n, lim.hi_deg)]
+            for k in range(0, len(cmds), 4):  # keep lines under 80 characters
+                self.command(cmds[k:k + 4])
+
+    def set_limits(self, limits) -> None:
+        super().set_limits(limits)
+        with self._io:
+            for n, lim in zip(self.axis_numbers, self._limits):
+                self.command([("set_left", n, lim.lo_deg), ("set_right", n, lim.hi_deg)])
+
+    def close(self) -> None:
+        super().close()
+        if self._owns_port:
+            try:
+                self.port.close()
+            except Exception:
+                pass
+
+    # ------------------------------------------------------------------ primitives
+    def _hw_move(self, target: np.ndarray) -> None:
+        self.command([("move_abs", n, float(t)) for n, t in zip(self.axis_numbers, target)])
+
+    def _hw_home(self) -> None:
+        self.command([("home", n, self.home_mode) for n in self.axis_numbers])
+
+    def _hw_poll(self) -> np.ndarray:
+        res = self.query([("motion_done", n) for n in self.axis_numbers] + [("error", None)])
+        self._raise_error(res[-1])
+        return np.array([r == 1 for r in res[:-1]])
+
+    def _hw_actual(self) -> np.ndarray:
+        return np.array(self.query([("actual", n) for n in self.axis_numbers]), dtype=float)
+
+    def _hw_commanded(self) -> np.ndarray:
+        return np.array(self.query([("desired", n) for n in self.axis_numbers]), dtype=float)
+
+    def _hw_stop(self) -> None:
+        self.command([("stop", n, None) for n in self.axis_numbers])
+
+    def _hw_abort(self) -> None:
+        self._write(render("abort"))  # no lock on reads: an abort never waits for a reply
+
+    def _hw_enable(self, on: bool) -> None:
+        self.command([("motor_on" if on else "motor_off", n, None) for n in self.axis_numbers])
+
+    def _hw_set_velocity(self, v: np.ndarray) -> None:
+        self.command([("set_velocity", n, float(x)) for n, x in zip(self.axis_numbers, v)])
+
+    def _hw_set_acceleration(self, a: np.ndarray) -> None:
+        self.command([("set_accel", n, float(x)) for n, x in zip(self.axis_numbers, a)])

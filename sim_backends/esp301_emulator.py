@@ -1,0 +1,267 @@
+"""Newport ESP301 emulator: the ASCII protocol of PROTOCOLS section 2 on the shared motion model.
+
+Serves on a pty or TCP through ``sim_backends.link``.  Satisfies clients in
+the wild: ``TB?`` after every command, ``TP`` without ``?``, empty ``;``
+commands, blanks, either case.  Fault injection: dropped, garbled or late
+replies (by reply number), a stalled axis, a tripped limit switch, an
+amplifier fault.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers import esp301 as codec
+from sim_backends.link import PtyServer, Reply, TcpServer
+from sim_backends.motion import AxisParams, FaultKind, MotionError, MotionModel, RealClock
+
+_CMD = re.compile(r"^(\d*)([A-Z]{2})(\?)?(.*)$")
+
+
+@dataclass
+class WireFaults:
+    """Reply numbers (1-based, counting every reply line sent) to drop, garble or delay."""
+
+    drop: set[int] = field(default_factory=set)
+    garble: set[int] = field(default_factory=set)
+    delay: set[int] = field(default_factory=set)
+    delay_s: float = 1.0
+
+
+class Esp301Emulator:
+    """A StreamDevice; ``model`` is the shared ``MotionModel`` (axes 1..n are model axes 0..n-1)."""
+
+    version = "ESP301 Version 3.0.1 (sail-rig emulator)"
+
+    def __init__(self, model: MotionModel | None = None, faults: WireFaults | None = None):
+        self.model = model or MotionModel(clock=RealClock(), rng=np.random.default_rng(1))
+        n = self.model.n_axes
+        self.faults = faults or WireFaults()
+        self.left = [-190.0] * n
+        self.right = [190.0] * n
+        self.errors: collections.deque = collections.deque(maxlen=10)
+        self._tripped_reported = [None] * n
+        self._alarm_reported = [False] * n
+        self._buf = b""
+        self._lock = threading.Lock()
+        self.replies_sent = 0
+        self.received: list[str] = []  # every command line, for tests
+        self._t0 = time.monotonic()
+
+    # ---- stream device
+    def on_disconnect(self) -> None:
+        with self._lock:
+            self._buf = b""
+
+    def on_bytes(self, data: bytes, reply: Reply) -> None:
+        with self._lock:
+            self._buf += data
+            lines = re.split(rb"[\r\n]", self._buf)
+            self._buf = lines.pop()
+            for raw in lines:
+                if not raw.strip():
+                    continue
+                out = self.handle_line(raw.decode("ascii", "replace"))
+                self._send(out, reply)
+
+    def _send(self, out: list[str], reply: Reply) -> None:
+        buf = b""
+        delayed = False
+        for text in out:
+            self.replies_sent += 1
+            k = self.replies_sent
+            if k in self.faults.drop:
+                continue
+            data = (text + "\r\n").encode("ascii")
+            if k in self.faults.garble:
+                data = bytes([data[0] | 0x80]) + data[1:]
+            if k in self.faults.delay:
+                delayed = True
+            buf += data
+        if not buf:
+            return
+        if delayed:
+            threading.Timer(self.faults.delay_s, reply, args=(buf,)).start()
+        else:
+            reply(buf)
+
+    # ---- protocol
+    def _error(self, code: int) -> None:
+        msg = codec.ERRORS.get(code) or codec.AXIS_ERRORS.get(code % 100, "UNKNOWN ERROR")
+        self.errors.append((code, msg))
+
+    def _axis_error(self, n: int, code: int) -> None:
+        self._error(100 * n + code)
+
+    def _scan(self) -> None:
+        """Turn model events (tripped limit switch) into errors, once each."""
+        for i, ax in enumerate(self.model.axes):
+            self.model.poll_faults(i)
+            if ax.limit_tripped and self._tripped_reported[i] != ax.limit_tripped:
+                self._tripped_reported[i] = ax.limit_tripped
+                self._axis_error(i + 1, codec.ERR_HW_POS if ax.limit_tripped == "+" else codec.ERR_HW_NEG)
+            if not ax.limit_tripped:
+                self._tripped_reported[i] = None
+
+    def handle_line(self, line: str) -> list[str]:
+        self.received.append(line)
+        out: list[str] = []
+        for cmd in line.replace(" ", "").replace("\t", "").upper().split(";"):
+            if not cmd:
+                continue
+            self._scan()
+            r = self.handle(cmd)
+            if r is not None:
+                out.append(r)
+        return out
+
+    def handle(self, cmd: str) -> str | None:
+        m = _CMD.match(cmd)
+        if not m:
+            self._error(codec.ERR_NO_COMMAND)
+            return None
+        num, mn, q, arg = m.groups()
+        query = bool(q) or mn == "TP"
+        if mn in ("TE", "TB", "VE", "AB"):
+            return self._general(mn, query)
+        if mn not in ("PA", "PR", "TP", "DP", "MD", "MO", "MF", "OR", "ST", "VA", "AC", "SL", "SR", "SN", "ID"):
+            self._error(codec.ERR_NO_COMMAND)
+            return None
+        if not num:
+            self._error(codec.ERR_AXIS_MISSING)
+            return None
+        n = int(num)
+        if not 1 <= n <= self.model.n_axes:
+            self._error(codec.ERR_AXIS_RANGE)
+            return None
+        i = n - 1
+        model, ax = self.model, self.model.axes[i]
+        if query:
+            if mn == "TP":
+                return f"{model.actual_deg()[i]:.4f}"
+            if mn == "DP":
+                return f"{ax.commanded_deg:.4f}"
+            if mn == "MD":
+                return "1" if model.is_done(i) else "0"
+            if mn == "MO":
+                return "1" if ax.enabled else "0"
+            if mn == "VA":
+                return f"{ax.params.velocity_deg_s:.4f}"
+            if mn == "AC":
+                return f"{ax.params.acceleration_deg_s2:.4f}"
+            if mn == "SL":
+                return f"{self.left[i]:.4f}"
+            if mn == "SR":
+                return f"{self.right[i]:.4f}"
+            if mn == "SN":
+                return str(codec.UNIT_DEGREE)
+            if mn == "ID":
+                return f"URS100BPP emulated axis {n}"
+            self._error(codec.ERR_NO_COMMAND)
+            return None
+        needs_arg = mn in ("PA", "PR", "VA", "AC", "SL", "SR")
+        val = None
+        if needs_arg or (mn == "OR" and arg):
+            try:
+                val = float(arg)
+            except ValueError:
+                self._error(codec.ERR_PARAM_MISSING)
+                return None
+        try:
+            if mn in ("PA", "PR"):
+                target = val if mn == "PA" else ax.commanded_deg + val
+                if not ax.enabled:
+                    self._axis_error(n, codec.ERR_MOTOR_OFF)
+                elif target > self.right[i]:
+                    self._axis_error(n, codec.ERR_SW_POS)
+                elif target < self.left[i]:
+                    self._axis_error(n, codec.ERR_SW_NEG)
+                else:
+                    model.move_to(i, target)
+            elif mn == "OR":
+                if not ax.enabled:
+                    self._axis_error(n, codec.ERR_MOTOR_OFF)
+                else:
+                    model.home(i)
+            elif mn == "ST":
+                model.stop(i)
+            elif mn == "MO":
+                model.reset_alarm(i) if not ax.alarm else None
+                model.set_enabled(i, True)
+            elif mn == "MF":
+                model.set_enabled(i, False)
+            elif mn == "VA":
+                model.set_velocity(i, val)
+            elif mn == "AC":
+                model.set_acceleration(i, val)
+            elif mn == "SL":
+                self.left[i] = val
+            elif mn == "SR":
+                self.right[i] = val
+        except MotionError:
+            self._axis_error(n, codec.ERR_AMPLIFIER)
+        except ValueError:
+            self._error(7)
+        return None
+
+    def _general(self, mn: str, query: bool) -> str | None:
+        if mn == "AB":
+            self.model.abort()
+            return None
+        if mn == "VE":
+            return self.version
+        code, msg = self.errors.popleft() if self.errors else (0, codec.NO_ERROR)
+        if mn == "TE":
+            return str(code)
+        ts = int((time.monotonic() - self._t0) * 1000) % 10**7
+        return f"{code}, {ts}, {msg}"
+
+
+# ----------------------------------------------------------------------------- command line
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    f = parser.add_argument_group("fault injection")
+    f.add_argument("--drop-reply", type=int, action="append", default=[], metavar="N",
+                   help="drop the N-th reply line (repeatable)")
+    f.add_argument("--garble-reply", type=int, action="append", default=[], metavar="N",
+                   help="garble one byte of the N-th reply line")
+    f.add_argument("--delay-reply", type=int, action="append", default=[], metavar="N",
+                   help="send the N-th reply late (see --delay-s)")
+    f.add_argument("--delay-s", type=float, default=1.0, help="lateness of a delayed reply")
+    f.add_argument("--stall-axis", type=int, action="append", default=[], metavar="AXIS",
+                   help="axis number (1..3) that stalls on every move")
+    f.add_argument("--limit-axis", type=int, action="append", default=[], metavar="AXIS",
+                   help="axis whose limit switch trips half way through a move")
+    f.add_argument("--alarm-axis", type=int, action="append", default=[], metavar="AXIS",
+                   help="axis whose drive alarms at the start of a move")
+    m = parser.add_argument_group("motion model")
+    m.add_argument("--velocity", type=float, default=20.0, help="deg/s (default 20)")
+    m.add_argument("--acceleration", type=float, default=40.0, help="deg/s^2 (default 40)")
+    m.add_argument("--settle", type=float, default=0.05, help="settle time, s (default 0.05)")
+    m.add_argument("--seed", type=int, default=1, help="repeatability noise seed")
+
+
+def model_from_args(args) -> MotionModel:
+    params = [AxisParams(velocity_deg_s=args.velocity, acceleration_deg_s2=args.acceleration,
+                         settle_s=args.settle) for _ in range(3)]
+    model = MotionModel(params, clock=RealClock(), rng=np.random.default_rng(args.seed))
+    for kind, axes in ((FaultKind.STALL, args.stall_axis), (FaultKind.LIMIT, args.limit_axis),
+                       (FaultKind.ALARM, args.alarm_axis)):
+        for n in axes:
+            model.arm_fault(n - 1, kind)
+    return model
+
+
+def serve(args, transport: str, host: str, port: int, announce) -> None:
+    faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s)
+    dev = Esp301Emulator(model_from_args(args), faults)
+    server = PtyServer(dev) if transport == "pty" else TcpServer(dev, host, port)
+    with server:
+        announce(server.url)
+        threading.Event().wait()
