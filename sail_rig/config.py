@@ -13,6 +13,7 @@ Full ``[stage]`` example::
     timeout_s = 0.5            # every read
     retries = 2                # queries only; moves are never retried
     rtscts = false
+    parity = "N"               # Modbus RTU (AZ default is even: "E")
     poll_interval_s = 0.005
     timeout_factor = 1.5       # stall timeout = factor * profile time + margin
     timeout_margin_s = 1.0
@@ -78,6 +79,7 @@ class StageConfig:
     timeout_s: float = 0.5
     retries: int = 2
     rtscts: bool = False
+    parity: str = "N"  # Modbus RTU; "N" | "E" | "O"
     poll_interval_s: float = 0.005
     timeout_factor: float = 1.5
     timeout_margin_s: float = 1.0
@@ -246,6 +248,8 @@ def _parse_stage(r: _Reader, data: dict) -> StageConfig:
         raise r.error("stage.driver", f"unknown driver {st.driver!r} (known: {', '.join(STAGE_DRIVERS)})")
     if st.driver in ("esp301", "modbus") and not st.port:
         raise r.error("stage.port", f"missing: driver {st.driver!r} needs a port")
+    if st.parity not in ("N", "E", "O"):
+        raise r.error("stage.parity", "must be \"N\", \"E\" or \"O\"")
     if st.timeout_s <= 0:
         raise r.error("stage.timeout_s", "must be > 0")
     if not 0 <= st.retries <= 10:

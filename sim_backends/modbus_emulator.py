@@ -1,0 +1,262 @@
+"""Oriental AZ drives emulator: pymodbus server (TCP, or RTU over a pty at 8N1), stations 1, 2, 3.
+
+Register map of PROTOCOLS section 3 (constants from ``drivers.azmodbus``);
+a direct-data write with trigger 1 starts a move in the shared motion
+model; status, alarm and feedback position are refreshed from the model on
+every read.  Faults: dropped, garbled or late replies (by reply number), a
+stalled axis, a tripped limit switch (alarm 0x66), a drive alarm (0x10).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+from functools import partial
+
+import numpy as np
+
+from drivers import azmodbus as az
+from sim_backends.motion import AxisParams, FaultKind, MotionError, MotionModel, RealClock
+
+N_REGS = 0x0200
+
+
+@dataclass
+class WireFaults:
+    drop: set[int] = field(default_factory=set)
+    garble: set[int] = field(default_factory=set)
+    delay: set[int] = field(default_factory=set)
+    delay_s: float = 1.0
+
+
+class PtyBridge:
+    """Two pseudo-terminals joined back to back: the server opens ``server_path``, the driver ``url``."""
+
+    def __init__(self):
+        self._pairs = []
+        for _ in range(2):
+            m, s = os.openpty()
+            tty.setraw(m)
+            tty.setraw(s)
+            self._pairs.append((m, s))
+        self.server_path = os.ttyname(self._pairs[0][1])
+        self.url = os.ttyname(self._pairs[1][1])
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="pty-bridge", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        a, b = self._pairs[0][0], self._pairs[1][0]
+        peer = {a: b, b: a}
+        while not self._stop.is_set():
+            r, _, _ = select.select([a, b], [], [], 0.05)
+            for fd in r:
+                try:
+                    data = os.read(fd, 4096)
+                except OSError:
+                    continue
+                if data:
+                    try:
+                        os.write(peer[fd], data)
+                    except OSError:
+                        pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        for m, s in self._pairs:
+            for fd in (m, s):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+
+class AzEmulator:
+    """The drives' behaviour; ``serve_tcp`` / ``serve_pty`` run it in a pymodbus server thread."""
+
+    def __init__(self, model: MotionModel | None = None, faults: WireFaults | None = None,
+                 steps_per_deg: float = 100.0, stations=(1, 2, 3)):
+        self.model = model or MotionModel(clock=RealClock(), rng=np.random.default_rng(1))
+        self.faults = faults or WireFaults()
+        self.steps_per_deg = float(steps_per_deg)
+        self.stations = tuple(stations)
+        self.replies_sent = 0
+        self.requests: list[tuple[int, int, int, list | None]] = []  # (station, fc, address, values)
+        self.url: str | None = None
+        self._transport = "tcp"
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._server = None
+        self._thread: threading.Thread | None = None
+        self._bridge: PtyBridge | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+
+    # ---- device behaviour
+    def _refresh(self, i: int, regs: list[int], base: int) -> None:
+        m, ax = self.model, self.model.axes[i]
+        m.poll_faults(i)
+        if ax.limit_tripped and not ax.alarm:
+            ax.alarm = 0x66
+        moving = m.is_moving(i)
+        w = 0
+        if ax.alarm:
+            w |= az.OUT_ALM_A
+        if moving:
+            w |= az.OUT_MOVE
+        if m.is_done(i) and not ax.alarm:
+            w |= az.OUT_IN_POS
+        if ax.enabled and not ax.alarm and not moving:
+            w |= az.OUT_READY
+        regs[az.REG_OUTPUT_STATUS - base:az.REG_OUTPUT_STATUS - base + 2] = [0, w]
+        regs[az.REG_ALARM - base:az.REG_ALARM - base + 2] = az.to_words(ax.alarm)
+        pos = round(m.actual_deg()[i] * self.steps_per_deg)
+        regs[az.REG_FEEDBACK_POS - base:az.REG_FEEDBACK_POS - base + 2] = az.to_words(pos)
+
+    def _write(self, i: int, address: int, values: list[int], regs: list[int], base: int) -> None:
+        m, ax = self.model, self.model.axes[i]
+        end = address + len(values)
+        if address <= az.REG_DIRECT and end >= az.REG_DIRECT + az.DIRECT_COUNT:
+            d = values[az.REG_DIRECT - address:az.REG_DIRECT - address + az.DIRECT_COUNT]
+            words = [az.from_words(d[k:k + 2]) for k in range(0, 16, 2)]
+            _, op, pos, speed, rate, _decel, _cur, trig = words
+            if trig == az.TRIGGER_ALL and op == az.OP_ABSOLUTE:
+                try:
+                    m.set_velocity(i, max(speed, 1) / self.steps_per_deg)
+                    m.set_acceleration(i, max(rate, 1) / self.steps_per_deg)
+                    if ax.alarm:
+                        return
+                    m.move_to(i, pos / self.steps_per_deg)
+                except MotionError:
+                    if not ax.alarm:
+                        ax.alarm = 0x10
+        if address <= az.REG_INPUT_CMD < end:
+            bits = values[az.REG_INPUT_CMD - address]
+            if bits & az.IN_FREE:
+                m.set_enabled(i, False)
+            elif not ax.enabled:
+                m.set_enabled(i, True)
+            if bits & az.IN_STOP:
+                m.stop(i)
+            if bits & az.IN_ZHOME and not ax.alarm:
+                try:
+                    m.home(i)
+                except MotionError:
+                    ax.alarm = ax.alarm or 0x10
+            if bits & az.IN_ALM_RST:
+                m.reset_alarm(i)
+        if address <= az.REG_ALARM_RESET < end and values[az.REG_ALARM_RESET - address] == 1:
+            m.reset_alarm(i)
+
+    async def _action(self, station, func_code, start_address, address, count, regs, set_values):
+        i = self.stations.index(station)
+        self.requests.append((station, func_code, address, list(set_values) if set_values else None))
+        if set_values is not None:
+            vals = [int(v) for v in (set_values if isinstance(set_values, list) else [set_values])]
+            self._write(i, address, vals, regs, start_address)
+        self._refresh(i, regs, start_address)
+        return None
+
+    def _trace_packet(self, sending: bool, data: bytes) -> bytes:
+        if not sending or not data:
+            return data
+        self.replies_sent += 1
+        k = self.replies_sent
+        if k in self.faults.delay:
+            time.sleep(self.faults.delay_s)  # blocks the server: the reply is late
+        if k in self.faults.drop:
+            return b""
+        if k in self.faults.garble:
+            j = len(data) - 1 if self._transport == "rtu" else 0  # RTU: CRC byte; TCP: transaction id
+            data = data[:j] + bytes([data[j] ^ 0x5A]) + data[j + 1:]
+        return data
+
+    # ---- serving
+    def _devices(self):
+        from pymodbus.simulator import DataType, SimData, SimDevice
+
+        return [SimDevice(s, simdata=[SimData(0, count=N_REGS, values=0, datatype=DataType.REGISTERS)],
+                          action=partial(self._action, s)) for s in self.stations]
+
+    def start(self, transport: str = "tcp", host: str = "127.0.0.1", port: int = 0) -> "AzEmulator":
+        self._transport = "rtu" if transport == "pty" else "tcp"
+        if transport == "pty":
+            self._bridge = PtyBridge()
+        self._thread = threading.Thread(target=self._run, args=(host, port), name="az-emulator", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(10):
+            raise RuntimeError("Modbus emulator did not start")
+        if self._error:
+            raise self._error
+        return self
+
+    def _run(self, host: str, port: int) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        asyncio.set_event_loop(loop)
+        try:
+            loop.run_until_complete(self._start(host, port))
+        except BaseException as exc:  # report start failures to start()
+            self._error = exc
+            self._ready.set()
+            return
+        self._ready.set()
+        loop.run_forever()
+        loop.run_until_complete(self._server.shutdown())
+        loop.close()
+
+    async def _start(self, host: str, port: int) -> None:
+        from pymodbus.framer import FramerType
+        from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+
+        if self._bridge is not None:
+            self._server = ModbusSerialServer(self._devices(), framer=FramerType.RTU,
+                                              port=self._bridge.server_path, baudrate=19200,
+                                              bytesize=8, parity="N", stopbits=1,
+                                              trace_packet=self._trace_packet)
+            await self._server.serve_forever(background=True)
+            self.url = self._bridge.url
+        else:
+            self._server = ModbusTcpServer(self._devices(), address=(host, port),
+                                           trace_packet=self._trace_packet)
+            await self._server.serve_forever(background=True)
+            h, p = self._server.transport.sockets[0].getsockname()[:2]
+            self.url = f"tcp://{h}:{p}"
+
+    def stop(self) -> None:
+        if self._loop is not None and self._loop.is_running():
+            self._loop.call_soon_threadsafe(self._loop.stop)
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        if self._bridge is not None:
+            self._bridge.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+# ----------------------------------------------------------------------------- command line
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from sim_backends.esp301_emulator import add_arguments as esp_args
+
+    esp_args(parser)  # the same fault and motion options (axis = station 1..3)
+    parser.add_argument("--steps-per-deg", type=float, default=100.0, help="steps per degree (default 100)")
+
+
+def serve(args, transport: str, host: str, port: int, announce) -> None:
+    from sim_backends.esp301_emulator import model_from_args
+
+    faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s)
+    emu = AzEmulator(model_from_args(args), faults, steps_per_deg=args.steps_per_deg)
+    with emu.start(transport, host, port):
+        announce(emu.url)
+        threading.Event().wait()
