@@ -1,0 +1,140 @@
+"""(sent, received) table tests of every ESP301 driver command against a scripted port."""
+
+import numpy as np
+import pytest
+
+from drivers.errors import AxisError, DeviceTimeout, LimitError, ProtocolError
+from drivers.esp301 import COMMANDS, Esp301Stage, render
+from drivers.stage import AxisLimits
+from stage_fakes import ScriptedPort
+
+OK = "0, 451322, NO ERROR DETECTED\r\n"
+
+
+def make(script, **kw):
+    port = ScriptedPort(script)
+    kw.setdefault("timeout_s", 0.05)
+    return Esp301Stage(port, configure=False, **kw), port
+
+
+TABLE = [
+    # (call, [(sent, received), ...], expected result)
+    (lambda s: s.actual_deg(), [("1TP?;2TP?;3TP?\r", "1.5000\r\n-2.2500\r\n0.0000\r\n")], [1.5, -2.25, 0.0]),
+    (lambda s: s.commanded_deg(), [("1DP?;2DP?;3DP?\r", "1.0\r\n2.0\r\n3.0\r\n")], [1.0, 2.0, 3.0]),
+    (lambda s: s.enable(), [("1MO;2MO;3MO;TB?\r", OK)], None),
+    (lambda s: s.disable(), [("1MF;2MF;3MF;TB?\r", OK)], None),
+    (lambda s: s.stop(), [("1ST;2ST;3ST;TB?\r", OK)], None),
+    (lambda s: s.abort(), [("AB\r", "")], None),
+    (lambda s: s.set_velocity([5, 6, 7.25]), [("1VA5.0000;2VA6.0000;3VA7.2500;TB?\r", OK)], None),
+    (lambda s: s.set_acceleration([10, 20, 30]), [("1AC10.0000;2AC20.0000;3AC30.0000;TB?\r", OK)], None),
+    (lambda s: s.set_limits([AxisLimits(-10, 10)] * 3),
+     [("1SL-10.0000;1SR10.0000;TB?\r", OK), ("2SL-10.0000;2SR10.0000;TB?\r", OK),
+      ("3SL-10.0000;3SR10.0000;TB?\r", OK)], None),
+    (lambda s: s.query([("motion_done", 1), ("motion_done", 2)]), [("1MD?;2MD?\r", "0\r\n1\r\n")], [0, 1]),
+    (lambda s: s.query([("motor_state", 2)]), [("2MO?\r", "1\r\n")], [1]),
+    (lambda s: s.query([("velocity", 1), ("accel", 1)]), [("1VA?;1AC?\r", "20.0\r\n40.0\r\n")], [20.0, 40.0]),
+    (lambda s: s.query([("left_limit", 3), ("right_limit", 3)]), [("3SL?;3SR?\r", "-170\r\n170\r\n")], [-170.0, 170.0]),
+    (lambda s: s.query([("units", 1)]), [("1SN?\r", "7\r\n")], [7]),
+    (lambda s: s.query([("error_code", None)]), [("TE?\r", "0\r\n")], [0]),
+    (lambda s: s.query([("error", None)]), [("TB?\r", OK)], [(0, 451322, "NO ERROR DETECTED")]),
+    (lambda s: s.query([("version", None)]), [("VE?\r", "ESP301 Version 3.0.1\r\n")], ["ESP301 Version 3.0.1"]),
+    (lambda s: s.query([("ident", 1)]), [("1ID?\r", "URS100BPP\r\n")], ["URS100BPP"]),
+    (lambda s: s.command([("move_rel", 2, -1.5)]), [("2PR-1.5000;TB?\r", OK)], None),
+    (lambda s: s.command([("home", 1, 0)]), [("1OR0;TB?\r", OK)], None),
+    (lambda s: s.read_errors(), [("TB?\r", "104, 9, POSITIVE HARDWARE LIMIT DETECTED\r\n"), ("TB?\r", OK)],
+     [(104, 9, "POSITIVE HARDWARE LIMIT DETECTED")]),
+]
+
+
+@pytest.mark.parametrize("call,script,expected", TABLE)
+def test_command_table(call, script, expected):
+    stage, port = make(script)
+    result = call(stage)
+    if expected is not None:
+        if isinstance(result, np.ndarray):
+            np.testing.assert_allclose(result, expected)
+        else:
+            assert result == expected
+    assert port.done(), f"not sent: {list(port.script)}"
+
+
+def test_every_mnemonic_is_in_one_table():
+    mnemonics = {c.fmt.replace("{n}", "")[:2] for c in COMMANDS.values()}
+    assert mnemonics >= {"PA", "PR", "TP", "DP", "MD", "MO", "MF", "OR", "ST", "AB", "VA", "AC",
+                         "SL", "SR", "SN", "TE", "TB", "VE", "ID"}
+    assert render("move_abs", 3, 1.23456) == "3PA1.2346"
+
+
+def test_axis_error_carries_axis_code_message():
+    stage, _ = make([("1MO;2MO;3MO;TB?\r", "213, 5, MOTOR NOT ENABLED\r\n")],
+                    axis_numbers=(1, 2, 3), names=("X", "Y", "Z"))
+    with pytest.raises(AxisError) as ei:
+        stage.enable()
+    assert (ei.value.axis, ei.value.code, ei.value.message) == ("Y", 213, "MOTOR NOT ENABLED")
+
+
+def test_general_error_has_no_axis():
+    stage, _ = make([("1ST;2ST;3ST;TB?\r", "6, 5, COMMAND DOES NOT EXIST\r\n")])
+    with pytest.raises(AxisError) as ei:
+        stage.stop()
+    assert ei.value.axis is None and ei.value.code == 6
+
+
+def test_query_retried_after_garbled_reply():
+    stage, port = make([("1TP?;2TP?;3TP?\r", b"\xb1.0\r\n2.0\r\n3.0\r\n"),
+                        ("1TP?;2TP?;3TP?\r", "1.0\r\n2.0\r\n3.0\r\n")])
+    np.testing.assert_allclose(stage.actual_deg(), [1, 2, 3])
+    assert port.done()
+
+
+def test_query_retried_after_missing_reply():
+    stage, port = make([("VE?\r", ""), ("VE?\r", "ESP301\r\n")])
+    assert stage.query([("version", None)]) == ["ESP301"]
+
+
+def test_query_retries_are_bounded():
+    stage, port = make([("1TP?\r", "")] * 3, retries=2)
+    with pytest.raises(DeviceTimeout):
+        stage.query([("actual", 1)])
+    assert len(port.sent) == 3
+
+
+def test_unparsable_reply_is_a_protocol_error_after_retries():
+    stage, port = make([("1TP?\r", "hello\r\n")] * 2, retries=1)
+    with pytest.raises(ProtocolError):
+        stage.query([("actual", 1)])
+
+
+def test_move_is_never_retried_only_the_error_query():
+    # the reply to the move line's TB? is lost: the driver asks TB? again, never resends PA
+    stage, port = make([("1PA1.0000;TB?\r", ""), ("TB?\r", OK)], axis_numbers=(1,), names=("X",),
+                       limits=[AxisLimits(-5, 5)], velocity_deg_s=[1], acceleration_deg_s2=[1])
+    stage.command([("move_abs", 1, 1.0)])
+    assert [s for s in port.sent if b"PA" in s] == [b"1PA1.0000;TB?\r"]
+
+
+def test_limit_refused_before_any_byte():
+    stage, port = make([], limits=[AxisLimits(-10, 10), AxisLimits(-20, 20), AxisLimits(-5, 5)])
+    with pytest.raises(LimitError) as ei:
+        stage.move([0, 0, 7.5])
+    e = ei.value
+    assert (e.axis, e.target_deg, e.limit_deg) == ("Z", 7.5, 5.0)
+    assert "Z" in str(e) and "7.5" in str(e) and "5.0" in str(e)
+    with pytest.raises(LimitError):
+        stage.move([float("nan"), 0, 0])
+    assert port.sent == []
+
+
+def test_configure_sequence():
+    script = [("VE?\r", "ESP301 Version 3.0.1\r\n"), ("TB?\r", OK), ("1SN?;2SN?;3SN?\r", "7\r\n7\r\n7\r\n")]
+    for n in (1, 2, 3):
+        script.append((f"{n}VA20.0000;{n}AC40.0000;{n}SL-180.0000;{n}SR180.0000;TB?\r", OK))
+    port = ScriptedPort(script)
+    stage = Esp301Stage(port, timeout_s=0.05)
+    assert stage.version.startswith("ESP301") and port.done()
+
+
+def test_configure_refuses_wrong_units():
+    script = [("VE?\r", "ESP301\r\n"), ("TB?\r", OK), ("1SN?;2SN?;3SN?\r", "7\r\n2\r\n7\r\n")]
+    with pytest.raises(Exception, match="units"):
+        Esp301Stage(ScriptedPort(script), timeout_s=0.05)
