@@ -239,7 +239,10 @@ class Esp301Stage(PolledStage):
     def configure(self) -> None:
         """Check the controller, clear old errors, set speeds and the controller's own limits."""
         with self._io:
-            self._resync()
+            try:
+                self.port.reset_input_buffer()
+            except Exception:
+                pass
             (ver,) = self.query([("version", None)])
             if "ESP30" not in ver:
                 raise DeviceError(f"not an ESP300/301: VE? answered {ver!r}")
@@ -266,6 +269,18 @@ class Esp301Stage(PolledStage):
         super().close()
         if self._owns_port:
             try:
+                sock = getattr(self.port, "_socket", None)
+                if sock is not None:  # socket:// : skip pyserial's fixed 0.3 s sleep in close()
+                    import socket
+
+                    try:
+                        sock.shutdown(socket.SHUT_RDWR)
+                    except OSError:
+                        pass
+                    sock.close()
+                    self.port._socket = None
+                    self.port.is_open = False
+                    return
                 self.port.close()
             except Exception:
                 pass
