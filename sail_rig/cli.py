@@ -13,6 +13,7 @@ import sys
 COMMANDS = [
     "sail_rig.commands.demo",
     "sail_rig.commands.emulate",
+    "sail_rig.commands.gui",
     "sail_rig.commands.stage",
 ]
 

@@ -1,0 +1,72 @@
+"""``sail-rig gui``: the operator's window."""
+
+from __future__ import annotations
+
+NAME = "gui"
+HELP = "The operator's window: live image, stage, survey, results."
+
+
+def add_arguments(parser):
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sim", action="store_true", help="the simulated rig (in process, real time)")
+    src.add_argument("--config", metavar="RIG.toml", help="rig configuration file")
+    parser.add_argument("--wire", choices=("pty", "tcp"), default=None,
+                        help="with --sim: run the simulated devices on their wire-level emulators")
+    parser.add_argument("--cal", metavar="CAL.json", default=None, help="a calibration to use from the start")
+    parser.add_argument("--run", metavar="RUN.h5", default=None, help="open this run file in the Results tab")
+    parser.add_argument("--dir", default=".", help="default directory of new run files")
+
+
+def install_sigint(app, window):
+    """Ctrl-C in the terminal closes the window cleanly (survey aborted, stage stopped)."""
+    import signal
+
+    from PySide6 import QtCore
+
+    signal.signal(signal.SIGINT, lambda *_: QtCore.QTimer.singleShot(0, window.force_close))
+    # Let the Python interpreter run its signal handlers while Qt's loop is idle.
+    t = QtCore.QTimer(window)
+    t.timeout.connect(lambda: None)
+    t.start(200)
+    return t
+
+
+def run(args) -> int:
+    import sys
+
+    from drivers.errors import DeviceError
+    from sail_rig.cli import UserError
+    from sail_rig.config import load_config, sim_config
+    from sail_rig.rig import open_rig
+
+    try:
+        from PySide6 import QtWidgets
+    except ImportError as exc:  # pragma: no cover
+        raise UserError(f"the window needs PySide6: {exc}") from None
+    cfg = sim_config() if args.sim else load_config(args.config)
+    try:
+        rig = open_rig(cfg, wire=args.wire, realtime=True)
+    except DeviceError as exc:
+        raise UserError(f"cannot open the rig: {exc}") from None
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    from sail_rig.gui.main_window import MainWindow
+
+    calibration = None
+    if args.cal:
+        from sail_rig.gui import analysis
+
+        try:
+            calibration = analysis.load_calibration(args.cal)
+        except Exception as exc:
+            rig.close()
+            raise UserError(f"cannot load calibration {args.cal}: {exc}") from None
+    window = MainWindow(rig, owns_rig=True, default_dir=args.dir, calibration=calibration)
+    if args.run:
+        window.results.open_run(args.run)
+        window.tabs.setCurrentWidget(window.results)
+    install_sigint(app, window)
+    window.show()
+    try:
+        return int(app.exec() or 0)
+    finally:
+        window.shutdown()

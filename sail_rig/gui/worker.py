@@ -1,0 +1,280 @@
+"""The window's background threads and the one place they hand data to the GUI thread.
+
+Nothing here touches a widget.  Background threads (the engine's dispatcher,
+the rig monitor, the analysis thread, stage commands) only *stash* the latest
+data in a ``Hub`` or append to its thread-safe deques; a QTimer on the GUI
+thread reads the hub and redraws.  A fast sensor therefore can never flood the
+Qt event queue: whatever arrives between two ticks collapses into one redraw.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .analysis import Analysis, Estimator
+
+log = logging.getLogger("sail_rig.gui")
+
+
+@dataclass(frozen=True)
+class Message:
+    time: float
+    level: str  # "info", "retry", "warning", "fault"
+    text: str
+
+
+class Hub:
+    """Latest data from every background thread, read by the GUI timer."""
+
+    def __init__(self, max_messages: int = 5000):
+        self.messages: collections.deque[Message] = collections.deque(maxlen=max_messages)
+        self.events: collections.deque = collections.deque(maxlen=100000)
+        self.joints_deg: np.ndarray | None = None
+        self.joints_time = 0.0
+        self.moving = False
+        self.analysis: Analysis | None = None  # latest estimated image
+        self.point_results: collections.deque[Analysis] = collections.deque()  # every recorded point
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    def message(self, level: str, text: str) -> None:
+        self.messages.append(Message(time.time(), level, text))
+        (log.warning if level in ("fault", "warning") else log.info)("%s: %s", level, text)
+
+    def set_analysis(self, a: Analysis) -> None:
+        with self._lock:
+            self._seq += 1
+            a.seq = self._seq
+            self.analysis = a
+            if a.point is not None:
+                self.point_results.append(a)
+
+    def engine_observer(self, ev) -> None:
+        """An Engine observer: runs on the engine's dispatcher thread, only stashes."""
+        self.events.append(ev)
+
+
+class AnalysisThread:
+    """Estimates frames off the GUI thread: every recorded survey point, the latest live frame."""
+
+    def __init__(self, hub: Hub, estimator: Estimator):
+        self.hub = hub
+        self.estimator = estimator
+        self._cond = threading.Condition()
+        self._points: collections.deque = collections.deque()
+        self._live = None
+        self._stop = False
+        self.busy_s = 0.0
+        self._thread = threading.Thread(target=self._loop, name="gui-analysis", daemon=True)
+        self._thread.start()
+
+    def submit(self, image, joints_deg=None, truth=None, point=None) -> None:
+        with self._cond:
+            if point is None:
+                self._live = (image, joints_deg, truth, None)
+            else:
+                self._points.append((image, joints_deg, truth, point))
+            self._cond.notify()
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._stop and not self._points and self._live is None:
+                    self._cond.wait()
+                if self._stop:
+                    return
+                if self._points:
+                    job = self._points.popleft()
+                    # the model curve only for the frame the operator will see
+                    with_model = not self._points
+                else:
+                    job, self._live = self._live, None
+                    with_model = True
+            t0 = time.perf_counter()
+            try:
+                image, joints, truth, point = job
+                a = self.estimator.analyse(image, joints, truth, point, with_model=with_model)
+            except Exception as exc:
+                self.hub.message("warning", f"estimation failed: {type(exc).__name__}: {exc}")
+            else:
+                self.hub.set_analysis(a)
+            self.busy_s += time.perf_counter() - t0
+
+    def close(self, timeout: float = 5.0) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(timeout)
+
+
+class RigMonitor:
+    """Polls the joint angles, and captures live frames while no survey runs."""
+
+    def __init__(self, rig, hub: Hub, analysis: AnalysisThread, poll_s: float = 0.05,
+                 live_period_s: float = 0.1):
+        self.rig = rig
+        self.hub = hub
+        self.analysis = analysis
+        self.poll_s = poll_s
+        self.live_period_s = live_period_s
+        self.live = threading.Event()  # capture live frames
+        self.live.set()
+        self.sensor_lock = threading.Lock()  # held during a live capture; a survey takes it to start
+        self._stop = threading.Event()
+        self._last_capture = 0.0
+        self._errors: dict[str, float] = {}
+        self.captures = 0
+        self._thread = threading.Thread(target=self._loop, name="gui-rig-monitor", daemon=True)
+        self._thread.start()
+
+    def _report(self, what: str, exc: BaseException) -> None:
+        now = time.monotonic()
+        if now - self._errors.get(what, -1e9) > 5.0:  # at most one message per 5 s per source
+            self._errors[what] = now
+            self.hub.message("fault", f"{what}: {type(exc).__name__}: {exc}")
+
+    def _truth(self, frame, joints):
+        world = getattr(self.rig, "world", None)
+        if world is None:
+            return None
+        t = self.rig.truth(frame)
+        return None if t is None else t.get("sun_vector")
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.hub.joints_deg = np.asarray(self.rig.stage.actual_deg(), dtype=float)
+                self.hub.joints_time = time.time()
+                busy = getattr(self.rig.stage, "busy", None)
+                self.hub.moving = bool(busy()) if callable(busy) else False
+            except Exception as exc:
+                self._report("stage", exc)
+            now = time.monotonic()
+            if self.live.is_set() and now - self._last_capture >= self.live_period_s:
+                if self.sensor_lock.acquire(blocking=False):
+                    try:
+                        if self.live.is_set():
+                            self._last_capture = now
+                            frame = self.rig.sensor.capture()
+                            self.captures += 1
+                            joints = self.hub.joints_deg
+                            self.analysis.submit(frame.image, joints, self._truth(frame, joints))
+                    except Exception as exc:
+                        self._report("sensor", exc)
+                        self._last_capture = now + 1.0  # back off
+                    finally:
+                        self.sensor_lock.release()
+            self._stop.wait(self.poll_s)
+
+    def close(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
+
+
+# ------------------------------------------------------------------------- survey
+class SurveySetupError(Exception):
+    pass
+
+
+def build_survey(rig, plan, out_path, observers=(), note: str = "", overwrite: bool = False):
+    """Plan + RunWriter + Engine for ``rig``, as ``sail-rig survey`` builds them: (engine, writer).
+
+    Raises ``SurveySetupError`` for targets outside the software limits (nothing written).
+    """
+    from sail_rig.runfile import RunWriter
+    from sequences.engine import Engine
+
+    bad = plan.preflight(rig.stage.limits())
+    if bad:
+        more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
+        raise SurveySetupError("targets outside the software limits: " + "; ".join(map(str, bad[:3])) + more)
+    try:
+        sensor_id = rig.sensor.identify()
+    except Exception as exc:
+        sensor_id = f"unknown ({exc})"
+    world = getattr(rig, "world", None)
+    attrs = {"note": note, "sensor_id": sensor_id, "simulated": world is not None, "rig": rig.description}
+    if getattr(rig.config, "path", None):
+        try:
+            attrs["rig_config"] = Path(rig.config.path).read_text(encoding="utf-8")
+        except OSError:
+            pass
+    writer = RunWriter.create(out_path, rings=plan.rings, plan=plan.parameters, plan_points=plan.plan_points(),
+                              attrs=attrs, truth=world.describe() if world is not None else None,
+                              overwrite=overwrite)
+    # Modelled time: the engine sleeps on the world's clock (instant); real time: on its own
+    # interruptible wait (so abort and pause wake a settle at once).
+    clock = world.clock if world is not None and not world.realtime else None
+    try:
+        engine = Engine(plan, rig.stage, rig.sensor, writer, clock=clock, observers=list(observers),
+                        truth=rig.truth if world is not None else None)
+    except BaseException:
+        writer.close()
+        raise
+    return engine, writer
+
+
+class SurveyRunner:
+    """Runs an Engine on a worker thread; closes its run file when the run ends."""
+
+    def __init__(self, engine, writer, hub: Hub, monitor: RigMonitor | None = None):
+        self.engine = engine
+        self.writer = writer
+        self.hub = hub
+        self.monitor = monitor
+        self.summary = None
+        self.error: BaseException | None = None
+        self.started = time.monotonic()
+        self.finished = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="gui-survey", daemon=True)
+
+    def start(self) -> "SurveyRunner":
+        if self.monitor is not None:
+            self.monitor.live.clear()  # live capture stops; the sensor is the survey's
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            if self.monitor is not None:
+                with self.monitor.sensor_lock:  # wait for a live capture in flight
+                    pass
+            if self.engine.abort_requested:
+                return
+            self.summary = self.engine.run()
+        except BaseException as exc:  # the engine reports faults as events; this is the last resort
+            self.error = exc
+            self.hub.message("fault", f"survey stopped: {type(exc).__name__}: {exc}")
+        finally:
+            try:
+                self.writer.close()
+            except Exception as exc:
+                self.hub.message("fault", f"closing the run file failed: {exc}")
+            if self.monitor is not None:
+                self.monitor.live.set()
+            self.finished.set()
+
+    @property
+    def running(self) -> bool:
+        return not self.finished.is_set()
+
+    def abort(self) -> None:
+        self.engine.abort()
+
+    def join(self, timeout: float | None = None) -> bool:
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        return self.finished.is_set() or not self._thread.is_alive()
+
+
+def run_in_thread(fn, *args, name: str = "gui-command") -> threading.Thread:
+    t = threading.Thread(target=fn, args=args, name=name, daemon=True)
+    t.start()
+    return t
