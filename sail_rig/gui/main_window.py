@@ -242,7 +242,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _check_runner(self) -> None:
         r = self.runner
-        if r is not None and not r.running:
+        if r is not None and not r.running and not self.hub.events:  # every event shown first
             self.runner = None
             if self.survey_state in ("starting", "running", "paused", "suspended"):
                 self.survey_state = r.summary.state.value if r.summary else "failed"

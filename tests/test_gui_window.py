@@ -1,0 +1,241 @@
+"""The operator's window on the simulated rig (pytest-qt, offscreen)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import threading
+
+import h5py
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+pytest.importorskip("pyqtgraph")
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+from PySide6 import QtCore, QtGui  # noqa: E402
+
+from sail_rig.config import SimConfig, sim_config  # noqa: E402
+from sail_rig.gui import analysis  # noqa: E402
+from sail_rig.gui.main_window import MainWindow  # noqa: E402
+from sail_rig.rig import open_rig  # noqa: E402
+from sail_rig.runfile import read_run  # noqa: E402
+
+FAST = SimConfig(velocity_deg_s=60.0, acceleration_deg_s2=240.0, settle_s=0.02)
+LONG = 30_000  # ms: generous, the machine is shared
+
+
+def _stage_at_rest(rig) -> bool:
+    m = rig.world.motion
+    return not rig.stage.busy() and not any(m.is_moving(i) for i in range(m.n_axes))
+
+
+@pytest.fixture
+def make_window(qtbot, tmp_path):
+    made = []
+
+    def make(realtime=False, n=40, rings=5, settle=0.05, **rig_kw):
+        cfg = dataclasses.replace(sim_config(), sim=FAST)  # real-time motion, quick enough for a test
+        rig = open_rig(cfg, realtime=realtime, **rig_kw)
+        w = MainWindow(rig, owns_rig=True, default_dir=tmp_path)
+        qtbot.addWidget(w)
+        w.ask_close = lambda: True
+        w.survey_panel.n_points.setValue(n)
+        w.survey_panel.n_rings.setValue(rings)
+        w.survey_panel.settle.setValue(settle)
+        w.survey_panel.out_path.setText(str(tmp_path / f"run{len(made)}.h5"))
+        w.show()
+        made.append(w)
+        return w
+
+    yield make
+    for w in made:
+        w.force_close()
+        assert w._closed
+
+
+def _path(w):
+    return w.survey_panel.out_path.text()
+
+
+def test_survey_progress_pause_resume_abort(make_window, qtbot):
+    w = make_window(realtime=True, n=40, rings=5)
+    rig = w.rig
+    qtbot.mouseClick(w.survey_panel.start_button, QtCore.Qt.MouseButton.LeftButton)
+    # The image plot and the progress bar follow the survey.
+    qtbot.waitUntil(lambda: w._n_done >= 2, timeout=LONG)
+    qtbot.waitUntil(lambda: w.live.updates > 0 and w.survey_panel.progress.value() >= 2, timeout=LONG)
+    x, y = w.live.plot.image_curve.getData()
+    assert x.size == 256 and np.nanmax(y) == pytest.approx(1.0)
+    assert w.survey_panel.progress.maximum() == 40
+    assert "ETA" in w.survey_panel.eta_label.text()
+    assert int(w.skymap.status.sum()) >= 2 and w.skymap.status.size == 40
+
+    qtbot.mouseClick(w.survey_panel.pause_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: w.survey_state == "paused", timeout=LONG)
+    assert w.survey_panel.resume_button.isEnabled() and not w.survey_panel.pause_button.isEnabled()
+    n_paused = w._n_done
+    assert _stage_at_rest(rig)
+    qtbot.wait(300)  # paused means paused: nothing recorded meanwhile
+    assert w.runner.writer.n_samples == n_paused
+
+    qtbot.mouseClick(w.survey_panel.resume_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: w._n_done > n_paused, timeout=LONG)
+    # Abort while the table is moving to the next point.
+    qtbot.waitUntil(lambda: rig.stage.busy(), timeout=LONG)
+    target = np.asarray(rig.stage.commanded_deg()).copy()
+    qtbot.mouseClick(w.abort_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: w.runner is None, timeout=LONG)
+    assert w.survey_state == "aborted"
+    assert _stage_at_rest(rig)
+    assert 0 < w._n_done < 40
+    qtbot.waitUntil(lambda: any("ABORT" in t for _, t in w.messages.lines), timeout=LONG)
+    run = read_run(_path(w))
+    assert run.n == w._n_done and np.all(run.extra["point"] >= 0)
+    assert w.stage_panel.move_button.isEnabled()
+    del target
+
+
+def test_finished_run_opens_and_steps(make_window, qtbot):
+    w = make_window(realtime=False, n=40, rings=5)
+    assert w.start_survey()
+    qtbot.waitUntil(lambda: w.runner is None and w.survey_state == "finished", timeout=LONG)
+    assert w._n_done == 40
+    qtbot.waitUntil(lambda: w.skymap.status.sum() == 40, timeout=LONG)
+    path = _path(w)
+    r = w.results
+    assert r.open_run(path)
+    assert r.run.n == 40 and "40 of 40" in r.file_label.text()
+    assert r.slider.maximum() == 39
+    shown = []
+    for _ in range(3):
+        shown.append(r.plot.image_curve.getData()[1].copy())
+        qtbot.mouseClick(r.next_button, QtCore.Qt.MouseButton.LeftButton)
+    assert r.index == 3
+    assert np.allclose(shown[1], analysis.prepare(r.run.image[1]))
+    assert not np.allclose(shown[0], shown[1])
+    assert "sample 3 of 40" in r.sample_label.text()
+    r.slider.setValue(39)
+    assert r.index == 39 and r.spin.value() == 39
+    qtbot.mouseClick(r.next_button, QtCore.Qt.MouseButton.LeftButton)
+    assert r.index == 39  # the last sample stays the last
+    qtbot.mouseClick(r.prev_button, QtCore.Qt.MouseButton.LeftButton)
+    assert r.index == 38
+    assert "sim truth" in r.sample_label.text()
+
+
+def test_bad_run_file_is_a_message(make_window, qtbot, tmp_path):
+    w = make_window()
+    bad = tmp_path / "not-a-run.h5"
+    bad.write_bytes(b"hello")
+    assert not w.results.open_run(bad)
+    qtbot.waitUntil(lambda: any("cannot open run file" in t for _, t in w.messages.lines), timeout=LONG)
+    assert w.isVisible()
+
+
+def test_close_mid_survey_leaves_file_consistent(make_window, qtbot):
+    w = make_window(realtime=True, n=40, rings=5)
+    rig = w.rig
+    asked = []
+    w.ask_close = lambda: asked.append(1) or False  # first: "no, keep going"
+    assert w.start_survey()
+    qtbot.waitUntil(lambda: w._n_done >= 1, timeout=LONG)
+    w.close()
+    assert asked == [1] and w.isVisible() and w.survey_running
+    w.ask_close = lambda: asked.append(2) or True
+    qtbot.waitUntil(lambda: rig.stage.busy(), timeout=LONG)  # close while moving
+    w.close()
+    assert asked == [1, 2] and not w.isVisible() and w._closed
+    assert _stage_at_rest(rig)
+    # the file is closed (a plain reader opens it: not "open for write") and has only complete rows
+    with h5py.File(_path(w), "r") as f:
+        point = f["samples/point"][...]
+        n = point.size
+        assert n >= 1 and np.all(point >= 0)
+        assert f["samples/image"].shape == (n, 256)
+    run = read_run(_path(w))
+    assert run.n == n and run.truth is not None and run.truth.sun_vector.shape == (n, 3)
+
+
+def test_stage_move_and_esc_stop(make_window, qtbot):
+    w = make_window(realtime=True)
+    rig = w.rig
+    sp = w.stage_panel
+    sp.targets[1].setValue(40.0)
+    qtbot.mouseClick(sp.move_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: rig.stage.busy(), timeout=LONG)
+    qtbot.waitUntil(lambda: sp.actual_labels[1].text() != "-" and float(sp.actual_labels[1].text()) > 1.0,
+                    timeout=LONG)
+    w.activateWindow()
+    qtbot.keyClick(w, QtCore.Qt.Key.Key_Escape)
+    qtbot.waitUntil(lambda: _stage_at_rest(rig), timeout=LONG)
+    y = rig.stage.actual_deg()[1]
+    assert 1.0 < y < 39.0  # stopped on the way
+    # Jog, then abort with F12 while the jog runs.
+    sp.step.setValue(30.0)
+    qtbot.mouseClick(sp._jog_buttons[1], QtCore.Qt.MouseButton.LeftButton)  # axis X, +
+    qtbot.waitUntil(lambda: rig.stage.busy(), timeout=LONG)
+    qtbot.keyClick(w, QtCore.Qt.Key.Key_F12)
+    qtbot.waitUntil(lambda: _stage_at_rest(rig), timeout=LONG)
+    assert rig.stage.actual_deg()[0] < 29.0
+    qtbot.waitUntil(lambda: any("ABORT" in t for _, t in w.messages.lines), timeout=LONG)
+    assert "Esc" in sp.stop_button.toolTip() and "F12" in w.abort_button.toolTip()
+    # A move outside the software limits is refused with a message, nothing moves.
+    w.move_to([0.0, 500.0, 0.0])
+    qtbot.waitUntil(lambda: any("limit" in t.lower() for lvl, t in w.messages.lines if lvl == "fault"),
+                    timeout=LONG)
+
+
+def test_fault_does_not_freeze_or_close_the_window(make_window, qtbot):
+    """Sensor errors mid-survey: retries, then the sensor stops answering (suspension), then the
+    survey fails; the window shows all of it as it happens and stays usable."""
+    from drivers.errors import DeviceError, DeviceTimeout
+
+    w = make_window(realtime=False, n=40, rings=5)
+    rig = w.rig
+    orig = rig.sensor.capture
+    calls = []
+
+    def capture():
+        if threading.current_thread().name != "gui-survey":
+            return orig()  # live captures before the survey starts
+        calls.append(1)
+        if len(calls) in (6, 7):
+            raise DeviceError("CRC mismatch in the capture reply")
+        if len(calls) >= 12:
+            raise DeviceTimeout("no reply from the sensor")
+        return orig()
+
+    rig.sensor.capture = capture
+    assert w.start_survey()
+    qtbot.waitUntil(lambda: w.runner is None, timeout=LONG)
+    levels = [lvl for lvl, _ in w.messages.lines]
+    assert "retry" in levels and "suspended" in levels
+    assert w.survey_state == "failed"
+    assert any(lvl == "fault" and "survey stopped" in t for lvl, t in w.messages.lines)
+    assert "Messages (" in w.tabs.tabText(w.tabs.indexOf(w.messages))
+    assert w.isVisible() and w.timer.isActive()
+    n = len(w.tick_times)
+    qtbot.waitUntil(lambda: len(w.tick_times) > n + 3, timeout=LONG)  # still redrawing
+    run = read_run(_path(w))
+    assert run.n == 9  # captures 1-5, the retried one (8), 9-11: every recorded point complete
+    assert int(run.extra["retries"].sum()) == 2
+    assert w.survey_panel.start_button.isEnabled()
+
+
+def test_screenshot_not_blank(make_window, qtbot, tmp_path):
+    w = make_window(realtime=False)
+    qtbot.waitUntil(lambda: w.live.updates > 0, timeout=LONG)  # a live frame arrived
+    path = tmp_path / "main_window.png"
+    assert w.grab().save(str(path))
+    img = QtGui.QImage(str(path))
+    assert img.width() > 800 and img.height() > 500
+    img = img.convertToFormat(QtGui.QImage.Format.Format_RGB32)
+    ptr = img.constBits()
+    a = np.frombuffer(ptr, dtype=np.uint8, count=img.sizeInBytes()).reshape(img.height(), img.bytesPerLine())
+    px = a[:, : img.width() * 4].reshape(img.height(), img.width(), 4)[..., :3]
+    colours = np.unique(px[::4, ::4].reshape(-1, 3), axis=0)
+    assert colours.shape[0] > 20  # text, plots, the red abort button: not one flat colour
+    red = (px[..., 2] > 150) & (px[..., 1] < 60) & (px[..., 0] < 60)  # BGRA in memory: the abort button
+    assert red.sum() > 1000
