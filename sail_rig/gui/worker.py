@@ -171,7 +171,10 @@ class RigMonitor:
                         self._last_capture = now + 1.0  # back off
                     finally:
                         self.sensor_lock.release()
-            self._stop.wait(self.poll_s)
+            wait = self.poll_s
+            if self.live.is_set():  # next capture as soon as it is due: the sensor sets the rate
+                wait = max(0.0, min(wait, self._last_capture + self.live_period_s - time.monotonic()))
+            self._stop.wait(wait)
 
     def close(self, timeout: float = 5.0) -> None:
         self._stop.set()

@@ -1,0 +1,128 @@
+"""Benchmark: the operator's window while a simulated survey runs with a 10 Hz sensor (issue: GUI).
+
+Runs the window offscreen on the simulated rig in real time (``measurement_s =
+0.1``: a 10 Hz sensor), starts a ring survey from the window and measures, over
+``--seconds`` of the survey, the redraw rate (ticks of the GUI timer, each
+reading the latest data and redrawing what changed), how often the live plot
+was repainted, and the longest gap between timer ticks (the longest time the
+GUI thread was blocked).  Targets: >= 20 redraws/s, longest gap <= 50 ms.
+
+    python benchmarks/gui.py [--seconds 15] [--n 400]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from PySide6 import QtCore, QtWidgets  # noqa: E402
+
+
+class PaintCounter(QtCore.QObject):
+    def __init__(self):
+        super().__init__()
+        self.n = 0
+
+    def eventFilter(self, obj, ev):
+        if ev.type() == QtCore.QEvent.Type.Paint:
+            self.n += 1
+        return False
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=15.0, help="how long to measure while the survey runs")
+    ap.add_argument("--n", type=int, default=400, help="survey points")
+    ap.add_argument("--live-seconds", type=float, default=5.0, help="live view measured before the survey")
+    ap.add_argument("--warmup", type=float, default=2.0, help="seconds after the start not measured")
+    args = ap.parse_args(argv)
+
+    from sail_rig.config import sim_config
+    from sail_rig.gui.main_window import MainWindow
+    from sail_rig.rig import open_rig
+
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+    rig = open_rig(sim_config(), realtime=True, measurement_s=0.1)
+    with tempfile.TemporaryDirectory() as tmp:
+        w = MainWindow(rig, owns_rig=True, default_dir=tmp)
+        w.ask_close = lambda: True
+        w.survey_panel.n_points.setValue(args.n)
+        w.survey_panel.out_path.setText(str(Path(tmp) / "bench.h5"))
+        w.show()
+        counter = PaintCounter()
+        w.live.plot.viewport().installEventFilter(counter)
+        w.stage_panel.installEventFilter(counter)
+        marks = {}
+
+        live = {}
+
+        def live_begin():
+            live["t0"], live["n0"] = time.perf_counter(), w.live.updates
+
+        def start():
+            live["t1"], live["n1"] = time.perf_counter(), w.live.updates
+            live["stats"] = w.tick_stats(since=live["t0"])
+            assert w.start_survey(), "the survey did not start"
+            marks["start"] = time.perf_counter()
+
+        def begin():
+            marks["t0"] = time.perf_counter()
+            marks["paint0"] = counter.n
+            marks["live0"] = w.live.updates
+            marks["rec0"] = w._n_done
+
+        def end():
+            marks["t1"] = time.perf_counter()
+            marks["paint1"] = counter.n
+            marks["live1"] = w.live.updates
+            marks["rec1"] = w._n_done
+            marks["running"] = w.survey_running
+            app.quit()
+
+        # Phase 1: live view with no survey (the monitor captures at the sensor's rate).
+        t_live = int(1000 * args.live_seconds)
+        QtCore.QTimer.singleShot(1000, live_begin)
+        QtCore.QTimer.singleShot(1000 + t_live, start)
+        # Phase 2: the survey.
+        QtCore.QTimer.singleShot(int(1000 + t_live + 1000 * args.warmup), begin)
+        QtCore.QTimer.singleShot(int(1000 + t_live + 1000 * (args.warmup + args.seconds)), end)
+        app.exec()
+        t0, t1 = marks["t0"], marks["t1"]
+        st = w.tick_stats(since=t0)
+        dt = t1 - t0
+        captures = rig.sensor.captures
+        w.force_close()
+    ls = live["stats"]
+    ldt = live["t1"] - live["t0"]
+    print(f"GUI benchmark, phase 1: {ldt:.1f} s of live view (no survey, 10 Hz sensor)")
+    print(f"  live image updates:             {(live['n1'] - live['n0']) / ldt:.1f} /s")
+    print(f"  redraws (timer ticks):          {ls['ticks']} = {ls['rate_hz']:.1f} /s")
+    print(f"  longest gap between ticks:      {ls['max_gap_ms']:.1f} ms; 99th percentile {ls['p99_gap_ms']:.1f} ms")
+    redraw = st["rate_hz"]
+    gap = st["max_gap_ms"]
+    print(f"GUI benchmark, phase 2: {dt:.1f} s of a {args.n}-point simulated survey (real time, 10 Hz sensor)")
+    print(f"  survey still running at the end: {marks['running']}; points recorded while measured: "
+          f"{marks['rec1'] - marks['rec0']}; sensor captures in all: {captures}")
+    print(f"  redraws (timer ticks):          {st['ticks']} = {redraw:.1f} /s   (target >= 20 /s)")
+    print(f"  paints of plot + stage panel:   {(marks['paint1'] - marks['paint0']) / dt:.1f} /s")
+    print(f"  live image updates:             {(marks['live1'] - marks['live0']) / dt:.1f} /s")
+    print(f"  longest gap between ticks:      {gap:.1f} ms   (target <= 50 ms); 99th percentile "
+          f"{st['p99_gap_ms']:.1f} ms")
+    print(f"  work per tick: mean {st['mean_work_ms']:.2f} ms, max {st['max_work_ms']:.2f} ms")
+    ok = (redraw >= 20 and gap <= 50 and marks["running"] and ls["rate_hz"] >= 20
+          and ls["max_gap_ms"] <= 50)
+    print("PASS" if ok else "FAIL")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
