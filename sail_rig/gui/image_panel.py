@@ -106,6 +106,7 @@ class LiveImagePanel(QtWidgets.QWidget):
         self.method.currentTextChanged.connect(self.method_changed)
         top.addWidget(self.method)
         self.note = QtWidgets.QLabel(an.PPE_MISSING)
+        self.note.setSizePolicy(QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Preferred)
         self.note.setStyleSheet("color: #a05000")
         top.addWidget(self.note, 1)
         self.source = QtWidgets.QLabel("")
@@ -120,14 +121,14 @@ class LiveImagePanel(QtWidgets.QWidget):
         self.labels = {}
         for row, (key, text) in enumerate([("estimated", "Estimated sun"), ("expected", "Expected sun"),
                                            ("error", "Error"), ("peaks", "Peaks (px)")]):
-            grid.addWidget(QtWidgets.QLabel(text + ":"), row // 2, 2 * (row % 2))
+            grid.addWidget(QtWidgets.QLabel(text + ":"), row, 0)
             lab = QtWidgets.QLabel("-")
             lab.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
             lab.setStyleSheet("font-family: monospace")
-            grid.addWidget(lab, row // 2, 2 * (row % 2) + 1)
+            lab.setSizePolicy(QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Preferred)
+            grid.addWidget(lab, row, 1)
             self.labels[key] = lab
         grid.setColumnStretch(1, 1)
-        grid.setColumnStretch(3, 1)
         lay.addLayout(grid)
         self.updates = 0
 

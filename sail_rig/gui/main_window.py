@@ -72,11 +72,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if an.methods():
             self.estimator.method = self.live.method.currentText()
         self.skymap = SkyMap()
-        live_tab = QtWidgets.QSplitter(QtCore.Qt.Orientation.Vertical)
-        live_tab.addWidget(self.live)
-        live_tab.addWidget(self.skymap)
-        live_tab.setStretchFactor(0, 3)
-        live_tab.setStretchFactor(1, 2)
+        self.skymap.setMinimumSize(300, 300)
+        live_tab = self.live
         self.results = ResultsPanel(message=self.hub.message)
         self.results.calibration_ready.connect(self._set_calibration)
         self.messages = MessagesPanel()
@@ -109,7 +106,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.survey_panel.resume_requested.connect(self.resume_survey)
         self.survey_panel.abort_requested.connect(self.abort_all)
         sl.addWidget(self.survey_panel)
-        sl.addStretch(1)
+        sl.addWidget(self.skymap, 1)
         scroll = QtWidgets.QScrollArea()
         scroll.setWidget(side)
         scroll.setWidgetResizable(True)

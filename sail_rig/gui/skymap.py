@@ -57,7 +57,7 @@ class SkyMap(pg.PlotWidget):
             c = pg.PlotCurveItem(r * np.cos(t), r * np.sin(t), pen=pen)
             pi.addItem(c)
             lab = pg.TextItem(f"{r:g}", color="#888888", anchor=(0, 1))
-            lab.setPos(r * np.cos(np.radians(80)), r * np.sin(np.radians(80)))
+            lab.setPos(r * np.cos(np.radians(105)), r * np.sin(np.radians(105)))
             pi.addItem(lab)
             self._grid_items += [c, lab]
         for az in range(0, 360, 30):
