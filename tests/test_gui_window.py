@@ -239,3 +239,76 @@ def test_screenshot_not_blank(make_window, qtbot, tmp_path):
     assert colours.shape[0] > 20  # text, plots, the red abort button: not one flat colour
     red = (px[..., 2] > 150) & (px[..., 1] < 60) & (px[..., 0] < 60)  # BGRA in memory: the abort button
     assert red.sum() > 1000
+
+
+def test_ctrl_c_closes_cleanly(make_window, qtbot):
+    """SIGINT in the terminal: the window closes without asking, the survey is aborted, the stage stopped."""
+    import signal
+
+    from sail_rig.commands.gui import install_sigint
+
+    w = make_window(realtime=True, n=40, rings=5)
+    rig = w.rig
+    w.ask_close = lambda: pytest.fail("Ctrl-C must not ask")
+    old = signal.getsignal(signal.SIGINT)
+    try:
+        install_sigint(QtCore.QCoreApplication.instance(), w)
+        assert w.start_survey()
+        qtbot.waitUntil(lambda: w._n_done >= 1 and rig.stage.busy(), timeout=LONG)
+        os.kill(os.getpid(), signal.SIGINT)
+        qtbot.waitUntil(lambda: w._closed, timeout=LONG)
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert _stage_at_rest(rig)
+    with h5py.File(_path(w), "r") as f:  # closed and consistent
+        assert np.all(f["samples/point"][...] >= 0)
+
+
+@pytest.mark.skipif(not analysis.ppe_available(), reason=analysis.PPE_MISSING or "ppe missing")
+def test_live_estimate_peaks_model_and_sky_map_errors(make_window, qtbot):
+    w = make_window(realtime=False, n=40, rings=5)
+    qtbot.waitUntil(lambda: w.live.updates > 0, timeout=LONG)
+    assert w.live.method.isEnabled() and w.live.method.currentText() == "nlsq"
+    assert w.start_survey()
+    qtbot.waitUntil(lambda: w.runner is None, timeout=LONG)
+    qtbot.waitUntil(lambda: np.isfinite(w.skymap.error).sum() >= 35, timeout=LONG)
+    # errors against the simulator's truth, with nominal (uncalibrated) parameters: well under 5 deg
+    assert np.nanmax(w.skymap.error) < 5.0
+    assert "error" in w.skymap.scale_label.toPlainText()
+    qtbot.waitUntil(lambda: w.hub.analysis is not None and w.hub.analysis.point is None
+                    and w.hub.analysis.valid, timeout=LONG)  # the live view resumed
+    qtbot.waitUntil(lambda: w.live.labels["estimated"].text().startswith("zeta"), timeout=LONG)
+    lines = w.live.plot.peak_lines
+    assert all(lines[n].isVisible() for n in ("x1", "x2", "y1", "y2"))
+    a = w.hub.analysis
+    assert a.model is not None and np.corrcoef(a.model, a.prepared)[0, 1] > 0.9
+    assert "vs sim truth" in w.live.labels["error"].text()
+    assert "nominal mounting" in w.live.labels["expected"].text()
+    # another estimator is used from the next frame on
+    w.live.method.setCurrentText("centroid")
+    qtbot.waitUntil(lambda: w.hub.analysis.method == "centroid", timeout=LONG)
+
+
+@pytest.mark.skipif(not (analysis.ppe_available() and analysis.calibration_available()),
+                    reason=analysis.CALIBRATION_MISSING or analysis.PPE_MISSING or "missing")
+def test_calibrate_from_the_results_tab(make_window, qtbot, tmp_path):
+    w = make_window(realtime=False, n=60, rings=5)
+    assert w.start_survey()
+    qtbot.waitUntil(lambda: w.runner is None and w.survey_state == "finished", timeout=LONG)
+    r = w.results
+    assert r.open_run(_path(w))
+    qtbot.mouseClick(r.calibrate_button, QtCore.Qt.MouseButton.LeftButton)
+    assert r.calibrating
+    qtbot.waitUntil(lambda: not r.calibrating, timeout=120_000)
+    assert r.table.rowCount() == 12
+    assert r.table.item(0, 0).text() == "h" and r.table.item(0, 2).text().startswith("±")
+    cal = r.estimator.calibration
+    assert cal is not None and cal.rms_error_deg < 0.05
+    x, y = r.residual_scatter.getData()
+    assert x.size >= 50 and np.all(y >= 0)
+    assert w.estimator.calibration is cal  # the live view uses it
+    qtbot.waitUntil(lambda: "calibration)" in w.live.labels["expected"].text(), timeout=LONG)
+    # save and load it back
+    path = tmp_path / "cal.json"
+    analysis.save_calibration(cal, path)
+    assert r.load_calibration(path)

@@ -67,7 +67,7 @@ class ImagePlot(pg.PlotWidget):
             if sc is None:
                 col = METHOD_COLOURS.get(method, "#444444")
                 sc = pg.ScatterPlotItem(size=10, pen=pg.mkPen(col, width=1.5), brush=pg.mkBrush(None),
-                                        symbol=METHOD_SYMBOLS.get(method, "o"), name=method)
+                                        symbol=METHOD_SYMBOLS.get(method, "o"))
                 self.getPlotItem().addItem(sc)
                 self.legend.addItem(sc, method)
                 self.method_scatter[method] = sc

@@ -64,7 +64,8 @@ class ResultsPanel(QtWidgets.QWidget):
             step.addWidget(w, 1 if w is self.slider else 0)
         ll.addLayout(step)
         self.sample_label = QtWidgets.QLabel("")
-        self.sample_label.setWordWrap(True)
+        self.sample_label.setSizePolicy(QtWidgets.QSizePolicy.Policy.Ignored,
+                                        QtWidgets.QSizePolicy.Policy.Preferred)
         self.sample_label.setStyleSheet("font-family: monospace")
         ll.addWidget(self.sample_label)
         split.addWidget(left)
@@ -183,10 +184,10 @@ class ResultsPanel(QtWidgets.QWidget):
             txt = " ".join(f"{v:7.2f}" for v in r.peaks)
             if r.valid:
                 z, a = an.angles_deg(r.sun_vector)
-                txt += f"  zeta {z:6.2f} az {a:7.2f} deg"
+                txt += f"  {z:6.2f} {a:8.2f}"
                 if truth is not None and np.all(np.isfinite(truth)):
                     err = float(np.degrees(an.angle_between(r.sun_vector, truth)))
-                    txt += f"  err {err:.4f} deg"
+                    txt += f"  {err:8.4f}"
             else:
                 txt += f"  invalid ({r.reason})"
             lines.append(f"{method:12s} {txt}")
@@ -205,6 +206,9 @@ class ResultsPanel(QtWidgets.QWidget):
             head += f"\nsim truth: zeta {z:.3f} az {a:.3f} deg"
         if not an.ppe_available():
             lines.append(an.PPE_MISSING)
+        else:
+            lines.insert(0, f"{'estimator':12s} {'x1':>7s} {'x2':>7s} {'y1':>7s} {'y2':>7s}  {'zeta':>6s} "
+                            f"{'az':>8s}  {'error':>8s}   (px, deg; error vs sim truth)")
         self.sample_label.setText(head + "\n" + "\n".join(lines))
 
     # ------------------------------------------------------------- calibration
@@ -254,8 +258,8 @@ class ResultsPanel(QtWidgets.QWidget):
                     item.setTextAlignment(QtCore.Qt.AlignmentFlag.AlignRight | QtCore.Qt.AlignmentFlag.AlignVCenter)
                 self.table.setItem(r, c, item)
         self.table.resizeColumnsToContents()
-        self.cal_label.setText(f"rms error {cal.rms_error_deg * 3600:.2f} arcsec ({cal.rms_error_deg:.5f} deg), "
-                               f"{cal.n_used} samples used, {cal.n_rejected} rejected"
+        self.cal_label.setText(f"rms error {cal.rms_error_deg * 3600:.2f} arcsec, {cal.n_used} used, "
+                               f"{cal.n_rejected} rejected"
                                + ("" if cal.converged else f"; not converged: {cal.message}"))
         self.estimator.calibration = cal
 
