@@ -47,7 +47,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from sail_rig.config import sim_config
-    from sail_rig.gui.main_window import MainWindow
+    from sail_rig.gui.main_window import MainWindow, tune_interpreter
+
+    tune_interpreter()  # as ``sail-rig gui`` does
     from sail_rig.rig import open_rig
 
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
@@ -103,6 +105,8 @@ def main(argv=None) -> int:
         w.force_close()
     ls = live["stats"]
     ldt = live["t1"] - live["t0"]
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; GIL switch interval "
+          f"{sys.getswitchinterval() * 1e3:.1f} ms; timer interval {w.timer.interval()} ms")
     print(f"GUI benchmark, phase 1: {ldt:.1f} s of live view (no survey, 10 Hz sensor)")
     print(f"  live image updates:             {(live['n1'] - live['n0']) / ldt:.1f} /s")
     print(f"  redraws (timer ticks):          {ls['ticks']} = {ls['rate_hz']:.1f} /s")

@@ -49,7 +49,9 @@ def run(args) -> int:
     except DeviceError as exc:
         raise UserError(f"cannot open the rig: {exc}") from None
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
-    from sail_rig.gui.main_window import MainWindow
+    from sail_rig.gui.main_window import MainWindow, tune_interpreter
+
+    tune_interpreter()
 
     calibration = None
     if args.cal:

@@ -25,12 +25,22 @@ from .survey_panel import SurveyPanel
 from .worker import AnalysisThread, Hub, RigMonitor, SurveyRunner, SurveySetupError, build_survey, run_in_thread
 
 ABORT_KEYS = ("Ctrl+Shift+A", "F12")
+GIL_SWITCH_S = 0.001  # the GUI thread gets the interpreter back within ~1 ms of a busy worker
+
+
+def tune_interpreter() -> None:
+    """Shorter GIL switch interval for the window's process (background threads estimate,
+    render the simulated sensor and write HDF5 while the GUI thread must tick every 25 ms)."""
+    import sys
+
+    if sys.getswitchinterval() > GIL_SWITCH_S:
+        sys.setswitchinterval(GIL_SWITCH_S)
 STOP_KEY = "Esc"
 EVENT_LEVELS = {"retry": "retry", "suspended": "suspended", "unsuspended": "info", "fault": "fault"}
 
 
 class MainWindow(QtWidgets.QMainWindow):
-    def __init__(self, rig, *, owns_rig: bool = True, tick_ms: int = 33, default_dir: str | Path = ".",
+    def __init__(self, rig, *, owns_rig: bool = True, tick_ms: int = 25, default_dir: str | Path = ".",
                  calibration=None):
         super().__init__()
         self.rig = rig

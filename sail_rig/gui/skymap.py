@@ -27,6 +27,10 @@ class SkyMap(pg.PlotWidget):
         pi.setMouseEnabled(False, False)
         self._grid_items = []
         self.cmap = pg.colormap.get("viridis")
+        # 64 quantised colours, brushes made once (a redraw makes no QBrush per point)
+        self._lut = [pg.mkBrush(c) for c in self.cmap.map(np.linspace(0, 1, 64), mode="qcolor")]
+        self._grey = pg.mkBrush("#bbbbbb")
+        self._blue = pg.mkBrush("#1f77b4")
         self.todo = pg.ScatterPlotItem(size=6, pen=pg.mkPen("#999999"), brush=pg.mkBrush(None))
         self.done = pg.ScatterPlotItem(size=8, pen=pg.mkPen("#333333", width=0.5))
         self.current = pg.ScatterPlotItem(size=16, pen=pg.mkPen("#d62728", width=2.5), brush=pg.mkBrush(None))
@@ -107,11 +111,11 @@ class SkyMap(pg.PlotWidget):
         known = np.isfinite(err)
         if known.any():
             hi = max(float(np.nanmax(err)), 1e-6)
-            colours = self.cmap.map(np.clip(np.nan_to_num(err / hi, nan=0.0), 0, 1), mode="qcolor")
-            brushes = [pg.mkBrush(c) if k else pg.mkBrush("#bbbbbb") for c, k in zip(colours, known)]
+            level = np.clip(np.nan_to_num(err / hi, nan=0.0) * 63, 0, 63).astype(int)
+            brushes = [self._lut[i] if k else self._grey for i, k in zip(level, known)]
             self.scale_label.setText(f"colour: error 0 (dark) .. {hi:.3g} deg (yellow)")
         else:
-            brushes = [pg.mkBrush("#1f77b4")] * int(done.sum())
+            brushes = [self._blue] * int(done.sum())
             self.scale_label.setText("done: blue (error not known yet)" if done.any() else "")
         self.done.setData(x[done], y[done], brush=brushes)
         if self.current_point is not None and 0 <= self.current_point < x.size:
