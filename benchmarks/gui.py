@@ -107,13 +107,13 @@ def main(argv=None) -> int:
     ldt = live["t1"] - live["t0"]
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; GIL switch interval "
           f"{sys.getswitchinterval() * 1e3:.1f} ms; timer interval {w.timer.interval()} ms")
-    print(f"GUI benchmark, phase 1: {ldt:.1f} s of live view (no survey, 10 Hz sensor)")
+    print(f"GUI benchmark, phase 1: {ldt:.1f} s of live view (no survey; sensor measurement 0.1 s + 0.06 s line)")
     print(f"  live image updates:             {(live['n1'] - live['n0']) / ldt:.1f} /s")
     print(f"  redraws (timer ticks):          {ls['ticks']} = {ls['rate_hz']:.1f} /s")
     print(f"  longest gap between ticks:      {ls['max_gap_ms']:.1f} ms; 99th percentile {ls['p99_gap_ms']:.1f} ms")
     redraw = st["rate_hz"]
     gap = st["max_gap_ms"]
-    print(f"GUI benchmark, phase 2: {dt:.1f} s of a {args.n}-point simulated survey (real time, 10 Hz sensor)")
+    print(f"GUI benchmark, phase 2: {dt:.1f} s of a {args.n}-point simulated survey (real time, same sensor)")
     print(f"  survey still running at the end: {marks['running']}; points recorded while measured: "
           f"{marks['rec1'] - marks['rec0']}; sensor captures in all: {captures}")
     print(f"  redraws (timer ticks):          {st['ticks']} = {redraw:.1f} /s   (target >= 20 /s)")
