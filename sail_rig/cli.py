@@ -13,12 +13,12 @@ import sys
 COMMANDS = [
     "sail_rig.commands.demo",
     "sail_rig.commands.emulate",
+    "sail_rig.commands.survey",
     "sail_rig.commands.stage",
 ]
 
 
-class UserError(Exception):
-    """An error the operator can fix (bad file, bad option): printed without a traceback."""
+from sail_rig.errors import UserError  # noqa: E402  (re-exported for command modules)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sail_rig.cli import UserError
+from sail_rig.errors import UserError
 
 AXIS_NAMES = ("X", "Y", "Z")
 

@@ -34,6 +34,8 @@ from typing import Any, Mapping
 import h5py
 import numpy as np
 
+from sail_rig.errors import UserError
+
 FORMAT = "sail-rig-run"
 FORMAT_VERSION = 1
 N_PIXELS = 256
@@ -49,7 +51,7 @@ REQUIRED = {
 }
 
 
-class RunFileError(Exception):
+class RunFileError(UserError):
     """A run file that cannot be used: says which file and what is wrong with it."""
 
     def __init__(self, path, message: str):

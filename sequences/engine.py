@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Protocol
 
 import numpy as np
+from scipy.ndimage import median_filter
 
 from drivers.errors import DeviceError, MoveCancelled
 
@@ -100,7 +101,11 @@ class Suspender(Protocol):
 
 @dataclass
 class DarkImageSuspender:
-    """Holds the plan while the image is dark (lamp off) at a point that needs the lamp."""
+    """Holds the plan while the image is dark (lamp off) at a point that needs the lamp.
+
+    Contrast is the brightest pixel above a running median of 31 pixels, so the
+    smooth ramp of dark current in a long exposure does not count as light.
+    """
 
     min_contrast_counts: float = 150.0
 
@@ -110,7 +115,7 @@ class DarkImageSuspender:
         img = np.asarray(frame.image, dtype=float)
         if not np.all(np.isfinite(img)):
             return None
-        contrast = float(img.max() - np.median(img))
+        contrast = float(np.max(img - median_filter(img, size=31, mode="nearest")))
         if contrast < self.min_contrast_counts:
             return f"dark image (contrast {contrast:.0f} counts): lamp off?"
         return None
@@ -349,7 +354,17 @@ class Engine:
                 self._emit("suspended", point, reason=reason)
             if self._now() - suspended_since > self.settings.suspend_timeout_s:
                 raise SensorNotAnswering(f"suspended for {self.settings.suspend_timeout_s:.0f} s: {reason}")
-            self._sleep(self.settings.suspend_poll_s)
+            self._hold(self.settings.suspend_poll_s)
+
+    def _hold(self, dt: float) -> None:
+        """Wait while suspended: modelled time advances, and real time passes too, so that
+        a condition cleared from outside (an operator, a test) is seen."""
+        if self.clock is not None and not getattr(self.clock, "real", False):
+            self.clock.sleep(dt)
+            self._wake.wait(min(dt, 0.02))
+            self._wake.clear()
+        else:
+            self._sleep(dt)
 
     def _record(self, point: Point, frame, retries: int) -> None:
         actual = np.asarray(self.stage.actual_deg(), dtype=float)

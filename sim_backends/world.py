@@ -51,6 +51,13 @@ class TrueUnit:
     def as_dict(self) -> dict:
         return {"sensor_params": asdict(self.params), "lab": asdict(self.lab), "realism": asdict(self.realism)}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrueUnit":
+        """The inverse of ``as_dict`` (a run file's /truth parameters)."""
+        realism = dict(d["realism"])
+        realism["slit_amplitudes"] = tuple(realism["slit_amplitudes"])
+        return cls(params=SensorParams(**d["sensor_params"]), lab=LabParams(**d["lab"]), realism=Realism(**realism))
+
 
 class World:
     """The simulated rig. ``clock``: a ``SimClock`` (default: modelled time, instant) or ``RealClock``."""
@@ -66,6 +73,7 @@ class World:
         self._lock = threading.Lock()
         self.lamp_on = lamp_on
         self.lamp_intensity = 1.0
+        self.lamp_outages: list[tuple[float, float]] = []  # (start, end) in clock time
         self.last_truth: dict | None = None
         self.measurements = 0
 
@@ -80,6 +88,15 @@ class World:
             joints_deg = self.motion.actual_deg()
         return sun_vector_from_joints(np.radians(np.asarray(joints_deg, dtype=float)), self.unit.lab)
 
+    def schedule_lamp_outage(self, start_in_s: float, duration_s: float) -> None:
+        """The lamp goes out ``start_in_s`` from now for ``duration_s`` (clock time)."""
+        t = self.clock.now() + start_in_s
+        self.lamp_outages.append((t, t + duration_s))
+
+    def lamp_lit(self) -> bool:
+        t = self.clock.now()
+        return self.lamp_on and not any(a <= t < b for a, b in self.lamp_outages)
+
     def temperature_c(self) -> float:
         return 21.5 + 0.4 * math.sin(2 * math.pi * self.clock.now() / 1800.0)
 
@@ -90,7 +107,7 @@ class World:
             joints = np.asarray(self.motion.actual_deg(), dtype=float)
             s0 = self.true_sun_vector(joints)
             visible = bool(s0[2] < -1e-6)
-            lamp = self.lamp_on and visible
+            lamp = self.lamp_lit() and visible
             s_render = s0 if visible else np.array([0.0, 0.0, -1.0])
             exp = self.physics.expose(s_render, self._rng, lamp_on=lamp, lamp_intensity=self.lamp_intensity)
             self.last_truth = {"sun_vector": s0, "joints_deg": joints, "lamp_on": lamp,

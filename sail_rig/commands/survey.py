@@ -1,0 +1,195 @@
+"""``sail-rig survey``: run the ring survey and log every image to an HDF5 run file."""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from sail_rig.cli import UserError
+
+NAME = "survey"
+HELP = "Run the 400-point ring survey (or continue one with --resume) and log it to a run file."
+
+
+def add_arguments(p):
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sim", action="store_true", help="the simulated rig")
+    src.add_argument("--config", metavar="RIG.toml", help="the rig configuration")
+    src.add_argument("--resume", metavar="RUN.h5", help="continue an interrupted survey")
+    p.add_argument("--out", metavar="RUN.h5", help="run file to write")
+    p.add_argument("--n", type=int, default=400, help="number of points (default 400)")
+    p.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="largest boresight angle")
+    p.add_argument("--rings", type=int, default=13, help="number of rings")
+    p.add_argument("--az-offset", type=float, default=0.0, metavar="STEPS",
+                   help="azimuth offset in steps of each ring (0.5: the evaluation survey)")
+    p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
+    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine", help="visiting order")
+    p.add_argument("--settle", type=float, default=0.2, metavar="S", help="settle time after each move")
+    p.add_argument("--note", default="", help="operator's note stored in the run file")
+    p.add_argument("--wire", choices=("pty", "tcp"), help="simulated rig: real drivers against wire-level emulators")
+    p.add_argument("--realtime", action="store_true", help="simulated rig: real time instead of modelled time")
+    p.add_argument("--seed", type=int, help="simulated rig: random seed")
+    p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+class Progress:
+    """Progress bar observer (runs on the engine's event thread)."""
+
+    def __init__(self, stream=sys.stderr, quiet: bool = False):
+        self.stream = stream
+        self.quiet = quiet
+        self.tty = stream.isatty()
+        self.t0 = time.monotonic()
+        self.first_done = None
+        self.n_start = 0
+        self.retries = 0
+        self.last_pct = -1
+
+    def __call__(self, ev) -> None:
+        if ev.kind == "run_started":
+            self.t0 = time.monotonic()
+            self.n_start = ev.n_done
+        elif ev.kind == "retry":
+            self.retries += 1
+        elif ev.kind in ("suspended", "unsuspended", "fault"):
+            msg = ev.data.get("reason") or ev.data.get("message") or ""
+            self._line(f"{ev.kind} at point {ev.point}: {msg}" if msg else f"{ev.kind} at point {ev.point}")
+        elif ev.kind == "recorded" and not self.quiet:
+            self._bar(ev.n_done, ev.n_total)
+
+    def _line(self, text: str) -> None:
+        if self.tty:
+            self.stream.write("\r\033[K")
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def _bar(self, done: int, total: int) -> None:
+        elapsed = time.monotonic() - self.t0
+        this_run = done - self.n_start
+        rate = this_run / elapsed if elapsed > 0 else 0.0
+        eta = (total - done) / rate if rate > 0 else math.inf
+        pct = int(100 * done / total) if total else 100
+        width = 30
+        fill = int(width * done / total) if total else width
+        text = (f"[{'#' * fill}{'.' * (width - fill)}] {done}/{total} {pct:3d}%  {rate:6.1f} pt/s  "
+                f"ETA {_fmt(eta)}  retries {self.retries}")
+        if self.tty:
+            self.stream.write("\r" + text)
+            self.stream.flush()
+        elif pct // 10 != self.last_pct // 10 or done == total:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+        self.last_pct = pct
+
+
+def _fmt(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "--"
+    seconds = int(round(seconds))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def run(args) -> int:
+    from sail_rig.config import load_config, sim_config
+    from sail_rig.session import (RigOptions, Session, create_run, estimated_duration_s, make_engine,
+                                  open_session_rig, read_resume_info)
+    from sail_rig.runfile import RunWriter
+    from sequences.engine import State
+    from sequences.plans import ring_survey
+
+    if args.resume:
+        path = Path(args.resume)
+        info = read_resume_info(path)
+        config, options, plan, truth = info.config, info.options, info.plan, info.truth
+        if info.n_recorded >= plan.n:
+            print(f"{path}: all {plan.n} points are recorded already; nothing to do")
+            return 0
+        rig = open_session_rig(config, options, truth)
+        writer = RunWriter.reopen(path)
+        print(f"resuming {path}: {writer.n_samples} of {plan.n} points recorded")
+    else:
+        if not args.out:
+            raise UserError("--out RUN.h5 is required (the run file to write)")
+        path = Path(args.out)
+        if path.exists() and not args.overwrite:
+            raise UserError(f"{path} exists already: continue it with --resume {path}, or give --overwrite")
+        config = sim_config() if args.sim else load_config(args.config)
+        if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
+            raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
+        options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model)
+        axes = config.stage.axes
+        v = [a.velocity_deg_s if config.stage.driver != "sim" else config.sim.velocity_deg_s for a in axes]
+        acc = [a.acceleration_deg_s2 if config.stage.driver != "sim" else config.sim.acceleration_deg_s2
+               for a in axes]
+        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
+                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
+                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
+                           name="evaluation_survey" if args.evaluation else "ring_survey")
+        rig = open_session_rig(config, options)
+        writer = None
+    try:
+        bad = plan.preflight(rig.stage.limits(), [a.name for a in rig.config.stage.axes])
+        if bad:
+            lines = "\n  ".join(str(b) for b in bad[:20])
+            more = f"\n  ... and {len(bad) - 20} more" if len(bad) > 20 else ""
+            raise UserError(f"pre-flight check: {len(bad)} target(s) outside the software limits, "
+                            f"nothing moved:\n  {lines}{more}")
+        if writer is None:
+            writer = create_run(path, rig, plan, options, note=args.note, overwrite=args.overwrite)
+    except BaseException:
+        if writer is not None:
+            writer.close()
+        rig.close()
+        raise
+
+    real_rig = estimated_duration_s(plan, rig.config)
+    print(f"rig: {rig.description}")
+    print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg; "
+          f"estimated duration on the real rig {_fmt(real_rig)}")
+    progress = Progress(quiet=args.quiet)
+    engine = make_engine(rig, plan, writer, observers=[progress])
+    session = Session(rig, plan, writer, engine, path, options)
+    result: dict = {}
+
+    def work():
+        try:
+            result["summary"] = engine.run()
+        except BaseException as exc:  # reported below; the engine stopped the stage
+            result["error"] = exc
+
+    old_term = signal.signal(signal.SIGTERM, lambda *_: engine.abort())
+    worker = threading.Thread(target=work, name="survey", daemon=True)
+    worker.start()
+    interrupted = False
+    try:
+        while worker.is_alive():
+            worker.join(0.2)
+    except KeyboardInterrupt:
+        interrupted = True
+        engine.abort()
+        worker.join(30)
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        session.close()
+    if progress.tty and not args.quiet:
+        sys.stderr.write("\n")
+    if "error" in result:
+        raise result["error"]
+    s = result["summary"]
+    print(f"{s.state.value}: {s.n_recorded}/{s.n_total} points recorded in {path} "
+          f"({s.n_this_run} this run, {_fmt(s.elapsed_s)} wall, {_fmt(s.modelled_s)} rig time, "
+          f"{s.retries} retries, {s.suspensions} suspensions)")
+    if s.state is not State.FINISHED:
+        if s.message:
+            print(f"reason: {s.message}")
+        print(f"the run file is consistent; continue with:  sail-rig survey --resume {path}")
+        return 130 if interrupted else 1
+    return 0

@@ -1,0 +1,131 @@
+"""A survey session: the rig, the plan, the run file and the engine, put together.
+
+Shared by the command line and the GUI so both start, record and resume a
+survey the same way.  The run file keeps what ``--resume`` needs: the plan's
+parameters, the rig configuration and, for a simulated rig, the simulator's
+truth (so the same simulated unit is rebuilt).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+from sail_rig import __version__
+from sail_rig.config import AxisConfig, RigConfig, SensorConfig, SimConfig, StageConfig
+from sail_rig.rig import Rig, open_rig
+from sail_rig.runfile import RunFileError, RunWriter, read_run
+from sequences.engine import Engine, EngineSettings
+from sequences.ordering import motion_time
+from sequences.plans import Plan, plan_from_parameters
+
+
+@dataclass
+class RigOptions:
+    """How the rig was opened (stored in the run file for ``--resume``)."""
+
+    wire: str | None = None
+    realtime: bool = False
+    seed: int | None = None
+    paper_model: bool = False
+    measurement_s: float = 0.02
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def config_to_dict(config: RigConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(d: dict) -> RigConfig:
+    st = dict(d["stage"])
+    st["axes"] = tuple(AxisConfig(**a) for a in st["axes"])
+    return RigConfig(stage=StageConfig(**st), sensor=SensorConfig(**d["sensor"]), sim=SimConfig(**d["sim"]),
+                     path=d.get("path"))
+
+
+def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None = None) -> Rig:
+    unit = None
+    if config.sensor.driver == "sim":
+        from sim_backends.world import TrueUnit
+
+        if truth is not None and "sensor_params" in truth:
+            unit = TrueUnit.from_dict(truth)
+        elif options.paper_model:
+            unit = TrueUnit.paper_model()
+    return open_rig(config, wire=options.wire, realtime=options.realtime, unit=unit, seed=options.seed,
+                    measurement_s=options.measurement_s)
+
+
+def estimated_duration_s(plan: Plan, config: RigConfig, capture_s: float = 0.2) -> float:
+    """Planned time on the real rig: motion (trapezoids at the configured speeds), settles, captures."""
+    axes = config.stage.axes
+    v = [a.velocity_deg_s for a in axes]
+    acc = [a.acceleration_deg_s2 for a in axes]
+    return motion_time(plan.points, v, acc) + capture_s * plan.n
+
+
+def create_run(path, rig: Rig, plan: Plan, options: RigOptions, note: str = "", overwrite: bool = False) -> RunWriter:
+    try:
+        sensor_id = rig.sensor.identify()
+    except Exception as exc:  # identification is metadata: never worth losing a run over
+        sensor_id = f"(identify failed: {exc})"
+    attrs = {"note": note, "rig_config": json.dumps(config_to_dict(rig.config)),
+             "rig_options": json.dumps(options.as_dict()), "rig_description": rig.description,
+             "sensor_id": sensor_id, "simulated": bool(rig.simulated), "plan_name": plan.name}
+    return RunWriter.create(path, rings=plan.rings, plan=plan.parameters, plan_points=plan.plan_points(),
+                            attrs=attrs, truth=rig.world.describe() if rig.simulated else None,
+                            overwrite=overwrite)
+
+
+@dataclass
+class Resumed:
+    config: RigConfig
+    options: RigOptions
+    plan: Plan
+    truth: dict | None
+    n_recorded: int
+
+
+def read_resume_info(path) -> Resumed:
+    """What a run file says about how to continue it (the same plan, rig and simulated unit)."""
+    run = read_run(path)
+    try:
+        params = json.loads(run.attrs["plan"])
+        config = config_from_dict(json.loads(run.attrs["rig_config"]))
+        options = RigOptions(**json.loads(run.attrs.get("rig_options", "{}")))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RunFileError(path, f"holds no sail-rig plan and rig configuration to resume from ({exc})") from None
+    try:
+        plan = plan_from_parameters(params)
+    except (ValueError, TypeError) as exc:
+        raise RunFileError(path, f"its plan cannot be rebuilt: {exc}") from None
+    truth = run.truth.parameters if run.truth is not None else None
+    return Resumed(config, options, plan, truth, run.n)
+
+
+@dataclass
+class Session:
+    rig: Rig
+    plan: Plan
+    writer: RunWriter
+    engine: Engine
+    path: Path
+    options: RigOptions = field(default_factory=RigOptions)
+
+    def close(self) -> None:
+        """Stop the table and close the run file consistent (safe to call twice)."""
+        self.rig.safe_stop()
+        self.writer.close()
+        self.rig.close()
+
+
+def make_engine(rig: Rig, plan: Plan, writer: RunWriter, observers: Iterable = (),
+                settings: EngineSettings | None = None) -> Engine:
+    clock = rig.world.clock if rig.world is not None and not rig.world.realtime else None
+    return Engine(plan, rig.stage, rig.sensor, writer, clock=clock, observers=observers, settings=settings,
+                  truth=rig.truth if rig.simulated else None)
