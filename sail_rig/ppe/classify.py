@@ -1,0 +1,66 @@
+"""Physical -> logical peaks (Eq. 27), including three-peak images (Table 2 classes).
+
+Every choice of an x pair (i, j) and a y pair (k, l) among the candidates is
+scored by Eq. 27 (spacing errors, in pixels squared, against the signed pair
+spacings of Eq. 26 from the *current* psi) plus ``unexplained`` for each
+candidate that the choice leaves unused. The pairs may share one physical
+peak (a three-peak image: one physical peak serves two logical ones), never
+two. A spurious peak (a reflection, albedo) is then left out because using it
+breaks a spacing; a choice whose spacing misses by more than ``tol_px`` is not
+a pairing at all. Vectorised over the batch: (B, K, K, K, K) scores.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..optics import SensorParams
+
+TOL_PX = 3.0  # largest accepted spacing error of a pair, pixels
+UNEXPLAINED = 4.0  # score of a candidate left unused, pixels^2
+
+# (x index, y index) -> Table 2 class: x1=0, x2=1, y1=2, y2=3 logical slots
+_SHARED_CLASS = {(0, 2): 1, (1, 2): 2, (0, 3): 3, (1, 3): 4}
+
+
+@dataclass(frozen=True)
+class Pairing:
+    slot: np.ndarray  # (B, 4) candidate slot of x1, x2, y1, y2 (-1 when not ok)
+    image_class: np.ndarray  # (B,) Table 2 class, -1 when not ok
+    cost: np.ndarray  # (B,) Eq. 27 score (inf when not ok)
+    ok: np.ndarray  # (B,)
+
+
+def classify(pos: np.ndarray, present: np.ndarray, params: SensorParams,
+             tol_px: float = TOL_PX, unexplained: float = UNEXPLAINED) -> Pairing:
+    """Map candidates (B, K) (positions in pixels, left to right) onto logical peaks."""
+    pos = np.where(present, pos, 0.0)
+    b, k = pos.shape
+    sx, sy = params.pair_spacing_px
+    d = pos[:, None, :] - pos[:, :, None]  # d[b, i, j] = pos_j - pos_i
+    pair_ok = present[:, :, None] & present[:, None, :] & ~np.eye(k, dtype=bool)
+    ex = np.where(pair_ok & (np.abs(d - sx) <= tol_px), (d - sx) ** 2, np.inf)
+    ey = np.where(pair_ok & (np.abs(d - sy) <= tol_px), (d - sy) ** 2, np.inf)
+    idx = np.arange(k)
+    eq = idx[:, None] == idx[None, :]
+    # shared[i, j, k, l]: number of physical peaks the x pair (i, j) and y pair (k, l) share
+    shared = (eq[:, None, :, None].astype(int) + eq[:, None, None, :] + eq[None, :, :, None]
+              + eq[None, :, None, :])
+    n_present = present.sum(axis=1)
+    used = 4 - shared  # distinct physical peaks used
+    cost = (ex[:, :, :, None, None] + ey[:, None, None, :, :]
+            + unexplained * (n_present[:, None, None, None, None] - used[None]))
+    cost = np.where(shared[None] <= 1, cost, np.inf).reshape(b, -1)
+    best = np.argmin(cost, axis=1)
+    c = cost[np.arange(b), best]
+    ok = np.isfinite(c)
+    i, j, kk, ll = np.unravel_index(best, (k, k, k, k))
+    slot = np.stack([i, j, kk, ll], axis=1)
+    cls = np.zeros(b, dtype=int)
+    for (xs, ys), cl in _SHARED_CLASS.items():
+        cls[slot[:, xs] == slot[:, ys]] = cl
+    slot[~ok] = -1
+    cls[~ok] = -1
+    return Pairing(slot=slot, image_class=cls, cost=c, ok=ok)

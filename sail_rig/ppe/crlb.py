@@ -1,0 +1,2 @@
+class CRLBResult: pass
+def crlb(*a, **k): raise NotImplementedError

@@ -1,0 +1,183 @@
+"""Nonlinear least squares (Eqs. 37-47, Table 2): batched Gauss-Newton.
+
+Model (Eq. 37): ``a_x1 g(n - m_x1) + a_x2 g(n - m_x1 - S_x) + a_y1 g(n - m_y1)
++ a_y2 g(n - m_y1 - S_y)`` with the signed pair spacings ``S`` in pixels
+(CONVENTIONS erratum of Eq. 38) and parameters ``[a1, a2, b1, b2, m_x1, m_y1]``
+(Eq. 41). The template g is either the paper's Gaussian (Eq. 39, sigma in
+pixels) or, beyond the paper, the tabulated pixel response of the
+illumination model itself (``optics.slit_response``).
+
+Table 2: in a three-peak image the two overlapping logical peaks share one
+amplitude, so H^T H stays full rank. Every class is solved as one (B, 6, 6)
+system: the amplitudes are ``a = T alpha`` with a per-class tie matrix T, and
+a class with a tie pins its unused sixth parameter with a unit diagonal.
+
+Exit rules (Eq. 47 text): a fixed iteration count (deterministic timing) or a
+tolerance on the position update (rows stop updating once converged).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from ..optics import SensorParams, slit_response
+
+ITERATIONS = 6  # default fixed iteration count
+TOL_PX = 1e-5  # tolerance exit: largest position update, pixels
+MAX_ITER = 30
+STEP_MAX_PX = 1.0  # largest position step per iteration
+DIVERGE_PX = 3.0  # a fit that wanders this far from its start has diverged
+
+# T[class] (4 slit amplitudes x 4 free amplitudes); class 1-4 tie per Table 2.
+_T = np.zeros((5, 4, 4))
+_T[0] = np.eye(4)
+for _c, _pairs in {1: [0, 1, 0, 2], 2: [0, 1, 1, 2], 3: [0, 1, 2, 0], 4: [0, 1, 2, 1]}.items():
+    for _s, _f in enumerate(_pairs):
+        _T[_c, _s, _f] = 1.0
+_DUMMY = np.zeros((5, 6))
+_DUMMY[1:, 3] = 1.0  # the fourth free amplitude is unused when two slits share one
+_T.flags.writeable = False
+_DUMMY.flags.writeable = False
+
+
+class GaussianTemplate:
+    """Eq. 39: g(d) = exp(-d^2 / (2 sigma^2)), sigma in pixels."""
+
+    def __init__(self, sigma: float):
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"Gaussian sigma must be a positive number of pixels, got {sigma!r}")
+        self.sigma = float(sigma)
+
+    def __call__(self, d):
+        g = np.exp(-0.5 * (d / self.sigma) ** 2)
+        return g, -d / self.sigma**2 * g
+
+
+class ModelTemplate:
+    """The illumination model's own tabulated single-slit pixel response G(d)."""
+
+    def __init__(self, params: SensorParams):
+        self.response = slit_response(params)
+
+    def __call__(self, d):
+        return self.response(d), self.response.derivative(d)
+
+
+@lru_cache(maxsize=32)
+def _sigma_cached(h, n_glass, w, lambda0, pixel_pitch, xi_max, p_max, supersample, half_width):
+    p = SensorParams(h=h, n_glass=n_glass, w=w, lambda0=lambda0, pixel_pitch=pixel_pitch,
+                     xi_max=xi_max, p_max=p_max, supersample=supersample)
+    resp = slit_response(p)
+    # The model's noiseless pixel samples at every sub-pixel phase: fit a and sigma
+    # of a Gaussian by least squares (Gauss-Newton on two parameters).
+    d = np.linspace(-half_width, half_width, 4001)
+    gv = resp(d)
+    a, s = float(gv.max()), float(resp.sigma_px())
+    for _ in range(50):
+        e = np.exp(-0.5 * (d / s) ** 2)
+        r = gv - a * e
+        j = np.stack([e, a * e * d**2 / s**3], axis=1)
+        step = np.linalg.lstsq(j, r, rcond=None)[0]
+        a, s = a + step[0], s + step[1]
+        if abs(step[1]) < 1e-12:
+            break
+    return float(s)
+
+
+def gaussian_sigma(params: SensorParams, half_width: float = 3.0) -> float:
+    """Sigma (pixels) of the Gaussian that best fits the model's own noiseless pixel response."""
+    return _sigma_cached(params.h, params.n_glass, params.w, params.lambda0, params.pixel_pitch,
+                         params.xi_max, params.p_max, params.supersample, float(half_width))
+
+
+@dataclass(frozen=True)
+class FitResult:
+    m1: np.ndarray  # (B, 2) m_x1, m_y1
+    amplitudes: np.ndarray  # (B, 4) per slit
+    iterations: np.ndarray  # (B,)
+    residual: np.ndarray  # (B,) rms of image minus model
+    diverged: np.ndarray  # (B,)
+
+
+def _slit_positions(m1, sx, sy):
+    return np.stack([m1[:, 0], m1[:, 0] + sx, m1[:, 1], m1[:, 1] + sy], axis=1)
+
+
+def gauss_newton(x: np.ndarray, pixels: np.ndarray, m1: np.ndarray, image_class: np.ndarray,
+                 spacing: tuple[float, float], template, iterations: int | None = ITERATIONS,
+                 tol: float | None = None, max_iter: int = MAX_ITER,
+                 step_max: float = STEP_MAX_PX) -> FitResult:
+    """Fit Eq. 37 to images x (B, N) at pixel coordinates ``pixels`` (N,).
+
+    ``m1`` (B, 2) starts m_x1, m_y1; ``image_class`` (B,) picks the Table 2 ties.
+    Give ``iterations`` for a fixed count, or ``tol`` (pixels) with ``max_iter``.
+    """
+    x = np.asarray(x, dtype=float)
+    b = x.shape[0]
+    sx, sy = spacing
+    cls = np.clip(np.asarray(image_class, dtype=int), 0, 4)
+    t = _T[cls]  # (B, 4, 4)
+    dummy = _DUMMY[cls]  # (B, 6)
+    m1 = np.array(m1, dtype=float, copy=True)
+    start = m1.copy()
+    if tol is None:
+        n_iter = int(iterations if iterations is not None else ITERATIONS)
+        if n_iter < 0:
+            raise ValueError(f"iterations must be >= 0, got {iterations!r}")
+    else:
+        if not tol > 0:
+            raise ValueError(f"tol must be > 0, got {tol!r}")
+        n_iter = int(max_iter)
+    diag = np.arange(6)
+
+    def evaluate(m1):
+        ms = _slit_positions(m1, sx, sy)
+        g, dg = template(pixels[None, None, :] - ms[:, :, None])  # (B, 4, N)
+        return g, dg
+
+    # Amplitudes first: a linear least-squares solve at the starting positions.
+    g, dg = evaluate(m1)
+    ga = np.einsum("bsn,bsk->bnk", g, t)  # (B, N, 4)
+    aa = np.einsum("bnk,bnl->bkl", ga, ga)
+    aa[:, diag[:4], diag[:4]] += dummy[:, :4] + 1e-12
+    alpha = np.linalg.solve(aa, np.einsum("bnk,bn->bk", ga, x)[..., None])[..., 0]
+
+    iters = np.zeros(b, dtype=int)
+    active = np.ones(b, dtype=bool)
+    for _ in range(n_iter):
+        if tol is not None and not active.any():
+            break
+        a = np.einsum("bsk,bk->bs", t, alpha)
+        ga = np.einsum("bsn,bsk->bnk", g, t)
+        model = np.einsum("bsn,bs->bn", g, a)
+        r = x - model
+        jx = -(a[:, 0, None] * dg[:, 0] + a[:, 1, None] * dg[:, 1])
+        jy = -(a[:, 2, None] * dg[:, 2] + a[:, 3, None] * dg[:, 3])
+        j = np.concatenate([ga, jx[..., None], jy[..., None]], axis=2)  # (B, N, 6)
+        h = np.einsum("bnk,bnl->bkl", j, j)
+        h[:, diag, diag] += dummy + 1e-12
+        rhs = np.einsum("bnk,bn->bk", j, r)
+        step = np.linalg.solve(h, rhs[..., None])[..., 0]
+        step = np.where(np.isfinite(step), step, 0.0)
+        dm = np.clip(step[:, 4:], -step_max, step_max)
+        if tol is not None:
+            dm = dm * active[:, None]
+            step = step * active[:, None]
+        alpha = alpha + step[:, :4]
+        m1 = m1 + dm
+        iters += active
+        if tol is not None:
+            active &= np.max(np.abs(dm), axis=1) >= tol
+        g, dg = evaluate(m1)
+    a = np.einsum("bsk,bk->bs", t, alpha)
+    model = np.einsum("bsn,bs->bn", g, a)
+    resid = np.sqrt(np.mean((x - model) ** 2, axis=1))
+    diverged = (~np.all(np.isfinite(m1), axis=1) | ~np.all(np.isfinite(a), axis=1)
+                | np.any(np.abs(m1 - start) > DIVERGE_PX, axis=1) | np.any(a <= 0, axis=1)
+                | ~np.isfinite(resid))
+    if tol is not None:
+        diverged |= active  # never converged
+    return FitResult(m1=m1, amplitudes=a, iterations=iters, residual=resid, diverged=diverged)
