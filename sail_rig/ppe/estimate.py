@@ -20,8 +20,8 @@ _OPTIONS = {
     "peak": set(),
     "centroid": {"q"},
     "linear_phase": {"half_window", "exclude_px", "n_bins", "iterations"},
-    "nlsq": {"sigma", "iterations", "tol", "max_iter"},
-    "nlsq_model": {"iterations", "tol", "max_iter"},
+    "nlsq": {"sigma", "iterations", "tol", "max_iter", "half_width"},
+    "nlsq_model": {"iterations", "tol", "max_iter", "half_width"},
 }
 
 
@@ -101,7 +101,8 @@ def estimate_batch(images, params: SensorParams, method: str = "nlsq", **options
                 template = _nlsq.ModelTemplate(params)
             fit = _nlsq.gauss_newton(x[gi], np.arange(n, dtype=float) + lo, _pair_start(coarse[gi], cls[gi], spacing),
                                      cls[gi], spacing, template, iterations=options.get("iterations", _nlsq.ITERATIONS),
-                                     tol=options.get("tol"), max_iter=options.get("max_iter", _nlsq.MAX_ITER))
+                                     tol=options.get("tol"), max_iter=options.get("max_iter", _nlsq.MAX_ITER),
+                                     half_width=options.get("half_width", _nlsq.FIT_HALF_WIDTH))
             m1 = fit.m1
             peaks[gi] = np.stack([m1[:, 0], m1[:, 0] + spacing[0], m1[:, 1], m1[:, 1] + spacing[1]], axis=1)
             iters[gi], resid[gi] = fit.iterations, fit.residual

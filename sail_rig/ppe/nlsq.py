@@ -30,6 +30,7 @@ TOL_PX = 1e-5  # tolerance exit: largest position update, pixels
 MAX_ITER = 30
 STEP_MAX_PX = 1.0  # largest position step per iteration
 DIVERGE_PX = 3.0  # a fit that wanders this far from its start has diverged
+FIT_HALF_WIDTH = 8.0  # pixels about each starting peak that the fit uses
 
 # T[class] (4 slit amplitudes x 4 free amplitudes); class 1-4 tie per Table 2.
 _T = np.zeros((5, 4, 4))
@@ -106,20 +107,38 @@ def _slit_positions(m1, sx, sy):
     return np.stack([m1[:, 0], m1[:, 0] + sx, m1[:, 1], m1[:, 1] + sy], axis=1)
 
 
+def fit_pixels(x: np.ndarray, pixels: np.ndarray, m_start: np.ndarray, half_width: float | None):
+    """The pixels the fit uses: those within ``half_width`` of a starting peak (all when None).
+
+    Returns (coordinates (B, P), data (B, P), mask (B, P)) with rows padded to a common P.
+    """
+    b, n = x.shape
+    if half_width is None:
+        return np.broadcast_to(pixels, (b, n)), x, np.ones((b, n), dtype=bool)
+    near = np.any(np.abs(pixels[None, None, :] - m_start[:, :, None]) <= half_width, axis=1)
+    p = max(int(near.sum(axis=1).max()), 1)
+    idx = np.argsort(~near, axis=1, kind="stable")[:, :p]
+    mask = np.take_along_axis(near, idx, axis=1)
+    return pixels[idx], np.take_along_axis(x, idx, axis=1) * mask, mask
+
+
 def gauss_newton(x: np.ndarray, pixels: np.ndarray, m1: np.ndarray, image_class: np.ndarray,
                  spacing: tuple[float, float], template, iterations: int | None = ITERATIONS,
                  tol: float | None = None, max_iter: int = MAX_ITER,
-                 step_max: float = STEP_MAX_PX) -> FitResult:
+                 step_max: float = STEP_MAX_PX, half_width: float | None = FIT_HALF_WIDTH) -> FitResult:
     """Fit Eq. 37 to images x (B, N) at pixel coordinates ``pixels`` (N,).
 
     ``m1`` (B, 2) starts m_x1, m_y1; ``image_class`` (B,) picks the Table 2 ties.
     Give ``iterations`` for a fixed count, or ``tol`` (pixels) with ``max_iter``.
+    The fit uses the pixels within ``half_width`` of a starting peak (None: all);
+    the reported residual is the rms misfit over the whole image.
     """
     x = np.asarray(x, dtype=float)
     b = x.shape[0]
     sx, sy = spacing
     cls = np.clip(np.asarray(image_class, dtype=int), 0, 4)
     t = _T[cls]  # (B, 4, 4)
+    tt = np.swapaxes(t, 1, 2)
     dummy = _DUMMY[cls]  # (B, 6)
     m1 = np.array(m1, dtype=float, copy=True)
     start = m1.copy()
@@ -132,35 +151,35 @@ def gauss_newton(x: np.ndarray, pixels: np.ndarray, m1: np.ndarray, image_class:
             raise ValueError(f"tol must be > 0, got {tol!r}")
         n_iter = int(max_iter)
     diag = np.arange(6)
+    pix, data, mask = fit_pixels(x, pixels, _slit_positions(m1, sx, sy), half_width)
+    maskf = mask[:, None, :].astype(float)
 
     def evaluate(m1):
         ms = _slit_positions(m1, sx, sy)
-        g, dg = template(pixels[None, None, :] - ms[:, :, None])  # (B, 4, N)
-        return g, dg
+        g, dg = template(pix[:, None, :] - ms[:, :, None])  # (B, 4, P)
+        return g * maskf, dg * maskf
 
     # Amplitudes first: a linear least-squares solve at the starting positions.
     g, dg = evaluate(m1)
-    ga = np.einsum("bsn,bsk->bnk", g, t)  # (B, N, 4)
-    aa = np.einsum("bnk,bnl->bkl", ga, ga)
+    ga = tt @ g  # (B, 4, P)
+    aa = ga @ np.swapaxes(ga, 1, 2)
     aa[:, diag[:4], diag[:4]] += dummy[:, :4] + 1e-12
-    alpha = np.linalg.solve(aa, np.einsum("bnk,bn->bk", ga, x)[..., None])[..., 0]
+    alpha = np.linalg.solve(aa, (ga @ data[:, :, None]))[..., 0]
 
     iters = np.zeros(b, dtype=int)
     active = np.ones(b, dtype=bool)
     for _ in range(n_iter):
         if tol is not None and not active.any():
             break
-        a = np.einsum("bsk,bk->bs", t, alpha)
-        ga = np.einsum("bsn,bsk->bnk", g, t)
-        model = np.einsum("bsn,bs->bn", g, a)
-        r = x - model
+        a = (t @ alpha[:, :, None])[..., 0]  # (B, 4)
+        ga = tt @ g
+        r = data - (a[:, None, :] @ g)[:, 0]
         jx = -(a[:, 0, None] * dg[:, 0] + a[:, 1, None] * dg[:, 1])
         jy = -(a[:, 2, None] * dg[:, 2] + a[:, 3, None] * dg[:, 3])
-        j = np.concatenate([ga, jx[..., None], jy[..., None]], axis=2)  # (B, N, 6)
-        h = np.einsum("bnk,bnl->bkl", j, j)
+        j = np.concatenate([ga, jx[:, None], jy[:, None]], axis=1)  # (B, 6, P)
+        h = j @ np.swapaxes(j, 1, 2)
         h[:, diag, diag] += dummy + 1e-12
-        rhs = np.einsum("bnk,bn->bk", j, r)
-        step = np.linalg.solve(h, rhs[..., None])[..., 0]
+        step = np.linalg.solve(h, j @ r[:, :, None])[..., 0]
         step = np.where(np.isfinite(step), step, 0.0)
         dm = np.clip(step[:, 4:], -step_max, step_max)
         if tol is not None:
@@ -172,8 +191,10 @@ def gauss_newton(x: np.ndarray, pixels: np.ndarray, m1: np.ndarray, image_class:
         if tol is not None:
             active &= np.max(np.abs(dm), axis=1) >= tol
         g, dg = evaluate(m1)
-    a = np.einsum("bsk,bk->bs", t, alpha)
-    model = np.einsum("bsn,bs->bn", g, a)
+    a = (t @ alpha[:, :, None])[..., 0]
+    ms = _slit_positions(m1, sx, sy)
+    full, _ = template(pixels[None, None, :] - ms[:, :, None])
+    model = (a[:, None, :] @ full)[:, 0]
     resid = np.sqrt(np.mean((x - model) ** 2, axis=1))
     diverged = (~np.all(np.isfinite(m1), axis=1) | ~np.all(np.isfinite(a), axis=1)
                 | np.any(np.abs(m1 - start) > DIVERGE_PX, axis=1) | np.any(a <= 0, axis=1)
