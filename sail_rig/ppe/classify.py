@@ -64,3 +64,32 @@ def classify(pos: np.ndarray, present: np.ndarray, params: SensorParams,
     slot[~ok] = -1
     cls[~ok] = -1
     return Pairing(slot=slot, image_class=cls, cost=c, ok=ok)
+
+
+def off_array_pairing(pos: np.ndarray, present: np.ndarray, params: SensorParams,
+                      tol_px: float = TOL_PX) -> np.ndarray:
+    """(B,) True where the candidates pair up only if one logical peak lies off the array.
+
+    For images with no pairing: three candidates, one pair complete among them,
+    and the third whose partner (at the signed spacing) falls
+    beyond an end of the array. Such an image is reported as "peak off array".
+    """
+    lo, hi = params.pixel_range
+    sx, sy = params.pair_spacing_px
+    out = np.zeros(pos.shape[0], dtype=bool)
+    for b in range(pos.shape[0]):
+        c = pos[b][present[b]]
+        if c.size != 3:  # one complete pair and the lone peak of the other
+            continue
+        d = c[None, :] - c[:, None]
+        for s_full, s_half in ((sx, sy), (sy, sx)):
+            ii, jj = np.nonzero(np.abs(d - s_full) <= tol_px)
+            for i, j in zip(ii, jj):
+                rest = np.delete(c, [i, j])
+                partner = np.concatenate([rest + s_half, rest - s_half])
+                if np.any((partner < lo - 0.5) | (partner > hi - 0.5)):
+                    out[b] = True
+                    break
+            if out[b]:
+                break
+    return out

@@ -79,6 +79,10 @@ def estimate_batch(images, params: SensorParams, method: str = "nlsq", **options
     pair = _classify.classify(pos, cand.present & good[:, None], params, tol_px=options.get("tol_px", _classify.TOL_PX))
     nopair = good & ~pair.ok
     reason[nopair] = NO_PAIRING
+    if nopair.any():
+        ia = np.nonzero(nopair)[0]
+        off = _classify.off_array_pairing(pos[ia], cand.present[ia], params, tol_px=options.get("tol_px", _classify.TOL_PX))
+        reason[ia[off]] = OFF_ARRAY
     good &= pair.ok
     slot = np.where(good[:, None], pair.slot, 0)
     coarse = np.take_along_axis(pos, slot, axis=1)

@@ -5,13 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 from ..optics import SensorParams
-from .result import NO_SIGNAL, NON_FINITE, SATURATED
+from .result import NO_SIGNAL, NON_FINITE, OUT_OF_RANGE, SATURATED
 
 # Below this peak-to-noise ratio (image maximum over a robust noise estimate) an image
 # holds no sun: the lamp is off, or the image is dark counts stretched to [0, 1].
 MIN_SNR = 8.0
 # A flat top: this many pixels at the image maximum, or three in a row.
 SAT_COUNT = 4
+# A normalised image has a peak about 1; far outside this the arithmetic would overflow.
+MAX_ABS = 1e100
+MIN_PEAK = 1e-100
 
 
 def _check_dtype(a: np.ndarray) -> None:
@@ -66,14 +69,20 @@ def noise_level(x: np.ndarray) -> np.ndarray:
 def screen(raw: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Reasons (B,) an image cannot be estimated ("" when fine), from the raw and prepared rows.
 
-    Non-finite pixels, no signal (nothing well above the noise), saturation (a flat
-    top: many pixels at exactly the maximum of the image as read).
+    Non-finite pixels, pixels out of range (a float image nowhere near normalised:
+    beyond 1e100 or below 1e-100), no signal (nothing well above the noise),
+    saturation (a flat top: many pixels at exactly the maximum of the image as read).
     """
     b = x.shape[0]
     reason = np.full(b, "", dtype=object)
     finite = np.all(np.isfinite(x), axis=1)
     reason[~finite] = NON_FINITE
     xs = np.where(finite[:, None], x, 0.0)
+    scale = np.abs(xs).max(axis=1)
+    wild = finite & ((scale > MAX_ABS) | ((scale > 0) & (scale < MIN_PEAK)))
+    reason[wild] = OUT_OF_RANGE
+    finite &= ~wild
+    xs = np.where(finite[:, None], xs, 0.0)
     top = xs.max(axis=1)
     sig = noise_level(xs)
     no_sig = finite & ((top <= 0) | (top < MIN_SNR * sig))

@@ -18,6 +18,7 @@ IMAGE_CLASS_NAMES = {
 
 # Short, stable reasons for an invalid result ("" when valid).
 NON_FINITE = "non-finite pixels"
+OUT_OF_RANGE = "pixels out of range"
 NO_SIGNAL = "no signal"
 SATURATED = "saturated"
 FEW_PEAKS = "fewer than three peaks"
@@ -25,7 +26,7 @@ NO_PAIRING = "no consistent pairing"
 DIVERGED = "fit diverged"
 CRITICAL = "beyond critical angle"
 OFF_ARRAY = "peak off array"
-REASONS = (NON_FINITE, NO_SIGNAL, SATURATED, FEW_PEAKS, NO_PAIRING, DIVERGED, CRITICAL, OFF_ARRAY)
+REASONS = (NON_FINITE, OUT_OF_RANGE, NO_SIGNAL, SATURATED, FEW_PEAKS, NO_PAIRING, DIVERGED, CRITICAL, OFF_ARRAY)
 
 
 def class_name(image_class: int) -> str:
