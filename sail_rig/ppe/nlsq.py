@@ -25,7 +25,7 @@ import numpy as np
 
 from ..optics import SensorParams, slit_response
 
-ITERATIONS = 6  # default fixed iteration count
+ITERATIONS = 5  # default fixed iteration count
 TOL_PX = 1e-5  # tolerance exit: largest position update, pixels
 MAX_ITER = 30
 STEP_MAX_PX = 1.0  # largest position step per iteration
@@ -67,13 +67,20 @@ class ModelTemplate:
         return self.response(d), self.response.derivative(d)
 
 
+def _fit_params(params: SensorParams) -> tuple:
+    return (params.h, params.n_glass, params.w, params.lambda0, params.pixel_pitch,
+            params.xi_max, params.p_max, params.supersample, params.psi, params.d_x, params.d_y)
+
+
+def _params_from(key) -> SensorParams:
+    names = ("h", "n_glass", "w", "lambda0", "pixel_pitch", "xi_max", "p_max", "supersample", "psi", "d_x", "d_y")
+    return SensorParams(**dict(zip(names, key)))
+
+
 @lru_cache(maxsize=32)
-def _sigma_cached(h, n_glass, w, lambda0, pixel_pitch, xi_max, p_max, supersample, half_width):
-    p = SensorParams(h=h, n_glass=n_glass, w=w, lambda0=lambda0, pixel_pitch=pixel_pitch,
-                     xi_max=xi_max, p_max=p_max, supersample=supersample)
-    resp = slit_response(p)
-    # The model's noiseless pixel samples at every sub-pixel phase: fit a and sigma
-    # of a Gaussian by least squares (Gauss-Newton on two parameters).
+def _sigma_fit(key, half_width: float) -> float:
+    """Least-squares Gaussian (a, sigma) to the model's pixel response over |d| <= half_width."""
+    resp = slit_response(_params_from(key))
     d = np.linspace(-half_width, half_width, 4001)
     gv = resp(d)
     a, s = float(gv.max()), float(resp.sigma_px())
@@ -88,10 +95,46 @@ def _sigma_cached(h, n_glass, w, lambda0, pixel_pitch, xi_max, p_max, supersampl
     return float(s)
 
 
-def gaussian_sigma(params: SensorParams, half_width: float = 3.0) -> float:
-    """Sigma (pixels) of the Gaussian that best fits the model's own noiseless pixel response."""
-    return _sigma_cached(params.h, params.n_glass, params.w, params.lambda0, params.pixel_pitch,
-                         params.xi_max, params.p_max, params.supersample, float(half_width))
+@lru_cache(maxsize=32)
+def _sigma_unbiased(key, n_phase: int = 24) -> float:
+    """Sigma that minimises the rms position error of the Gaussian NLSQ on the model's own
+    noiseless four-peak images over a range of sub-pixel phases (the pixel-phase S-curve)."""
+    from scipy.optimize import minimize_scalar
+
+    p = _params_from(key)
+    resp = slit_response(p)
+    sx, sy = p.pair_spacing_px
+    lo, hi = p.pixel_range
+    pixels = np.arange(lo, hi, dtype=float)
+    ph = (np.arange(n_phase) + 0.5) / n_phase
+    # well separated peaks: x pair left of centre, y pair right, sub-pixel phases swept
+    m1 = np.stack([-40.0 + ph, 30.0 + ph[::-1] + (max(0.0, -sy))], axis=1)
+    ms = _slit_positions(m1, sx, sy)
+    x = (resp(pixels[None, None, :] - ms[:, :, None])).sum(axis=1)
+    cls = np.zeros(n_phase, dtype=int)
+
+    def cost(sigma):
+        fit = gauss_newton(x, pixels, np.round(m1), cls, (sx, sy), GaussianTemplate(sigma), iterations=8)
+        return float(np.mean((fit.m1 - m1) ** 2))
+
+    s0 = _sigma_fit(key, 3.0)
+    res = minimize_scalar(cost, bounds=(0.7 * s0, 1.4 * s0), method="bounded", options={"xatol": 1e-3})
+    return float(res.x)
+
+
+def gaussian_sigma(params: SensorParams, how: str = "unbiased", half_width: float = 3.0) -> float:
+    """Sigma (pixels) of the Gaussian template, found from the model's own noiseless pattern.
+
+    ``"unbiased"`` (default): the sigma whose NLSQ fits to the model's noiseless
+    images have the least position error over sub-pixel phases. ``"fit"``: the
+    least-squares Gaussian to the pixel response over ``|d| <= half_width``.
+    """
+    key = _fit_params(params)
+    if how == "unbiased":
+        return _sigma_unbiased(key)
+    if how == "fit":
+        return _sigma_fit(key, float(half_width))
+    raise ValueError(f"how must be 'unbiased' or 'fit', got {how!r}")
 
 
 @dataclass(frozen=True)
