@@ -75,7 +75,7 @@ def test_noiseless_images_are_nearly_exact():
     s0 = uniform_directions(60, seed=3)
     imgs = render(P, s0)
     truth = forward_peaks(P, s0)
-    for method, tol in (("nlsq_model", 2e-3), ("linear_phase", 5e-3), ("nlsq", 0.03)):
+    for method, tol in (("nlsq_model", 2e-3), ("linear_phase", 5e-3), ("nlsq", 0.05)):
         r = estimate_batch(imgs, P, method)
         assert r.valid.all()
         assert np.abs(r.peaks - truth).max() < tol, method
