@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..optics import SensorParams, peaks_on_array, solve_sun_vector
@@ -45,6 +47,55 @@ def _pair_start(coarse, image_class, spacing):
     return out
 
 
+@dataclass
+class FrontEnd:
+    """What every method shares: prepared images, detection, pairing (B rows)."""
+
+    x: np.ndarray  # (B, N) prepared images (zero where not good)
+    good: np.ndarray  # (B,) still estimable
+    reason: np.ndarray  # (B,) object, "" where good
+    coarse: np.ndarray  # (B, 4) logical peaks from the physical ones, pixels
+    image_class: np.ndarray  # (B,) Table 2 class, -1 where not good
+    start: np.ndarray  # (B, 2) m_x1, m_y1 start for a fit (a shared peak left out)
+
+
+def front_end(images, params: SensorParams, method: str = "nlsq", **options) -> FrontEnd:
+    """Checks, preparation, detection (Eqs. 24-25), sub-pixel positions and Eq. 27 pairing."""
+    if not isinstance(params, SensorParams):
+        raise TypeError(f"params must be a SensorParams, got {type(params).__name__}")
+    _check(method, options)
+    raw = as_image_batch(images, params)
+    x = prepare_image(raw)
+    reason = screen(raw, x)
+    good = reason == ""
+    x = np.where(good[:, None], x, 0.0)
+    lo, _ = params.pixel_range
+    tol_px = options.get("tol_px", _classify.TOL_PX)
+
+    cand = _detect.detect(x, high=options.get("high", _detect.HIGH), valley=options.get("valley", _detect.VALLEY))
+    few = good & (cand.count < 3)
+    reason[few] = FEW_PEAKS
+    good &= ~few
+    if method == "peak":
+        pos = cand.index.astype(float)
+    else:  # centroids (the fits start from three-pixel ones)
+        pos = _centroid.centroid(x, cand.index, options.get("q", _centroid.Q) if method == "centroid" else 1)
+    pos = pos + lo  # array index -> pixel
+    pair = _classify.classify(pos, cand.present & good[:, None], params, tol_px=tol_px)
+    nopair = good & ~pair.ok
+    reason[nopair] = NO_PAIRING
+    if nopair.any():
+        ia = np.nonzero(nopair)[0]
+        off = _classify.off_array_pairing(pos[ia], cand.present[ia], params, tol_px=tol_px)
+        reason[ia[off]] = OFF_ARRAY
+    good &= pair.ok
+    slot = np.where(good[:, None], pair.slot, 0)
+    coarse = np.where(good[:, None], np.take_along_axis(pos, slot, axis=1), 0.0)
+    cls = np.where(good, pair.image_class, -1)
+    return FrontEnd(x=x, good=good, reason=reason, coarse=coarse, image_class=cls,
+                    start=_pair_start(coarse, cls, params.pair_spacing_px))
+
+
 def estimate_batch(images, params: SensorParams, method: str = "nlsq", **options) -> BatchResult:
     """Peak-position estimation for a batch of images (B, N).
 
@@ -53,41 +104,14 @@ def estimate_batch(images, params: SensorParams, method: str = "nlsq", **options
     ``tol_px`` (pairing) for every method, and per method: centroid ``q``;
     linear_phase ``half_window``, ``exclude_px``, ``n_bins``, ``iterations``;
     nlsq ``sigma`` (pixels, default from the model), ``iterations`` (fixed count)
-    or ``tol`` (+ ``max_iter``); nlsq_model the same without ``sigma``.
+    or ``tol`` (+ ``max_iter``), ``half_width`` (pixels fitted about each peak);
+    nlsq_model the same without ``sigma``.
     """
-    if not isinstance(params, SensorParams):
-        raise TypeError(f"params must be a SensorParams, got {type(params).__name__}")
-    _check(method, options)
-    raw = as_image_batch(images, params)
-    b, n = raw.shape
-    x = prepare_image(raw)
-    reason = screen(raw, x)
-    good = reason == ""
-    x = np.where(good[:, None], x, 0.0)
+    fe = front_end(images, params, method, **options)
+    x, good, reason, coarse, cls = fe.x, fe.good, fe.reason, fe.coarse, fe.image_class
+    b, n = x.shape
     lo, _ = params.pixel_range
     spacing = params.pair_spacing_px
-
-    cand = _detect.detect(x, high=options.get("high", _detect.HIGH), valley=options.get("valley", _detect.VALLEY))
-    few = good & (cand.count < 3)
-    reason[few] = FEW_PEAKS
-    good &= ~few
-    if method == "peak":
-        pos = cand.index.astype(float)
-    else:
-        pos = _centroid.centroid(x, cand.index, options.get("q", _centroid.Q) if method == "centroid" else 1)
-    pos = pos + lo  # array index -> pixel
-    pair = _classify.classify(pos, cand.present & good[:, None], params, tol_px=options.get("tol_px", _classify.TOL_PX))
-    nopair = good & ~pair.ok
-    reason[nopair] = NO_PAIRING
-    if nopair.any():
-        ia = np.nonzero(nopair)[0]
-        off = _classify.off_array_pairing(pos[ia], cand.present[ia], params, tol_px=options.get("tol_px", _classify.TOL_PX))
-        reason[ia[off]] = OFF_ARRAY
-    good &= pair.ok
-    slot = np.where(good[:, None], pair.slot, 0)
-    coarse = np.take_along_axis(pos, slot, axis=1)
-    coarse = np.where(good[:, None], coarse, 0.0)
-    cls = np.where(good, pair.image_class, -1)
 
     iters = np.zeros(b, dtype=int)
     resid = np.full(b, np.nan)
@@ -103,7 +127,7 @@ def estimate_batch(images, params: SensorParams, method: str = "nlsq", **options
                 template = _nlsq.GaussianTemplate(options.get("sigma", None) or _nlsq.gaussian_sigma(params))
             else:
                 template = _nlsq.ModelTemplate(params)
-            fit = _nlsq.gauss_newton(x[gi], np.arange(n, dtype=float) + lo, _pair_start(coarse[gi], cls[gi], spacing),
+            fit = _nlsq.gauss_newton(x[gi], np.arange(n, dtype=float) + lo, fe.start[gi],
                                      cls[gi], spacing, template, iterations=options.get("iterations", _nlsq.ITERATIONS),
                                      tol=options.get("tol"), max_iter=options.get("max_iter", _nlsq.MAX_ITER),
                                      half_width=options.get("half_width", _nlsq.FIT_HALF_WIDTH))
