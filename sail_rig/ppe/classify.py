@@ -7,7 +7,8 @@ candidate that the choice leaves unused. The pairs may share one physical
 peak (a three-peak image: one physical peak serves two logical ones), never
 two. A spurious peak (a reflection, albedo) is then left out because using it
 breaks a spacing; a choice whose spacing misses by more than ``tol_px`` is not
-a pairing at all. Vectorised over the batch: (B, K, K, K, K) scores.
+a pairing at all. Vectorised over the batch: the ``n_best`` best-spaced pairs
+of each axis are combined, (B, n_best, n_best) scores.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from ..optics import SensorParams
 
 TOL_PX = 3.0  # largest accepted spacing error of a pair, pixels
 UNEXPLAINED = 4.0  # score of a candidate left unused, pixels^2
+N_BEST = 6  # best-spaced pairs per axis that are combined
 
 # (x index, y index) -> Table 2 class: x1=0, x2=1, y1=2, y2=3 logical slots
 _SHARED_CLASS = {(0, 2): 1, (1, 2): 2, (0, 3): 3, (1, 3): 4}
@@ -34,7 +36,7 @@ class Pairing:
 
 
 def classify(pos: np.ndarray, present: np.ndarray, params: SensorParams,
-             tol_px: float = TOL_PX, unexplained: float = UNEXPLAINED) -> Pairing:
+             tol_px: float = TOL_PX, unexplained: float = UNEXPLAINED, n_best: int = N_BEST) -> Pairing:
     """Map candidates (B, K) (positions in pixels, left to right) onto logical peaks."""
     pos = np.where(present, pos, 0.0)
     b, k = pos.shape
@@ -43,21 +45,27 @@ def classify(pos: np.ndarray, present: np.ndarray, params: SensorParams,
     pair_ok = present[:, :, None] & present[:, None, :] & ~np.eye(k, dtype=bool)
     ex = np.where(pair_ok & (np.abs(d - sx) <= tol_px), (d - sx) ** 2, np.inf)
     ey = np.where(pair_ok & (np.abs(d - sy) <= tol_px), (d - sy) ** 2, np.inf)
-    idx = np.arange(k)
-    eq = idx[:, None] == idx[None, :]
-    # shared[i, j, k, l]: number of physical peaks the x pair (i, j) and y pair (k, l) share
-    shared = (eq[:, None, :, None].astype(int) + eq[:, None, None, :] + eq[None, :, :, None]
-              + eq[None, :, None, :])
+    # the few best-spaced candidate pairs of each axis (a spurious peak adds pairs,
+    # rarely well spaced ones); then every combination of those
+    top = min(n_best, k * k)
+    xi = np.argpartition(ex.reshape(b, -1), top - 1, axis=1)[:, :top]  # (B, top) flat (i, j)
+    yi = np.argpartition(ey.reshape(b, -1), top - 1, axis=1)[:, :top]
+    exv = np.take_along_axis(ex.reshape(b, -1), xi, axis=1)
+    eyv = np.take_along_axis(ey.reshape(b, -1), yi, axis=1)
+    i, j = np.divmod(xi, k)
+    kk, ll = np.divmod(yi, k)
+    # shared physical peaks between x pair (i, j) and y pair (kk, ll): (B, top, top)
+    shared = ((i[:, :, None] == kk[:, None, :]).astype(int) + (i[:, :, None] == ll[:, None, :])
+              + (j[:, :, None] == kk[:, None, :]) + (j[:, :, None] == ll[:, None, :]))
     n_present = present.sum(axis=1)
-    used = 4 - shared  # distinct physical peaks used
-    cost = (ex[:, :, :, None, None] + ey[:, None, None, :, :]
-            + unexplained * (n_present[:, None, None, None, None] - used[None]))
-    cost = np.where(shared[None] <= 1, cost, np.inf).reshape(b, -1)
+    cost = exv[:, :, None] + eyv[:, None, :] + unexplained * (n_present[:, None, None] - (4 - shared))
+    cost = np.where(shared <= 1, cost, np.inf).reshape(b, -1)
     best = np.argmin(cost, axis=1)
-    c = cost[np.arange(b), best]
+    rows = np.arange(b)
+    c = cost[rows, best]
     ok = np.isfinite(c)
-    i, j, kk, ll = np.unravel_index(best, (k, k, k, k))
-    slot = np.stack([i, j, kk, ll], axis=1)
+    bx, by = np.divmod(best, top)
+    slot = np.stack([i[rows, bx], j[rows, bx], kk[rows, by], ll[rows, by]], axis=1)
     cls = np.zeros(b, dtype=int)
     for (xs, ys), cl in _SHARED_CLASS.items():
         cls[slot[:, xs] == slot[:, ys]] = cl

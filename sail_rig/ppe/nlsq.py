@@ -25,12 +25,12 @@ import numpy as np
 
 from ..optics import SensorParams, slit_response
 
-ITERATIONS = 5  # default fixed iteration count
+ITERATIONS = 3  # default fixed iteration count (starts are centroids: 2 already converge)
 TOL_PX = 1e-5  # tolerance exit: largest position update, pixels
 MAX_ITER = 30
 STEP_MAX_PX = 1.0  # largest position step per iteration
 DIVERGE_PX = 3.0  # a fit that wanders this far from its start has diverged
-FIT_HALF_WIDTH = 8.0  # pixels about each starting peak that the fit uses
+FIT_HALF_WIDTH = 5.0  # pixels about each starting peak that the fit uses
 
 # T[class] (4 slit amplitudes x 4 free amplitudes); class 1-4 tie per Table 2.
 _T = np.zeros((5, 4, 4))
@@ -53,8 +53,9 @@ class GaussianTemplate:
         self.sigma = float(sigma)
 
     def __call__(self, d):
-        g = np.exp(-0.5 * (d / self.sigma) ** 2)
-        return g, -d / self.sigma**2 * g
+        u = d * (1.0 / self.sigma)
+        g = np.exp(-0.5 * u * u)
+        return g, g * u * (-1.0 / self.sigma)
 
 
 class ModelTemplate:
@@ -142,7 +143,7 @@ class FitResult:
     m1: np.ndarray  # (B, 2) m_x1, m_y1
     amplitudes: np.ndarray  # (B, 4) per slit
     iterations: np.ndarray  # (B,)
-    residual: np.ndarray  # (B,) rms of image minus model
+    residual: np.ndarray  # (B,) rms of image minus model over the fitted pixels
     diverged: np.ndarray  # (B,)
 
 
@@ -174,7 +175,7 @@ def gauss_newton(x: np.ndarray, pixels: np.ndarray, m1: np.ndarray, image_class:
     ``m1`` (B, 2) starts m_x1, m_y1; ``image_class`` (B,) picks the Table 2 ties.
     Give ``iterations`` for a fixed count, or ``tol`` (pixels) with ``max_iter``.
     The fit uses the pixels within ``half_width`` of a starting peak (None: all);
-    the reported residual is the rms misfit over the whole image.
+    the reported residual is the rms misfit over those pixels.
     """
     x = np.asarray(x, dtype=float)
     b = x.shape[0]
@@ -235,10 +236,8 @@ def gauss_newton(x: np.ndarray, pixels: np.ndarray, m1: np.ndarray, image_class:
             active &= np.max(np.abs(dm), axis=1) >= tol
         g, dg = evaluate(m1)
     a = (t @ alpha[:, :, None])[..., 0]
-    ms = _slit_positions(m1, sx, sy)
-    full, _ = template(pixels[None, None, :] - ms[:, :, None])
-    model = (a[:, None, :] @ full)[:, 0]
-    resid = np.sqrt(np.mean((x - model) ** 2, axis=1))
+    model = (a[:, None, :] @ g)[:, 0]
+    resid = np.sqrt(np.sum((data - model) ** 2, axis=1) / np.maximum(mask.sum(axis=1), 1))
     diverged = (~np.all(np.isfinite(m1), axis=1) | ~np.all(np.isfinite(a), axis=1)
                 | np.any(np.abs(m1 - start) > DIVERGE_PX, axis=1) | np.any(a <= 0, axis=1)
                 | ~np.isfinite(resid))
