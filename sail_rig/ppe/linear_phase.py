@@ -76,8 +76,8 @@ def linear_phase(x: np.ndarray, coarse: np.ndarray, image_class: np.ndarray, par
     n_bins = int(min(max(1, n_bins), n // 2 - 1))
     resp = slit_response(params)
     lo, _ = params.pixel_range
-    pix = np.arange(n) + lo
     k = np.arange(1, n_bins + 1)
+    offs = np.arange(-half_window, half_window + 1)
     use = usable_peaks(coarse, image_class, exclude_px)
     out = np.empty((b, 4))
     sq = np.zeros(b)
@@ -87,16 +87,29 @@ def linear_phase(x: np.ndarray, coarse: np.ndarray, image_class: np.ndarray, par
         centre = np.sum(u * (coarse[:, [s1, s2]] - off), axis=1) / u.sum(axis=1)
         n0 = np.round(centre)  # the coarse integer shift
         ref_pos = n0[:, None] + off  # (B, 2) reference peaks
-        win_c = np.round(coarse[:, [s1, s2]])
-        win = np.zeros((b, n))
-        for j in range(2):
-            win = np.maximum(win, (u[:, j, None] > 0) & (np.abs(pix[None, :] - win_c[:, j, None]) <= half_window))
+        # the window: half_window pixels about each usable coarse peak (scattered into
+        # (B, N + 1) arrays whose last column takes the pixels off the array or unused)
+        wp = np.round(coarse[:, [s1, s2]])[:, :, None] + offs  # (B, 2, W) pixel coordinates
+        idx = (wp - lo).astype(np.intp)
+        inside = (u[:, :, None] > 0) & (idx >= 0) & (idx < n)
+        idx = np.where(inside, idx, n).reshape(b, -1)
+        wpf = wp.reshape(b, 1, -1)
+        win = np.zeros((b, n + 1))
+        np.put_along_axis(win, idx, 1.0, axis=1)
+        win = win[:, :n]
         sub = x * win
         s_sub = np.fft.rfft(sub, axis=1)[:, 1:n_bins + 1]
+
+        def reference(pos):
+            vals = np.einsum("bjq,bj->bq", resp(wpf - pos[:, :, None]), u)  # at the window pixels
+            ref = np.zeros((b, n + 1))
+            np.put_along_axis(ref, idx, vals, axis=1)
+            ref[:, n] = 0.0
+            return ref[:, :n]
+
         alpha = np.zeros(b)
         for _ in range(iterations):
-            d = pix[None, None, :] - (ref_pos + alpha[:, None])[:, :, None]
-            ref = np.einsum("bjn,bj->bn", resp(d), u) * win
+            ref = reference(ref_pos + alpha[:, None])
             cross = s_sub * np.conj(np.fft.rfft(ref, axis=1)[:, 1:n_bins + 1])
             wgt = np.abs(cross)
             phase = np.angle(cross)
@@ -105,11 +118,10 @@ def linear_phase(x: np.ndarray, coarse: np.ndarray, image_class: np.ndarray, par
             alpha = alpha - slope * n / (2 * np.pi)
         out[:, s1] = ref_pos[:, 0] + alpha
         out[:, s2] = ref_pos[:, 1] + alpha
-        d = pix[None, None, :] - out[:, [s1, s2], None]
-        ref = np.einsum("bjn,bj->bn", resp(d), u)
+        ref = reference(ref_pos + alpha[:, None])
         # amplitude of the pair by least squares, then the windowed misfit
-        num = np.sum(sub * ref * win, axis=1)
-        den = np.sum((ref * win) ** 2, axis=1)
+        num = np.sum(sub * ref, axis=1)
+        den = np.sum(ref**2, axis=1)
         amp = np.divide(num, den, out=np.ones(b), where=den > 0)
-        sq += np.sum(((sub - amp[:, None] * ref) * win) ** 2, axis=1) / np.maximum(win.sum(axis=1), 1)
+        sq += np.sum((sub - amp[:, None] * ref) ** 2, axis=1) / np.maximum(win.sum(axis=1), 1)
     return out, np.full(b, iterations, dtype=int), np.sqrt(sq / 2)
