@@ -189,3 +189,13 @@ def test_wild_float_values():
     # any sane scale of a float image is fine: amplitudes are fitted
     for method in METHODS:
         assert estimate(clean() * 40.0, P, method).valid
+
+
+def test_empty_batch_and_other_containers():
+    for method in METHODS:
+        r = estimate_batch(np.zeros((0, 256)), P, method)
+        assert len(r) == 0 and r.peaks.shape == (0, 4) and r.sun_vector.shape == (0, 3)
+    img = clean()
+    assert estimate(list(img), P).valid
+    assert estimate(img.astype(np.float32), P).valid
+    assert estimate(np.round(img.clip(0) * 200).astype(np.uint8), P).valid

@@ -40,6 +40,9 @@ def classify(pos: np.ndarray, present: np.ndarray, params: SensorParams,
     """Map candidates (B, K) (positions in pixels, left to right) onto logical peaks."""
     pos = np.where(present, pos, 0.0)
     b, k = pos.shape
+    if b == 0:
+        return Pairing(slot=np.zeros((0, 4), dtype=int), image_class=np.zeros(0, dtype=int),
+                       cost=np.zeros(0), ok=np.zeros(0, dtype=bool))
     sx, sy = params.pair_spacing_px
     d = pos[:, None, :] - pos[:, :, None]  # d[b, i, j] = pos_j - pos_i
     pair_ok = present[:, :, None] & present[:, None, :] & ~np.eye(k, dtype=bool)

@@ -107,6 +107,13 @@ def estimate_batch(images, params: SensorParams, method: str = "nlsq", **options
     or ``tol`` (+ ``max_iter``), ``half_width`` (pixels fitted about each peak);
     nlsq_model the same without ``sigma``.
     """
+    if not isinstance(params, SensorParams):
+        raise TypeError(f"params must be a SensorParams, got {type(params).__name__}")
+    _check(method, options)
+    if as_image_batch(images, params).shape[0] == 0:
+        return BatchResult(peaks=np.zeros((0, 4)), sun_vector=np.zeros((0, 3)), valid=np.zeros(0, dtype=bool),
+                           reason=np.zeros(0, dtype=str), image_class=np.zeros(0, dtype=int),
+                           iterations=np.zeros(0, dtype=int), residual=np.zeros(0), method=method)
     fe = front_end(images, params, method, **options)
     x, good, reason, coarse, cls = fe.x, fe.good, fe.reason, fe.coarse, fe.image_class
     b, n = x.shape
