@@ -39,6 +39,7 @@ def run(seeds: int, first_seed: int = 1):
     grids = [ring_grid(400, az_offset=0.5 * (k % 2)) for k in range(seeds)]
     out = {m: {"mean": [], "rms2": [], "max": 0.0, "n_valid": 0, "n": 0} for m in METHODS}
     bound = {"mean": [], "rms2": []}
+    known = {"mean": [], "rms2": []}
     for k, g in enumerate(grids):
         s0, w = g.sun_vectors, g.weights
         imgs = render(p, s0, np.random.default_rng(first_seed + k))
@@ -55,11 +56,16 @@ def run(seeds: int, first_seed: int = 1):
         c = crlb(p, s0)
         bound["mean"].append(weighted_stats(np.degrees(c.angle_mean), w).mean)
         bound["rms2"].append(weighted_stats(np.degrees(c.angle_rms), w).rms ** 2)
+        ck = crlb(p, s0, amplitudes="known")
+        known["mean"].append(weighted_stats(np.degrees(ck.angle_mean), w).mean)
+        known["rms2"].append(weighted_stats(np.degrees(ck.angle_rms), w).rms ** 2)
     res = {m: {"mean_error_deg": float(np.mean(o["mean"])), "rms_error_deg": float(np.sqrt(np.mean(o["rms2"]))),
                "max_error_deg": float(o["max"]), "n_valid": o["n_valid"], "n": o["n"],
                "mean_error_deg_per_seed": [float(v) for v in o["mean"]]}
            for m, o in out.items()}
     res["crlb"] = {"mean_error_deg": float(np.mean(bound["mean"])), "rms_error_deg": float(np.sqrt(np.mean(bound["rms2"])))}
+    res["crlb_known_amplitudes"] = {"mean_error_deg": float(np.mean(known["mean"])),
+                                    "rms_error_deg": float(np.sqrt(np.mean(known["rms2"])))}
     return res
 
 
@@ -106,6 +112,8 @@ def main():
               f"{r['max_error_deg']:8.4f} {r['n_valid']:>5d}/{r['n']:<4d}  {ok['target']} {flag}")
     c = res["crlb"]
     print(f"{'CRLB (amplitudes free)':24s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['rms_error_deg']:8.4f}")
+    c = res["crlb_known_amplitudes"]
+    print(f"{'CRLB (amplitudes known)':24s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['rms_error_deg']:8.4f}")
     print("\n(deg; CRLB mean = expected mean angle error of the bound's 2-D Gaussian, rms = sqrt(trace))")
 
 

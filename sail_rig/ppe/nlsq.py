@@ -25,7 +25,7 @@ import numpy as np
 
 from ..optics import SensorParams, slit_response
 
-ITERATIONS = 3  # default fixed iteration count (starts are centroids: 2 already converge)
+ITERATIONS = 4  # default fixed iteration count (from centroid starts: within 1e-3 px of convergence)
 TOL_PX = 1e-5  # tolerance exit: largest position update, pixels
 MAX_ITER = 30
 STEP_MAX_PX = 1.0  # largest position step per iteration
