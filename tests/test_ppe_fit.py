@@ -62,8 +62,9 @@ def test_gaussian_sigma_from_the_model():
     clean = render_peaks(P, m)
     errs = {s: np.abs(estimate(clean, P, "nlsq", sigma=s).peaks - m).max() for s in (s_unb, 0.6, 1.1)}
     assert errs[s_unb] < 0.02 and errs[s_unb] < errs[0.6] and errs[s_unb] < errs[1.1]
-    with pytest.raises(ValueError):
-        estimate(clean, P, "nlsq", sigma=-1.0)
+    for bad in (-1.0, 0.0, np.nan):
+        with pytest.raises(ValueError):
+            estimate(clean, P, "nlsq", sigma=bad)
 
 
 def test_linear_phase_options(batch):

@@ -9,6 +9,11 @@ every fitting estimator here does; ``"known"`` fixes them at the model's 1.
 The position covariance is carried to the sun vector through the Jacobian of
 Eqs. 4-8 (finite differences), giving per direction the rms angle error
 ``sqrt(trace(C_s))`` and the expected mean angle error of that 2-D Gaussian.
+
+Where two logical peaks overlap, the NLSQ of Table 2 ties their amplitudes
+(exact for the paper model), which is information the free-amplitude bound
+does not assume: there a fit can come in below it (about 0.9x on the overlap
+classes of the Table 1 survey; 0.99x on four-peak images).
 """
 
 from __future__ import annotations

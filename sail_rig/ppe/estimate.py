@@ -129,9 +129,15 @@ def estimate_batch(images, params: SensorParams, method: str = "nlsq", **options
             kw = {k: options[k] for k in ("half_window", "exclude_px", "n_bins", "iterations") if k in options}
             pk, it, rs = _lp.linear_phase(x[gi], coarse[gi], cls[gi], params, **kw)
             peaks[gi], iters[gi], resid[gi] = pk, it, rs
+            # a phase slope that wrapped or ran away: far from the coarse peaks
+            far = np.zeros(b, dtype=bool)
+            far[gi] = ~(np.max(np.abs(pk - coarse[gi]), axis=1) <= _nlsq.DIVERGE_PX)
+            reason[far] = DIVERGED
+            good &= ~far
         else:
             if method == "nlsq":
-                template = _nlsq.GaussianTemplate(options.get("sigma", None) or _nlsq.gaussian_sigma(params))
+                sigma = options["sigma"] if options.get("sigma") is not None else _nlsq.gaussian_sigma(params)
+                template = _nlsq.GaussianTemplate(sigma)
             else:
                 template = _nlsq.ModelTemplate(params)
             fit = _nlsq.gauss_newton(x[gi], np.arange(n, dtype=float) + lo, fe.start[gi],
