@@ -14,12 +14,12 @@ COMMANDS = [
     "sail_rig.commands.demo",
     "sail_rig.commands.emulate",
     "sail_rig.commands.gui",
+    "sail_rig.commands.survey",
     "sail_rig.commands.stage",
 ]
 
 
-class UserError(Exception):
-    """An error the operator can fix (bad file, bad option): printed without a traceback."""
+from sail_rig.errors import UserError  # noqa: E402  (re-exported for command modules)
 
 
 def build_parser() -> argparse.ArgumentParser:

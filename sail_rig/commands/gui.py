@@ -37,15 +37,18 @@ def run(args) -> int:
     from drivers.errors import DeviceError
     from sail_rig.cli import UserError
     from sail_rig.config import load_config, sim_config
-    from sail_rig.rig import open_rig
+    from sail_rig.session import RigOptions, open_session_rig
 
     try:
         from PySide6 import QtWidgets
     except ImportError as exc:  # pragma: no cover
         raise UserError(f"the window needs PySide6: {exc}") from None
     cfg = sim_config() if args.sim else load_config(args.config)
+    if args.wire and cfg.sensor.driver != "sim":
+        raise UserError("--wire is for the simulated rig")
+    options = RigOptions(wire=args.wire, realtime=True)
     try:
-        rig = open_rig(cfg, wire=args.wire, realtime=True)
+        rig = open_session_rig(cfg, options)
     except DeviceError as exc:
         raise UserError(f"cannot open the rig: {exc}") from None
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
@@ -62,7 +65,7 @@ def run(args) -> int:
         except Exception as exc:
             rig.close()
             raise UserError(f"cannot load calibration {args.cal}: {exc}") from None
-    window = MainWindow(rig, owns_rig=True, default_dir=args.dir, calibration=calibration)
+    window = MainWindow(rig, owns_rig=True, default_dir=args.dir, calibration=calibration, options=options)
     if args.run:
         window.results.open_run(args.run)
         window.tabs.setCurrentWidget(window.results)

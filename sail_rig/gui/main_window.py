@@ -41,9 +41,10 @@ EVENT_LEVELS = {"retry": "retry", "suspended": "suspended", "unsuspended": "info
 
 class MainWindow(QtWidgets.QMainWindow):
     def __init__(self, rig, *, owns_rig: bool = True, tick_ms: int = 25, default_dir: str | Path = ".",
-                 calibration=None):
+                 calibration=None, options=None):
         super().__init__()
         self.rig = rig
+        self.options = options  # sail_rig.session.RigOptions the rig was opened with (for --resume)
         self.owns_rig = owns_rig
         self.setWindowTitle("sail-rig — sun-sensor test rig")
         self.hub = Hub()
@@ -336,13 +337,11 @@ class MainWindow(QtWidgets.QMainWindow):
         from sequences.plans import ring_survey
 
         sp = self.survey_panel
-        stage = self.rig.stage
-        kw = {}
-        try:
-            kw["velocity_deg_s"] = tuple(float(v) for v in stage.velocity_deg_s())
-            kw["acceleration_deg_s2"] = tuple(float(v) for v in stage.acceleration_deg_s2())
-        except Exception:
-            pass
+        config = self.rig.config
+        sim = config.stage.driver == "sim"  # the visiting order uses the speeds, as sail-rig survey does
+        kw = {"velocity_deg_s": [config.sim.velocity_deg_s if sim else a.velocity_deg_s for a in config.stage.axes],
+              "acceleration_deg_s2": [config.sim.acceleration_deg_s2 if sim else a.acceleration_deg_s2
+                                      for a in config.stage.axes]}
         return ring_survey(n=sp.n_points.value(), zeta_max_deg=sp.zeta_max.value(), n_rings=sp.n_rings.value(),
                            settle_s=sp.settle.value(), **kw)
 
@@ -353,7 +352,7 @@ class MainWindow(QtWidgets.QMainWindow):
         try:
             plan = self.make_plan()
             engine, writer = build_survey(self.rig, plan, path, observers=[self._engine_observer],
-                                          note="sail-rig gui")
+                                          note="sail-rig gui", options=self.options)
         except Exception as exc:
             self.hub.message("fault", f"cannot start the survey: {type(exc).__name__}: {exc}")
             return False

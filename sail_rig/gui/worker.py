@@ -14,7 +14,6 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -186,38 +185,27 @@ class SurveySetupError(Exception):
     pass
 
 
-def build_survey(rig, plan, out_path, observers=(), note: str = "", overwrite: bool = False):
-    """Plan + RunWriter + Engine for ``rig``, as ``sail-rig survey`` builds them: (engine, writer).
+def build_survey(rig, plan, out_path, observers=(), note: str = "", overwrite: bool = False, options=None):
+    """Run file + Engine for ``plan`` on ``rig``, through the lead's ``sail_rig.session`` (the same
+    wiring as ``sail-rig survey``, so ``sail-rig survey --resume`` continues a run the window started).
 
-    Raises ``SurveySetupError`` for targets outside the software limits (nothing written).
+    ``options``: the ``RigOptions`` the rig was opened with (stored for ``--resume``).  Raises
+    ``SurveySetupError`` for targets outside the software limits (nothing written, nothing moved).
     """
-    from sail_rig.runfile import RunWriter
-    from sequences.engine import Engine
+    from sail_rig.session import RigOptions, create_run, make_engine
 
-    bad = plan.preflight(rig.stage.limits())
+    names = [a.name for a in rig.config.stage.axes]
+    bad = plan.preflight(rig.stage.limits(), names)
     if bad:
         more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
-        raise SurveySetupError("targets outside the software limits: " + "; ".join(map(str, bad[:3])) + more)
+        raise SurveySetupError(f"pre-flight check: {len(bad)} target(s) outside the software limits, nothing "
+                               "moved: " + "; ".join(map(str, bad[:3])) + more)
+    if options is None:
+        world = getattr(rig, "world", None)
+        options = RigOptions(realtime=bool(world is not None and world.realtime))
+    writer = create_run(out_path, rig, plan, options, note=note, overwrite=overwrite)
     try:
-        sensor_id = rig.sensor.identify()
-    except Exception as exc:
-        sensor_id = f"unknown ({exc})"
-    world = getattr(rig, "world", None)
-    attrs = {"note": note, "sensor_id": sensor_id, "simulated": world is not None, "rig": rig.description}
-    if getattr(rig.config, "path", None):
-        try:
-            attrs["rig_config"] = Path(rig.config.path).read_text(encoding="utf-8")
-        except OSError:
-            pass
-    writer = RunWriter.create(out_path, rings=plan.rings, plan=plan.parameters, plan_points=plan.plan_points(),
-                              attrs=attrs, truth=world.describe() if world is not None else None,
-                              overwrite=overwrite)
-    # Modelled time: the engine sleeps on the world's clock (instant); real time: on its own
-    # interruptible wait (so abort and pause wake a settle at once).
-    clock = world.clock if world is not None and not world.realtime else None
-    try:
-        engine = Engine(plan, rig.stage, rig.sensor, writer, clock=clock, observers=list(observers),
-                        truth=rig.truth if world is not None else None)
+        engine = make_engine(rig, plan, writer, observers=list(observers))
     except BaseException:
         writer.close()
         raise
