@@ -344,6 +344,7 @@ class Engine:
                     if suspended_since is not None:
                         self._set_state(State.RUNNING, point)
                         self._emit("unsuspended", point, after_s=self._now() - suspended_since)
+                        suspended_since = None  # else every later frame "unsuspends" again, forever
                         continue  # the condition cleared: take the point afresh
                     return frame, retries
             # Suspend: hold with the stage at rest, re-check periodically.
