@@ -188,8 +188,8 @@ def test_stage_move_and_esc_stop(make_window, qtbot):
 
 
 def test_fault_does_not_freeze_or_close_the_window(make_window, qtbot):
-    """Sensor errors mid-survey: retries, then the sensor stops answering (suspension), then the
-    survey fails; the window shows all of it as it happens and stays usable."""
+    """Sensor errors mid-survey: retries, a spell of no answer (suspension, then on again), then
+    errors that do not clear (the survey fails); the window shows it all as it happens and stays usable."""
     from drivers.errors import DeviceError, DeviceTimeout
 
     w = make_window(realtime=False, n=40, rings=5)
@@ -201,9 +201,10 @@ def test_fault_does_not_freeze_or_close_the_window(make_window, qtbot):
         if threading.current_thread().name != "gui-survey":
             return orig()  # live captures before the survey starts
         calls.append(1)
-        if len(calls) in (6, 7):
+        k = len(calls)
+        if k in (6, 7) or k >= 30:
             raise DeviceError("CRC mismatch in the capture reply")
-        if len(calls) >= 12:
+        if 12 <= k <= 20:
             raise DeviceTimeout("no reply from the sensor")
         return orig()
 
@@ -212,6 +213,7 @@ def test_fault_does_not_freeze_or_close_the_window(make_window, qtbot):
     qtbot.waitUntil(lambda: w.runner is None, timeout=LONG)
     levels = [lvl for lvl, _ in w.messages.lines]
     assert "retry" in levels and "suspended" in levels
+    assert any("condition cleared" in t for _, t in w.messages.lines)
     assert w.survey_state == "failed"
     assert any(lvl == "fault" and "survey stopped" in t for lvl, t in w.messages.lines)
     assert "Messages (" in w.tabs.tabText(w.tabs.indexOf(w.messages))
@@ -219,8 +221,9 @@ def test_fault_does_not_freeze_or_close_the_window(make_window, qtbot):
     n = len(w.tick_times)
     qtbot.waitUntil(lambda: len(w.tick_times) > n + 3, timeout=LONG)  # still redrawing
     run = read_run(_path(w))
-    assert run.n == 9  # captures 1-5, the retried one (8), 9-11: every recorded point complete
-    assert int(run.extra["retries"].sum()) == 2
+    # captures 1-5, 8 (after two retries), 9-11, 22-29 (21 cleared the suspension; the point is taken afresh)
+    assert run.n == 17
+    assert int(run.extra["retries"].max()) >= 2
     assert w.survey_panel.start_button.isEnabled()
 
 
