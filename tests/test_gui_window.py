@@ -315,3 +315,20 @@ def test_calibrate_from_the_results_tab(make_window, qtbot, tmp_path):
     path = tmp_path / "cal.json"
     analysis.save_calibration(cal, path)
     assert r.load_calibration(path)
+
+
+def test_a_run_closed_mid_survey_resumes_on_the_command_line(make_window, qtbot, capsys):
+    from sail_rig.cli import main
+
+    w = make_window(realtime=False, n=40, rings=5)
+    assert w.start_survey()
+    w.pause_survey()  # takes effect after the first point
+    qtbot.waitUntil(lambda: w.survey_state == "paused", timeout=LONG)
+    w.close()
+    assert w._closed
+    n_before = read_run(_path(w)).n
+    assert 1 <= n_before < 40
+    assert main(["survey", "--resume", _path(w), "--quiet"]) == 0
+    run = read_run(_path(w))
+    assert run.n == 40 and sorted(run.extra["point"].tolist()) == list(range(40))
+    assert "resuming" in capsys.readouterr().out
