@@ -17,3 +17,27 @@ def test_gui_needs_a_rig(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["gui"])
     assert "--sim" in capsys.readouterr().err
+
+
+def test_gui_command_starts_and_ctrl_c_closes_it(tmp_path):
+    """The real entry point: ``python -m sail_rig gui --sim`` runs, and SIGINT ends it cleanly."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "QT_QPA_PLATFORM": "offscreen", "PYTHONPATH": str(root)}
+    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "gui", "--sim", "--dir", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=tmp_path)
+    try:
+        first = proc.stdout.readline()  # printed once the window is shown
+        assert first.startswith("sail-rig gui: simulated rig"), first
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(30) == 0
+        assert "closed, stage stopped" in proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)

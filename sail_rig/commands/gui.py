@@ -71,7 +71,11 @@ def run(args) -> int:
         window.tabs.setCurrentWidget(window.results)
     install_sigint(app, window)
     window.show()
+    print(f"sail-rig gui: {rig.description}. Esc stops the stage, F12 or Ctrl+Shift+A aborts; "
+          "Ctrl-C here closes the window.", flush=True)
     try:
-        return int(app.exec() or 0)
+        code = int(app.exec() or 0)
     finally:
         window.shutdown()
+    print("sail-rig gui: closed, stage stopped", flush=True)
+    return code
