@@ -332,3 +332,18 @@ def test_a_run_closed_mid_survey_resumes_on_the_command_line(make_window, qtbot,
     run = read_run(_path(w))
     assert run.n == 40 and sorted(run.extra["point"].tolist()) == list(range(40))
     assert "resuming" in capsys.readouterr().out
+
+
+def test_esc_during_a_survey_ends_it_with_the_stage_stopped(make_window, qtbot):
+    w = make_window(realtime=True, n=40, rings=5)
+    rig = w.rig
+    assert w.start_survey()
+    qtbot.waitUntil(lambda: w._n_done >= 1 and rig.stage.busy(), timeout=LONG)
+    qtbot.keyClick(w, QtCore.Qt.Key.Key_Escape)
+    qtbot.waitUntil(lambda: w.runner is None, timeout=LONG)
+    assert w.survey_state == "aborted"
+    qtbot.waitUntil(lambda: _stage_at_rest(rig), timeout=LONG)  # decelerated to rest
+    run = read_run(_path(w))
+    assert 1 <= run.n < 40
+    w.tabs.setCurrentWidget(w.messages)
+    assert w.tabs.tabText(w.tabs.indexOf(w.messages)) == "Messages"

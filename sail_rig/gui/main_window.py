@@ -92,6 +92,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.tabs.addTab(live_tab, "Live")
         self.tabs.addTab(self.results, "Results")
         self.tabs.addTab(self.messages, "Messages")
+        self.tabs.currentChanged.connect(self._tab_changed)
 
         side = QtWidgets.QWidget()
         sl = QtWidgets.QVBoxLayout(side)
@@ -188,6 +189,11 @@ class MainWindow(QtWidgets.QMainWindow):
                 + self.messages.counts.get("suspended", 0) + self.messages.counts.get("retry", 0)
             self.tabs.setTabText(i, f"Messages ({n})")
             self.tabs.tabBar().setTabTextColor(i, QtGui.QColor("#c00000"))
+
+    def _tab_changed(self, i: int) -> None:
+        if i == self.tabs.indexOf(self.messages):
+            self.tabs.setTabText(i, "Messages")
+            self.tabs.tabBar().setTabTextColor(i, self.palette().color(QtGui.QPalette.ColorRole.WindowText))
 
     def _drain_events(self, limit: int = 2000) -> None:
         q = self.hub.events
@@ -315,11 +321,17 @@ class MainWindow(QtWidgets.QMainWindow):
         self._stage_command("home", go)
 
     def stop_stage(self) -> None:
-        """Decelerate to rest (Esc).  During a survey the survey ends there (resumable)."""
+        """Decelerate every axis to rest (Esc).  A running survey ends there, aborted with its run
+        file consistent (``sail-rig survey --resume`` continues it); unlike ABORT the axes decelerate."""
         r = self.runner
         if r is not None and r.running:
-            r.engine.pause()
-        self.hub.message("info", "stop")
+            self.hub.message("warning", "stop: the survey ends here (resumable)")
+            # The engine's own abort would abort the axes; here it only learns to end its run, and the
+            # stage is stopped (decelerating) below, so the move in progress ends as an abort.
+            r.engine._abort.set()
+            r.engine._wake.set()
+        else:
+            self.hub.message("info", "stop")
         self._stage_command("stop", self.rig.stage.stop)
 
     def abort_all(self) -> None:

@@ -64,7 +64,7 @@ class StagePanel(QtWidgets.QGroupBox):
         self.home_button.clicked.connect(self.home_requested)
         lay.addWidget(self.home_button, r, 0, 1, 2)
         self.stop_button = QtWidgets.QPushButton("Stop (Esc)")
-        self.stop_button.setToolTip("decelerate every axis to rest (Esc)")
+        self.stop_button.setToolTip("decelerate every axis to rest (Esc); ends a running survey (resumable)")
         self.stop_button.clicked.connect(self.stop_requested)
         lay.addWidget(self.stop_button, r, 2, 1, 4)
         self.state_label = QtWidgets.QLabel("")
