@@ -84,6 +84,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.estimator.method = self.live.method.currentText()
         self.skymap = SkyMap()
         self.skymap.setMinimumSize(300, 300)
+        self.skymap.reference = "sim truth" if getattr(self.rig, "world", None) is not None else "expected sun"
         live_tab = self.live
         self.results = ResultsPanel(message=self.hub.message)
         self.results.calibration_ready.connect(self._set_calibration)

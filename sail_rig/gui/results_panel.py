@@ -103,7 +103,8 @@ class ResultsPanel(QtWidgets.QWidget):
         self.residual_plot.setMinimumHeight(160)
         rl.addWidget(self.residual_plot, 1)
         split.addWidget(right)
-        split.setSizes([600, 400])
+        split.setStretchFactor(0, 3)
+        split.setStretchFactor(1, 2)
         lay.addWidget(split, 1)
 
         if not an.calibration_available():

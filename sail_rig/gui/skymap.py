@@ -43,6 +43,7 @@ class SkyMap(pg.PlotWidget):
         self.status = np.zeros(0, dtype=np.int8)  # 0 to do, 1 done
         self.error = np.zeros(0)
         self.current_point: int | None = None
+        self.reference = "expected"  # what the error is measured against (set by the window)
         self._dirty = True
         self.set_grid(zeta_max_deg)
 
@@ -113,7 +114,7 @@ class SkyMap(pg.PlotWidget):
             hi = max(float(np.nanmax(err)), 1e-6)
             level = np.clip(np.nan_to_num(err / hi, nan=0.0) * 63, 0, 63).astype(int)
             brushes = [self._lut[i] if k else self._grey for i, k in zip(level, known)]
-            self.scale_label.setText(f"colour: error 0 (dark) .. {hi:.3g} deg (yellow)")
+            self.scale_label.setText(f"colour: error vs {self.reference}, 0 (dark) .. {hi:.3g} deg (yellow)")
         else:
             brushes = [self._blue] * int(done.sum())
             self.scale_label.setText("done: blue (error not known yet)" if done.any() else "")
