@@ -1,0 +1,133 @@
+"""Rig configuration: the minimum file, the full file, and errors with key names and lines."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from drivers import make_stage
+from drivers.azmodbus import AzModbusStage
+from drivers.esp301 import Esp301Stage
+from sail_rig.cli import UserError
+from sail_rig.config import ConfigError, StageConfig, load_config, parse_config
+from sim_backends.sim_stage import MockStage, SimStage
+
+ROOT = Path(__file__).resolve().parents[1]
+
+MINIMUM = """\
+[stage]
+driver = "esp301"          # "esp301", "modbus" or "sim"
+port = "/dev/ttyUSB0"      # a device path or a pyserial URL (socket://host:port)
+baudrate = 19200
+[sensor]
+driver = "ss330"           # "ss330" or "sim"
+port = "/dev/ttyUSB1"
+baudrate = 115200
+address = 0x39             # NSP address of the sensor; host_address = 0x11
+"""
+
+FULL = """\
+[stage]
+driver = "modbus"
+port = "tcp://10.0.0.5:502"
+baudrate = 115200
+timeout_s = 0.25
+retries = 3
+parity = "E"
+timeout_margin_s = 2.0
+[stage.axes.X]
+number = 4
+lo_deg = -90.0
+hi_deg = 90
+velocity_deg_s = 15.0
+steps_per_deg = 500
+[stage.axes.Z]
+settle_s = 0.1
+[sensor]
+driver = "sim"
+timeout_s = 1.5
+[sim]
+seed = 7
+"""
+
+
+def test_minimum_file_works():
+    cfg = parse_config(MINIMUM, "rig.toml")
+    s = cfg.stage
+    assert (s.driver, s.port, s.baudrate) == ("esp301", "/dev/ttyUSB0", 19200)
+    assert [a.name for a in s.axes] == ["X", "Y", "Z"] and [a.number for a in s.axes] == [1, 2, 3]
+    assert s.timeout_s > 0 and s.retries >= 0
+    se = cfg.sensor
+    assert (se.driver, se.port, se.baudrate, se.address, se.host_address) == ("ss330", "/dev/ttyUSB1", 115200, 0x39, 0x11)
+
+
+def test_full_file():
+    cfg = parse_config(FULL)
+    s = cfg.stage
+    assert (s.driver, s.timeout_s, s.retries, s.parity) == ("modbus", 0.25, 3, "E")
+    x, y, z = s.axes
+    assert (x.number, x.lo_deg, x.hi_deg, x.velocity_deg_s, x.steps_per_deg) == (4, -90, 90, 15, 500)
+    assert isinstance(x.hi_deg, float)
+    assert y == StageConfig().axes[1]
+    assert z.settle_s == 0.1
+    assert cfg.sensor.timeout_s == 1.5 and cfg.sim.seed == 7
+
+
+@pytest.mark.parametrize("text,key,line", [
+    (MINIMUM + "speed = 3\n", "sensor.speed", 10),
+    (MINIMUM.replace("baudrate = 19200", "baudrate = \"fast\""), "stage.baudrate", 4),
+    (MINIMUM.replace("baudrate = 19200", "baudrate = 19200.5"), "stage.baudrate", 4),
+    (MINIMUM.replace('port = "/dev/ttyUSB0"      # a device path or a pyserial URL (socket://host:port)\n', ""),
+     "stage.port", 1),
+    (MINIMUM.replace('port = "/dev/ttyUSB1"\n', ""), "sensor.port", 5),
+    (FULL.replace("velocity_deg_s = 15.0", "velocity_deg_s = true"), "stage.axes.X.velocity_deg_s", 13),
+    (FULL.replace("settle_s = 0.1", "setle_s = 0.1"), "stage.axes.Z.setle_s", 16),
+    (FULL.replace("[stage.axes.Z]", "[stage.axes.W]"), "stage.axes.W", 15),
+    (FULL.replace('driver = "modbus"', 'driver = "esp300"'), "stage.driver", 2),
+    (MINIMUM + "[lamp]\non = true\n", "lamp", 10),
+])
+def test_errors_name_key_and_line(text, key, line):
+    with pytest.raises(ConfigError) as ei:
+        parse_config(text, "rig.toml")
+    e = ei.value
+    assert isinstance(e, UserError)
+    assert (e.key, e.line) == (key, line), str(e)
+    assert key in str(e) and f"line {line}" in str(e)
+
+
+def test_toml_syntax_error_has_line():
+    with pytest.raises(ConfigError) as ei:
+        parse_config(MINIMUM + "oops = \n", "rig.toml")
+    assert ei.value.line == 10
+
+
+def test_factory_switch():
+    assert isinstance(make_stage(StageConfig(driver="sim")), SimStage)
+    assert isinstance(make_stage(StageConfig(driver="mock")), MockStage)
+    with pytest.raises(ValueError):
+        make_stage(StageConfig(driver="nope"))
+
+
+def test_factory_real_drivers(tmp_path):
+    from sim_backends.esp301_emulator import Esp301Emulator
+    from sim_backends.link import TcpServer
+    from sim_backends.modbus_emulator import AzEmulator
+
+    with TcpServer(Esp301Emulator()) as srv:
+        st = make_stage(StageConfig(driver="esp301", port=srv.url, timeout_s=0.2))
+        assert isinstance(st, Esp301Stage)
+        st.close()
+    with AzEmulator().start("tcp") as emu:
+        st = make_stage(StageConfig(driver="modbus", port=emu.url, timeout_s=0.2))
+        assert isinstance(st, AzModbusStage)
+        st.close()
+
+
+def test_cli_reports_config_error_without_traceback(tmp_path):
+    p = tmp_path / "rig.toml"
+    p.write_text(MINIMUM.replace("baudrate = 19200", "baudrate = [1]"))
+    r = subprocess.run([sys.executable, "-m", "sail_rig", "stage", "--config", str(p), "status"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "stage.baudrate" in r.stderr and "line 4" in r.stderr and "Traceback" not in r.stderr
