@@ -141,7 +141,7 @@ class AzModbusStage(PolledStage):
             self.client.close()
         except Exception:
             pass
-        self._drain.wait(self.timeout_s)
+        self._drain.wait(2 * self.timeout_s)  # late replies (RTU has no transaction id) die meanwhile
         self.client.connect()
 
     def write(self, i: int, address: int, values: Sequence[int]) -> None:

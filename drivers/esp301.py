@@ -14,6 +14,7 @@ code; every read has a timeout; queries are retried (bounded), moves never.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -163,11 +164,18 @@ class Esp301Stage(PolledStage):
             raise ProtocolError(f"garbled reply {raw!r}") from None
 
     def _resync(self) -> None:
-        """After a failed read: discard anything arriving until the line is quiet for one timeout."""
+        """After a failed read: flush, then ask ``VE?`` and discard every line up to its answer.
+
+        Replies come back in order, so a late answer to the failed query is read
+        and dropped here instead of being taken for the answer to the retry.
+        """
         try:
             self.port.reset_input_buffer()
-            while self.port.read_until(b"\n"):
-                pass
+            self._write(render("version"))
+            deadline = time.monotonic() + (self.retries + 2) * self.timeout_s
+            while time.monotonic() < deadline:
+                if b"ESP30" in self.port.read_until(b"\n"):
+                    return
         except Exception:
             pass
 

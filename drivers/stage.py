@@ -169,10 +169,12 @@ class Stage(Protocol):
 # --------------------------------------------------------------------------- shared logic
 @dataclass
 class MotionSettings:
-    poll_interval_s: float = 0.005
+    poll_interval_s: float = 0.005  # near the expected end of a move
     timeout_factor: float = 1.5  # stall timeout = factor * expected + margin
     timeout_margin_s: float = 1.0
     position_tolerance_deg: float = 0.05  # final |actual - target| above this is a failure
+    slow_poll_s: float = 0.1  # poll interval before the expected end (progress, fault detection)
+    near_end_s: float = 0.05  # poll at poll_interval_s from this long before the expected end
 
 
 class PolledStage:
@@ -326,7 +328,12 @@ class PolledStage:
                     raise MotionTimeout([self.names[i] for i in np.flatnonzero(~done)], timeout_s)
                 if status.expected_s > 0:
                     status._progress(min(elapsed / status.expected_s, 0.99))
-                self._sleep(s.poll_interval_s)
+                # poll slowly while far from the expected end, fast near it: low CPU, low latency
+                remaining = status.expected_s - elapsed
+                dt = s.poll_interval_s
+                if remaining > s.near_end_s:
+                    dt = max(dt, min(s.slow_poll_s, remaining - s.near_end_s))
+                self._sleep(dt)
         except DeviceError as exc:
             self._safe_stop()
             status._finish(exc)

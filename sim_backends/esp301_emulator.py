@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import queue
 import re
 import threading
 import time
@@ -54,6 +55,9 @@ class Esp301Emulator:
         self.replies_sent = 0
         self.received: list[str] = []  # every command line, for tests
         self._t0 = time.monotonic()
+        self._hold_until = 0.0
+        self._late: queue.Queue = queue.Queue()
+        self._sender: threading.Thread | None = None
 
     # ---- stream device
     def on_disconnect(self) -> None:
@@ -87,9 +91,24 @@ class Esp301Emulator:
             buf += data
         if not buf:
             return
-        if delayed:
-            threading.Timer(self.faults.delay_s, reply, args=(buf,)).start()
-        else:
+        now = time.monotonic()
+        t_send = max(now + (self.faults.delay_s if delayed else 0.0), self._hold_until)
+        if t_send <= now:
+            reply(buf)
+            return
+        # a late reply holds back everything after it, as on a real serial line
+        self._hold_until = t_send
+        if self._sender is None:
+            self._sender = threading.Thread(target=self._send_late, name="esp301-late", daemon=True)
+            self._sender.start()
+        self._late.put((t_send, buf, reply))
+
+    def _send_late(self) -> None:
+        while True:
+            t_send, buf, reply = self._late.get()
+            dt = t_send - time.monotonic()
+            if dt > 0:
+                time.sleep(dt)
             reply(buf)
 
     # ---- protocol

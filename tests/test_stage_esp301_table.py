@@ -9,6 +9,8 @@ from drivers.stage import AxisLimits
 from stage_fakes import ScriptedPort
 
 OK = "0, 451322, NO ERROR DETECTED\r\n"
+# after a failed read the driver flushes, asks VE? and drops every line up to its answer
+RESYNC = ("VE?\r", "ESP301 Version 3.0.1\r\n")
 
 
 def make(script, **kw):
@@ -80,34 +82,42 @@ def test_general_error_has_no_axis():
     assert ei.value.axis is None and ei.value.code == 6
 
 
+def test_stale_reply_is_dropped_by_resync():
+    # the first answer comes late, after the timeout: it precedes the VE? answer and is dropped
+    stage, port = make([("1TP?\r", ""), ("VE?\r", "1.0000\r\nESP301 Version 3.0.1\r\n"),
+                        ("1TP?\r", "1.0000\r\n"), ("2TP?\r", "2.0000\r\n")])
+    assert stage.query([("actual", 1)]) == [1.0]
+    assert stage.query([("actual", 2)]) == [2.0]
+
+
 def test_query_retried_after_garbled_reply():
-    stage, port = make([("1TP?;2TP?;3TP?\r", b"\xb1.0\r\n2.0\r\n3.0\r\n"),
+    stage, port = make([("1TP?;2TP?;3TP?\r", b"\xb1.0\r\n2.0\r\n3.0\r\n"), RESYNC,
                         ("1TP?;2TP?;3TP?\r", "1.0\r\n2.0\r\n3.0\r\n")])
     np.testing.assert_allclose(stage.actual_deg(), [1, 2, 3])
     assert port.done()
 
 
 def test_query_retried_after_missing_reply():
-    stage, port = make([("VE?\r", ""), ("VE?\r", "ESP301\r\n")])
+    stage, port = make([("VE?\r", ""), RESYNC, ("VE?\r", "ESP301\r\n")])
     assert stage.query([("version", None)]) == ["ESP301"]
 
 
 def test_query_retries_are_bounded():
-    stage, port = make([("1TP?\r", "")] * 3, retries=2)
+    stage, port = make([("1TP?\r", ""), RESYNC] * 3, retries=2)
     with pytest.raises(DeviceTimeout):
         stage.query([("actual", 1)])
-    assert len(port.sent) == 3
+    assert port.sent.count(b"1TP?\r") == 3
 
 
 def test_unparsable_reply_is_a_protocol_error_after_retries():
-    stage, port = make([("1TP?\r", "hello\r\n")] * 2, retries=1)
+    stage, port = make([("1TP?\r", "hello\r\n"), RESYNC] * 2, retries=1)
     with pytest.raises(ProtocolError):
         stage.query([("actual", 1)])
 
 
 def test_move_is_never_retried_only_the_error_query():
     # the reply to the move line's TB? is lost: the driver asks TB? again, never resends PA
-    stage, port = make([("1PA1.0000;TB?\r", ""), ("TB?\r", OK)], axis_numbers=(1,), names=("X",),
+    stage, port = make([("1PA1.0000;TB?\r", ""), RESYNC, ("TB?\r", OK)], axis_numbers=(1,), names=("X",),
                        limits=[AxisLimits(-5, 5)], velocity_deg_s=[1], acceleration_deg_s2=[1])
     stage.command([("move_abs", 1, 1.0)])
     assert [s for s in port.sent if b"PA" in s] == [b"1PA1.0000;TB?\r"]

@@ -211,7 +211,7 @@ def test_stop_interrupts_a_waiting_move(rig):
 def test_read_fault_is_retried(rig, kind):
     emu, st = rig
     st.move([1, 2, 3]).wait(10)
-    emu.faults.delay_s = 0.25
+    emu.faults.delay_s = 0.2  # later than the driver's 0.15 s timeout
     getattr(emu.faults, kind).add(emu.replies_sent + 1)
     n = len(emu.requests)
     np.testing.assert_allclose(st.actual_deg(), [1, 2, 3], atol=0.011)
