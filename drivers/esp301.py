@@ -172,7 +172,7 @@ class Esp301Stage(PolledStage):
         try:
             self.port.reset_input_buffer()
             self._write(render("version"))
-            deadline = time.monotonic() + (self.retries + 2) * self.timeout_s
+            deadline = time.monotonic() + 2 * self.timeout_s
             while time.monotonic() < deadline:
                 if b"ESP30" in self.port.read_until(b"\n"):
                     return

@@ -175,6 +175,7 @@ class MotionSettings:
     position_tolerance_deg: float = 0.05  # final |actual - target| above this is a failure
     slow_poll_s: float = 0.1  # poll interval before the expected end (progress, fault detection)
     near_end_s: float = 0.05  # poll at poll_interval_s from this long before the expected end
+    home_timeout_s: float = 60.0  # a home search may take longer than the distance suggests
 
 
 class PolledStage:
@@ -298,6 +299,8 @@ class PolledStage:
                 status._finish(exc)
                 return status
             timeout = self.settings.timeout_factor * expected + self.settings.timeout_margin_s
+            if home:
+                timeout = max(timeout, self.settings.home_timeout_s)
             self._thread = threading.Thread(target=self._watch, args=(status, t0, timeout),
                                             name="stage-move", daemon=True)
             self._thread.start()
@@ -370,6 +373,12 @@ class PolledStage:
         self._hw_abort()
 
     def close(self) -> None:
+        """End the session; a move still running is stopped first (and fails)."""
+        if self.busy():
+            try:
+                self.stop()
+            except DeviceError:
+                self._end_move(MoveCancelled("closed"))
         self._cancel.set()
         t = self._thread
         if t is not None and t is not threading.current_thread():

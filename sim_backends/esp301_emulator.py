@@ -212,7 +212,7 @@ class Esp301Emulator:
             elif mn == "ST":
                 model.stop(i)
             elif mn == "MO":
-                model.reset_alarm(i) if not ax.alarm else None
+                model.reset_alarm(i)  # motor on clears an amplifier fault
                 model.set_enabled(i, True)
             elif mn == "MF":
                 model.set_enabled(i, False)

@@ -53,11 +53,11 @@ class SimStage(PolledStage):
 
     def _sleep(self, dt: float) -> None:
         if self._simulated:
-            # jump straight to the next event (or dt), instant in wall time
+            # jump straight to the next axis's done time when it is near; instant in wall time
             t = self.model.clock.now()
-            nxt = min((self.model.done_time(i) for i in range(self.model.n_axes)), default=t + dt)
-            step = dt if not (t < nxt < t + 10 * dt) else max(nxt - t, 1e-6)
-            self.model.clock.sleep(step if nxt > t else dt)
+            ahead = [d for d in (self.model.done_time(i) for i in range(self.model.n_axes)) if d > t]
+            nxt = min(ahead, default=t + dt)
+            self.model.clock.sleep(max(min(nxt - t, dt), 1e-6))
         else:
             self._cancel.wait(dt)
 

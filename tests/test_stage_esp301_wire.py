@@ -128,11 +128,15 @@ def test_abort_halts_at_once(rig):
     started = threading.Event()
     status.watch(lambda f: started.set() if f > 0.05 else None)
     assert started.wait(5)
+    n = len(emu.received)
     st.abort()
     with pytest.raises(MoveCancelled):
         status.wait(5)
-    time.sleep(0.05)  # let the AB line arrive; no event exists for "nothing happened"
-    assert not emu.model.is_moving(0)
+    deadline = time.monotonic() + 5
+    while "AB" not in emu.received[n:] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert "AB" in emu.received[n:]
+    assert not emu.model.is_moving(0) and emu.model.actual_deg()[0] < 140
 
 
 def test_out_of_limit_move_never_reaches_the_wire(rig):
@@ -242,3 +246,34 @@ def test_cli_emulator_fault_option():
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_link_lost_during_move_fails_it_and_tries_to_stop(rig):
+    emu, st = rig
+    st.set_velocity([20, 20, 20])  # a 7.5 s move: the link is found lost long before its end
+    status = st.move([150, 0, 0])
+    started = threading.Event()
+    status.watch(lambda f: started.set() if f > 0.05 else None)
+    assert started.wait(5)
+    n = len(emu.received)
+    emu.faults.drop.update(range(emu.replies_sent + 1, emu.replies_sent + 1000))
+    from drivers.errors import DeviceTimeout
+
+    with pytest.raises(DeviceTimeout):
+        status.wait(10)
+    # the stop went out (its TB? got no answer, so an abort followed; AB has no reply: poll for it)
+    deadline = time.monotonic() + 5
+    while "AB" not in emu.received[n:] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert any("ST" in l for l in emu.received[n:]) and "AB" in emu.received[n:]
+    assert not emu.model.is_moving(0) and emu.model.actual_deg()[0] < 140
+    emu.faults.drop.clear()
+
+
+def test_close_during_move_stops_it(rig):
+    emu, st = rig
+    status = st.move([150, 0, 0])
+    st.close()
+    with pytest.raises(MoveCancelled):
+        status.wait(5)
+    assert any("ST" in l for l in emu.received[-3:])
