@@ -95,8 +95,12 @@ class AzModbusStage(PolledStage):
             self.client = port  # a pymodbus-like client (tests)
         if not self.client.connect():
             raise DeviceError(f"cannot connect to Modbus drives at {port}")
-        with self._io:
-            self._commanded = self._hw_actual()
+        try:
+            with self._io:
+                self._commanded = self._hw_actual()
+        except BaseException:
+            self.client.close()
+            raise
 
     @classmethod
     def from_config(cls, config) -> "AzModbusStage":

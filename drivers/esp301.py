@@ -126,7 +126,11 @@ class Esp301Stage(PolledStage):
             self.port = port
         self._owns_port = isinstance(port, str)
         if configure:
-            self.configure()
+            try:
+                self.configure()
+            except BaseException:
+                self.close()
+                raise
 
     @classmethod
     def from_config(cls, config) -> "Esp301Stage":

@@ -194,6 +194,7 @@ class PolledStage:
         self._state = threading.Lock()
         self._status: MoveStatus | None = None
         self._cancel = threading.Event()
+        self._aborted = False
         self._thread: threading.Thread | None = None
 
     # ---- primitives a backend provides
@@ -285,6 +286,7 @@ class PolledStage:
             if self.busy():
                 raise DeviceError("a move is in progress: stop it or wait for it first")
             self._cancel.clear()
+            self._aborted = False
             with self._io:
                 start = self._hw_actual()
             expected = self.expected_time_s(start, target)
@@ -297,6 +299,9 @@ class PolledStage:
             except DeviceError as exc:
                 self._safe_stop()
                 status._finish(exc)
+                return status
+            if self._cancel.is_set():  # stop()/abort() raced with the start: repeat it now
+                self._hw_abort() if self._aborted else self._safe_stop()
                 return status
             timeout = self.settings.timeout_factor * expected + self.settings.timeout_margin_s
             if home:
@@ -369,6 +374,7 @@ class PolledStage:
 
     def abort(self) -> None:
         """Emergency stop of all axes (does not wait for the I/O lock where the backend allows)."""
+        self._aborted = True
         self._end_move(MoveCancelled("aborted"))
         self._hw_abort()
 

@@ -248,8 +248,18 @@ def test_cli_emulator_fault_option():
         proc.wait(10)
 
 
-def test_link_lost_during_move_fails_it_and_tries_to_stop(rig):
-    emu, st = rig
+@pytest.fixture
+def tcp_rig():
+    emu = Esp301Emulator(fast_model())
+    with TcpServer(emu) as server:
+        st = connect(server.url)
+        yield emu, st
+        st.close()
+
+
+def test_link_lost_during_move_fails_it_and_tries_to_stop(tcp_rig):
+    # the recovery logic does not depend on the transport: TCP only (it takes a few seconds)
+    emu, st = tcp_rig
     st.set_velocity([20, 20, 20])  # a 7.5 s move: the link is found lost long before its end
     status = st.move([150, 0, 0])
     started = threading.Event()

@@ -268,13 +268,14 @@ def test_drive_alarm_fails_and_stops_others(rig):
     st.move([0, 0, 0]).wait(10)
 
 
-def test_cli_modbus_emulator_tcp():
-    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "emulate", "modbus", "--tcp", "127.0.0.1:0",
+@pytest.mark.parametrize("transport", [["--tcp", "127.0.0.1:0"], ["--pty"]])
+def test_cli_modbus_emulator(transport):
+    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "emulate", "modbus", *transport,
                              "--velocity", "100", "--acceleration", "400"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = proc.stdout.readline().strip()
-        assert url.startswith("tcp://127.0.0.1:")
+        assert url.startswith("tcp://127.0.0.1:") if transport[0] == "--tcp" else url.startswith("/dev/")
         st = connect(url)
         st.move([1, -1, 2]).wait(10)
         np.testing.assert_allclose(st.actual_deg(), [1, -1, 2], atol=0.011)
