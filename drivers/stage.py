@@ -398,11 +398,17 @@ class PolledStage:
 
 
 # --------------------------------------------------------------------------- factory
-def make_stage(config, *, clock=None, rng=None) -> Stage:
-    """The one switch: ``config.driver`` in "esp301" | "modbus" | "sim" | "mock".
+def make_stage(config, *, clock=None, rng=None, sim=None) -> Stage:
+    """The one switch: ``driver`` in "esp301" | "modbus" | "sim" | "mock".
 
-    ``config`` is a ``sail_rig.config.StageConfig``; ``clock``/``rng`` are used by "sim".
+    ``config`` is a ``sail_rig.config.RigConfig`` (its ``stage`` and ``sim``
+    sections are used) or a ``StageConfig``.  ``clock`` (default: a new
+    ``SimClock``), ``rng`` (default: seeded from ``[sim] seed``) and ``sim``
+    (a ``SimConfig``) matter for "sim" only.
     """
+    if hasattr(config, "stage"):
+        sim = sim if sim is not None else getattr(config, "sim", None)
+        config = config.stage
     driver = config.driver
     if driver == "esp301":
         from drivers.esp301 import Esp301Stage
@@ -412,7 +418,7 @@ def make_stage(config, *, clock=None, rng=None) -> Stage:
         return AzModbusStage.from_config(config)
     if driver == "sim":
         from sim_backends.sim_stage import SimStage
-        return SimStage.from_config(config, clock=clock, rng=rng)
+        return SimStage.from_config(config, clock=clock, rng=rng, sim=sim)
     if driver == "mock":
         from sim_backends.sim_stage import MockStage
         return MockStage.from_config(config)

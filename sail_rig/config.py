@@ -101,10 +101,12 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
+    """The simulated rig: noise seed; speeds, when given, replace every axis's for driver "sim"."""
+
     seed: int = 1
-    velocity_deg_s: float = 20.0
-    acceleration_deg_s2: float = 40.0
-    settle_s: float = 0.05
+    velocity_deg_s: float | None = None
+    acceleration_deg_s2: float | None = None
+    settle_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -186,15 +188,16 @@ class _Reader:
             "str | None": isinstance(value, str),
             "int": isinstance(value, int) and not isinstance(value, bool),
             "float": isinstance(value, (int, float)) and not isinstance(value, bool),
+            "float | None": isinstance(value, (int, float)) and not isinstance(value, bool),
             "bool": isinstance(value, bool),
         }.get(t)
         if ok is None:  # pragma: no cover - a field type the table does not know
             raise self.error(dotted, f"cannot read a value of type {t}")
         if not ok:
             want = {"str | None": "a string", "str": "a string", "int": "an integer",
-                    "float": "a number", "bool": "true or false"}[t]
+                    "float": "a number", "float | None": "a number", "bool": "true or false"}[t]
             raise self.error(dotted, f"expected {want}, got {type(value).__name__} {value!r}")
-        return float(value) if t == "float" else value
+        return float(value) if t.startswith("float") else value
 
 
 def parse_config(text: str, path: str | None = None) -> RigConfig:
@@ -219,6 +222,9 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
         if not 0 <= getattr(sensor, k) <= 255:
             raise r.error(f"sensor.{k}", "must be 0..255")
     sim = r.build(SimConfig, data.get("sim", {}), "sim")
+    for k in ("velocity_deg_s", "acceleration_deg_s2"):
+        if getattr(sim, k) is not None and not getattr(sim, k) > 0:
+            raise r.error(f"sim.{k}", "must be > 0")
     return RigConfig(stage=stage, sensor=sensor, sim=sim, path=path)
 
 

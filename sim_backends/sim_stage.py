@@ -36,10 +36,18 @@ class SimStage(PolledStage):
         self._simulated = isinstance(model.clock, SimClock)
 
     @classmethod
-    def from_config(cls, config, clock: Clock | None = None, rng=None, seed: int = 1) -> "SimStage":
+    def from_config(cls, config, clock: Clock | None = None, rng=None, sim=None) -> "SimStage":
+        """From a ``StageConfig``; ``sim`` (a ``SimConfig``) gives the seed and may replace the speeds."""
         axes = _axis_cfgs(config)
-        params = [AxisParams(velocity_deg_s=a.velocity_deg_s, acceleration_deg_s2=a.acceleration_deg_s2,
-                             settle_s=a.settle_s) for a in axes]
+        seed = getattr(sim, "seed", 1)
+
+        def pick(name, a):
+            v = getattr(sim, name, None)
+            return getattr(a, name) if v is None else v
+
+        params = [AxisParams(velocity_deg_s=pick("velocity_deg_s", a),
+                             acceleration_deg_s2=pick("acceleration_deg_s2", a),
+                             settle_s=pick("settle_s", a)) for a in axes]
         model = MotionModel(params, clock=clock if clock is not None else SimClock(),
                             rng=rng if rng is not None else np.random.default_rng(seed))
         settings = MotionSettings(poll_interval_s=0.01, timeout_factor=config.timeout_factor,

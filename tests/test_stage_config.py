@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drivers import make_stage
@@ -49,6 +50,7 @@ driver = "sim"
 timeout_s = 1.5
 [sim]
 seed = 7
+velocity_deg_s = 90
 """
 
 
@@ -71,7 +73,20 @@ def test_full_file():
     assert isinstance(x.hi_deg, float)
     assert y == StageConfig().axes[1]
     assert z.settle_s == 0.1
-    assert cfg.sensor.timeout_s == 1.5 and cfg.sim.seed == 7
+    assert cfg.sensor.timeout_s == 1.5 and cfg.sim.seed == 7 and cfg.sim.velocity_deg_s == 90.0
+    assert cfg.sim.acceleration_deg_s2 is None
+
+
+def test_sim_section_sets_seed_and_speeds():
+    cfg = parse_config(FULL.replace('driver = "modbus"', 'driver = "sim"'))
+    st = make_stage(cfg)
+    assert isinstance(st, SimStage)
+    assert [ax.params.velocity_deg_s for ax in st.model.axes] == [90.0] * 3
+    assert st.model.axes[2].params.settle_s == 0.1
+    a = make_stage(cfg).move([1, 2, 3])
+    b = make_stage(cfg).move([1, 2, 3])
+    a.wait(10), b.wait(10)
+    np.testing.assert_array_equal(a.actual_deg, b.actual_deg)  # same seed, same noise
 
 
 @pytest.mark.parametrize("text,key,line", [
@@ -86,6 +101,7 @@ def test_full_file():
     (FULL.replace("[stage.axes.Z]", "[stage.axes.W]"), "stage.axes.W", 15),
     (FULL.replace('driver = "modbus"', 'driver = "esp300"'), "stage.driver", 2),
     (MINIMUM + "[lamp]\non = true\n", "lamp", 10),
+    (MINIMUM + "[sim]\nvelocity_deg_s = \"x\"\n", "sim.velocity_deg_s", 11),
 ])
 def test_errors_name_key_and_line(text, key, line):
     with pytest.raises(ConfigError) as ei:

@@ -30,7 +30,7 @@ def _open(args):
     from sail_rig.config import load_config, sim_config
 
     cfg = sim_config() if args.sim else load_config(args.config)
-    return make_stage(cfg.stage)
+    return make_stage(cfg)
 
 
 def _fmt(v) -> str:
