@@ -9,6 +9,7 @@ retries are off: reads are retried here (bounded), writes never.
 from __future__ import annotations
 
 import threading
+import time
 from typing import Sequence
 
 import numpy as np
@@ -80,6 +81,11 @@ class AzModbusStage(PolledStage):
         self.timeout_s, self.retries = float(timeout_s), int(retries)
         self._commanded = np.zeros(len(self.names))
         self._drain = threading.Event()
+        # a drive may raise MOVE a little after the trigger: until MOVE was seen (or this grace
+        # time passed) an old IN-POS does not count as done
+        self.start_grace_s = 0.1
+        self._move_t0 = 0.0
+        self._seen_move = np.ones(len(self.names), dtype=bool)
         if isinstance(port, str):
             from pymodbus.client import ModbusSerialClient, ModbusTcpClient
             from pymodbus.framer import FramerType
@@ -191,7 +197,12 @@ class AzModbusStage(PolledStage):
             pass
 
     # ------------------------------------------------------------------ primitives
+    def _arm_done_check(self) -> None:
+        self._move_t0 = time.monotonic()
+        self._seen_move[:] = False
+
     def _hw_move(self, target: np.ndarray) -> None:
+        self._arm_done_check()
         for i, t in enumerate(target):
             spd = self.steps_per_deg[i]
             regs = direct_data(round(t * spd), max(1, round(self._v[i] * spd)),
@@ -200,6 +211,7 @@ class AzModbusStage(PolledStage):
             self._commanded[i] = round(t * spd) / spd
 
     def _hw_home(self) -> None:
+        self._arm_done_check()
         for i in range(len(self.names)):
             self._pulse(i, IN_ZHOME)
             self._commanded[i] = 0.0
@@ -211,7 +223,10 @@ class AzModbusStage(PolledStage):
             if w & OUT_ALM_A:
                 code = self.alarm(i)
                 raise AxisError(self.names[i], code, ALARMS.get(code, "drive alarm"))
-            done[i] = bool(w & OUT_IN_POS) and not (w & OUT_MOVE)
+            if w & OUT_MOVE:
+                self._seen_move[i] = True
+            started = self._seen_move[i] or time.monotonic() - self._move_t0 > self.start_grace_s
+            done[i] = bool(w & OUT_IN_POS) and not (w & OUT_MOVE) and started
         return done
 
     def _hw_actual(self) -> np.ndarray:

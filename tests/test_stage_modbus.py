@@ -119,6 +119,16 @@ def test_request_table(call, script, expected):
     assert not client.script, f"not sent: {list(client.script)}"
 
 
+def test_old_in_pos_right_after_a_move_is_not_done():
+    st, _ = make([(("r", k, 0x7E, 2), [0, az.OUT_IN_POS]) for k in (1, 2, 3)] +
+                 [(("r", 1, 0x7E, 2), [0, az.OUT_MOVE]), (("r", 2, 0x7E, 2), [0, az.OUT_IN_POS]),
+                  (("r", 3, 0x7E, 2), [0, az.OUT_IN_POS])])
+    st._arm_done_check()  # as a move does
+    st.start_grace_s = 1e9
+    assert st._hw_poll().tolist() == [False, False, False]  # MOVE not seen yet anywhere
+    assert st._hw_poll().tolist() == [False, False, False]  # X moving; Y, Z still unconfirmed
+
+
 def test_alarm_bit_raises_axis_error_with_code():
     st, _ = make([(("r", 1, 0x7E, 2), [0, az.OUT_IN_POS]), (("r", 2, 0x7E, 2), [0, az.OUT_ALM_A]),
                   (("r", 2, 0x80, 2), [0, 0x66])])
