@@ -135,13 +135,15 @@ class AzModbusStage(PolledStage):
         from pymodbus.exceptions import ModbusException
 
         last: Exception | None = None
-        for _ in range(self.retries + 1):
-            try:
-                rr = self.client.read_holding_registers(address, count=count, device_id=self.stations[i])
-                return list(self._check(rr, f"read {address:#06x}", i).registers)
-            except (ModbusException, DeviceTimeout, OSError) as exc:
-                last = exc
-                self._recover()
+        with self._io:
+            for _ in range(self.retries + 1):
+                try:
+                    rr = self.client.read_holding_registers(address, count=count,
+                                                            device_id=self.stations[i])
+                    return list(self._check(rr, f"read {address:#06x}", i).registers)
+                except (ModbusException, DeviceTimeout, OSError) as exc:
+                    last = exc
+                    self._recover()
         raise DeviceTimeout(f"axis {self.names[i]}: read {address:#06x} failed after "
                             f"{self.retries + 1} tries: {last}")
 
@@ -158,15 +160,16 @@ class AzModbusStage(PolledStage):
         """Write registers once (never retried)."""
         from pymodbus.exceptions import ModbusException
 
-        try:
-            if len(values) == 1:
-                rr = self.client.write_register(address, int(values[0]), device_id=self.stations[i])
-            else:
-                rr = self.client.write_registers(address, [int(v) for v in values],
-                                                 device_id=self.stations[i])
-        except (ModbusException, OSError) as exc:
-            self._recover()
-            raise DeviceTimeout(f"axis {self.names[i]}: write {address:#06x} failed: {exc}") from None
+        with self._io:
+            try:
+                if len(values) == 1:
+                    rr = self.client.write_register(address, int(values[0]), device_id=self.stations[i])
+                else:
+                    rr = self.client.write_registers(address, [int(v) for v in values],
+                                                     device_id=self.stations[i])
+            except (ModbusException, OSError) as exc:
+                self._recover()
+                raise DeviceTimeout(f"axis {self.names[i]}: write {address:#06x} failed: {exc}") from None
         self._check(rr, f"write {address:#06x}", i)
 
     def status_word(self, i: int) -> int:

@@ -67,6 +67,7 @@ COMMANDS: dict[str, Command] = {
 }
 
 UNIT_DEGREE = 7
+MAX_LINE = 80
 NO_ERROR = "NO ERROR DETECTED"
 
 # General codes 1..99; axis codes are 100 * axis + code.
@@ -202,29 +203,39 @@ class Esp301Stage(PolledStage):
             assert c.query, name
             parts.append(render(name, n))
             parsers.append(c.parse)
-        line = ";".join(parts)
+        line = self._line(parts)
         last: DeviceError | None = None
-        for _ in range(self.retries + 1):
-            try:
-                return self._transact(line, parsers)
-            except (DeviceTimeout, ProtocolError) as exc:
-                last = exc
-                self._resync()
+        with self._io:
+            for _ in range(self.retries + 1):
+                try:
+                    return self._transact(line, parsers)
+                except (DeviceTimeout, ProtocolError) as exc:
+                    last = exc
+                    self._resync()
         assert last is not None
         raise last
+
+    @staticmethod
+    def _line(parts: list[str]) -> str:
+        line = ";".join(parts)
+        if len(line) > MAX_LINE:
+            raise ValueError(f"command line longer than {MAX_LINE} characters: {line!r}")
+        return line
 
     def command(self, cmds: list[tuple[str, int | None, object]]) -> None:
         """Non-query commands, sent once (never retried); the error FIFO is read after them."""
         parts = [render(name, n, v) for name, n, v in cmds]
         check = any(COMMANDS[name].can_fail for name, _, _ in cmds)
-        if not check:
-            self._write(";".join(parts))
-            return
-        try:
-            (err,) = self._transact(";".join(parts + ["TB?"]), [_tb])
-        except (DeviceTimeout, ProtocolError):
-            self._resync()
-            (err,) = self.query([("error", None)])  # a query: retried
+        with self._io:
+            if not check:
+                self._write(self._line(parts))
+                return
+            line = self._line(parts + ["TB?"])
+            try:
+                (err,) = self._transact(line, [_tb])
+            except (DeviceTimeout, ProtocolError):
+                self._resync()
+                (err,) = self.query([("error", None)])  # a query: retried
         self._raise_error(err)
 
     def _raise_error(self, err: tuple[int, int, str]) -> None:

@@ -148,3 +148,10 @@ def test_configure_refuses_wrong_units():
     script = [("VE?\r", "ESP301\r\n"), ("TB?\r", OK), ("1SN?;2SN?;3SN?\r", "7\r\n2\r\n7\r\n")]
     with pytest.raises(Exception, match="units"):
         Esp301Stage(ScriptedPort(script), timeout_s=0.05)
+
+
+def test_lines_longer_than_80_characters_are_refused_unsent():
+    stage, port = make([])
+    with pytest.raises(ValueError, match="80"):
+        stage.command([("set_velocity", n, 123456.0) for n in (1, 2, 3)] * 2)
+    assert port.sent == []
