@@ -102,7 +102,7 @@ class Esp301Stage(PolledStage):
     """Three axes of an ESP301.  ``port``: device path or pyserial URL, or an open serial-like object."""
 
     def __init__(self, port, *, baudrate: int = 19200, timeout_s: float = 0.5, retries: int = 2,
-                 rtscts: bool = False, axis_numbers: Sequence[int] = (1, 2, 3),
+                 rtscts: bool = True, axis_numbers: Sequence[int] = (1, 2, 3),
                  names: Sequence[str] = AXIS_NAMES,
                  limits: Sequence[AxisLimits] | None = None,
                  velocity_deg_s: Sequence[float] = (20.0,) * 3,

@@ -12,7 +12,7 @@ Full ``[stage]`` example::
     baudrate = 19200
     timeout_s = 0.5            # every read
     retries = 2                # queries only; moves are never retried
-    rtscts = false
+    rtscts = true               # ESP301 hardware handshake
     parity = "N"               # Modbus RTU (AZ default is even: "E")
     poll_interval_s = 0.005
     timeout_factor = 1.5       # stall timeout = factor * profile time + margin
@@ -78,7 +78,7 @@ class StageConfig:
     baudrate: int = 19200
     timeout_s: float = 0.5
     retries: int = 2
-    rtscts: bool = False
+    rtscts: bool = True  # ESP301: RTS/CTS (PROTOCOLS section 2)
     parity: str = "N"  # Modbus RTU; "N" | "E" | "O"
     poll_interval_s: float = 0.005
     timeout_factor: float = 1.5
