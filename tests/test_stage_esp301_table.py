@@ -41,6 +41,9 @@ TABLE = [
     (lambda s: s.query([("error", None)]), [("TB?\r", OK)], [(0, 451322, "NO ERROR DETECTED")]),
     (lambda s: s.query([("version", None)]), [("VE?\r", "ESP301 Version 3.0.1\r\n")], ["ESP301 Version 3.0.1"]),
     (lambda s: s.query([("ident", 1)]), [("1ID?\r", "URS100BPP\r\n")], ["URS100BPP"]),
+    (lambda s: s._hw_move(np.array([1.0, -2.0, 3.5])), [("1PA1.0000;2PA-2.0000;3PA3.5000;TB?\r", OK)], None),
+    (lambda s: s._hw_poll().tolist(), [("1MD?;2MD?;3MD?;TB?\r", "1\r\n0\r\n1\r\n" + OK)], [True, False, True]),
+    (lambda s: s._hw_home(), [("1OR0;2OR0;3OR0;TB?\r", OK)], None),
     (lambda s: s.command([("move_rel", 2, -1.5)]), [("2PR-1.5000;TB?\r", OK)], None),
     (lambda s: s.command([("home", 1, 0)]), [("1OR0;TB?\r", OK)], None),
     (lambda s: s.read_errors(), [("TB?\r", "104, 9, POSITIVE HARDWARE LIMIT DETECTED\r\n"), ("TB?\r", OK)],
@@ -155,3 +158,26 @@ def test_lines_longer_than_80_characters_are_refused_unsent():
     with pytest.raises(ValueError, match="80"):
         stage.command([("set_velocity", n, 123456.0) for n in (1, 2, 3)] * 2)
     assert port.sent == []
+
+
+def test_whole_move_sequence():
+    stage, port = make([("1TP?;2TP?;3TP?\r", "0\r\n0\r\n0\r\n"),
+                        ("1PA1.0000;2PA2.0000;3PA3.0000;TB?\r", OK),
+                        ("1MD?;2MD?;3MD?;TB?\r", "1\r\n1\r\n1\r\n" + OK),
+                        ("1TP?;2TP?;3TP?\r", "1.0001\r\n1.9990\r\n3.0000\r\n")])
+    st = stage.move([1, 2, 3])
+    st.wait(5)
+    assert st.success and port.done()
+    np.testing.assert_allclose(st.actual_deg, [1.0001, 1.999, 3.0])
+
+
+def test_error_seen_while_polling_fails_the_move_and_stops_every_axis():
+    stage, port = make([("1TP?;2TP?;3TP?\r", "0\r\n0\r\n0\r\n"),
+                        ("1PA1.0000;2PA-2.0000;3PA3.0000;TB?\r", OK),
+                        ("1MD?;2MD?;3MD?;TB?\r", "0\r\n1\r\n0\r\n205, 7, NEGATIVE HARDWARE LIMIT DETECTED\r\n"),
+                        ("1ST;2ST;3ST;TB?\r", OK)])
+    st = stage.move([1, -2, 3])
+    with pytest.raises(AxisError) as ei:
+        st.wait(5)
+    assert (ei.value.axis, ei.value.code) == ("Y", 205)
+    assert port.done()
