@@ -41,7 +41,8 @@ class Esp301Emulator:
 
     version = "ESP301 Version 3.0.1 (sail-rig emulator)"
 
-    def __init__(self, model: MotionModel | None = None, faults: WireFaults | None = None):
+    def __init__(self, model: MotionModel | None = None, faults: WireFaults | None = None,
+                 keep_log: bool = True):
         self.model = model or MotionModel(clock=RealClock(), rng=np.random.default_rng(1))
         n = self.model.n_axes
         self.faults = faults or WireFaults()
@@ -53,7 +54,8 @@ class Esp301Emulator:
         self._buf = b""
         self._lock = threading.Lock()
         self.replies_sent = 0
-        self.received: list[str] = []  # every command line, for tests
+        self.received: list[str] = []  # every command line (tests; off when serving from the CLI)
+        self.keep_log = keep_log
         self._t0 = time.monotonic()
         self._hold_until = 0.0
         self._late: queue.Queue = queue.Queue()
@@ -130,7 +132,8 @@ class Esp301Emulator:
                 self._tripped_reported[i] = None
 
     def handle_line(self, line: str) -> list[str]:
-        self.received.append(line)
+        if self.keep_log:
+            self.received.append(line)
         out: list[str] = []
         for cmd in line.replace(" ", "").replace("\t", "").upper().split(";"):
             if not cmd:
@@ -247,9 +250,9 @@ class Esp301Emulator:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     f = parser.add_argument_group("fault injection")
     f.add_argument("--drop-reply", type=int, action="append", default=[], metavar="N",
-                   help="drop the N-th reply line (repeatable)")
+                   help="drop the N-th reply (ESP301: line, Modbus: frame; repeatable)")
     f.add_argument("--garble-reply", type=int, action="append", default=[], metavar="N",
-                   help="garble one byte of the N-th reply line")
+                   help="garble one byte of the N-th reply")
     f.add_argument("--delay-reply", type=int, action="append", default=[], metavar="N",
                    help="send the N-th reply late (see --delay-s)")
     f.add_argument("--delay-s", type=float, default=1.0, help="lateness of a delayed reply")
@@ -279,7 +282,7 @@ def model_from_args(args) -> MotionModel:
 
 def serve(args, transport: str, host: str, port: int, announce) -> None:
     faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s)
-    dev = Esp301Emulator(model_from_args(args), faults)
+    dev = Esp301Emulator(model_from_args(args), faults, keep_log=False)
     server = PtyServer(dev) if transport == "pty" else TcpServer(dev, host, port)
     with server:
         announce(server.url)

@@ -82,13 +82,14 @@ class AzEmulator:
     """The drives' behaviour; ``serve_tcp`` / ``serve_pty`` run it in a pymodbus server thread."""
 
     def __init__(self, model: MotionModel | None = None, faults: WireFaults | None = None,
-                 steps_per_deg: float = 100.0, stations=(1, 2, 3)):
+                 steps_per_deg: float = 100.0, stations=(1, 2, 3), keep_log: bool = True):
         self.model = model or MotionModel(clock=RealClock(), rng=np.random.default_rng(1))
         self.faults = faults or WireFaults()
         self.steps_per_deg = float(steps_per_deg)
         self.stations = tuple(stations)
         self.replies_sent = 0
         self.requests: list[tuple[int, int, int, list | None]] = []  # (station, fc, address, values)
+        self.keep_log = keep_log
         self.url: str | None = None
         self._transport = "tcp"
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -156,7 +157,8 @@ class AzEmulator:
 
     async def _action(self, station, func_code, start_address, address, count, regs, set_values):
         i = self.stations.index(station)
-        self.requests.append((station, func_code, address, list(set_values) if set_values else None))
+        if self.keep_log:
+            self.requests.append((station, func_code, address, list(set_values) if set_values else None))
         if set_values is not None:
             vals = [int(v) for v in (set_values if isinstance(set_values, list) else [set_values])]
             self._write(i, address, vals, regs, start_address)
@@ -256,7 +258,7 @@ def serve(args, transport: str, host: str, port: int, announce) -> None:
     from sim_backends.esp301_emulator import model_from_args
 
     faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s)
-    emu = AzEmulator(model_from_args(args), faults, steps_per_deg=args.steps_per_deg)
+    emu = AzEmulator(model_from_args(args), faults, steps_per_deg=args.steps_per_deg, keep_log=False)
     with emu.start(transport, host, port):
         announce(emu.url)
         threading.Event().wait()
