@@ -14,6 +14,7 @@ code; every read has a timeout; queries are retried (bounded), moves never.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -66,6 +67,7 @@ COMMANDS: dict[str, Command] = {
 }
 
 UNIT_DEGREE = 7
+MAX_LINE = 80
 NO_ERROR = "NO ERROR DETECTED"
 
 # General codes 1..99; axis codes are 100 * axis + code.
@@ -100,7 +102,7 @@ class Esp301Stage(PolledStage):
     """Three axes of an ESP301.  ``port``: device path or pyserial URL, or an open serial-like object."""
 
     def __init__(self, port, *, baudrate: int = 19200, timeout_s: float = 0.5, retries: int = 2,
-                 rtscts: bool = False, axis_numbers: Sequence[int] = (1, 2, 3),
+                 rtscts: bool = True, axis_numbers: Sequence[int] = (1, 2, 3),
                  names: Sequence[str] = AXIS_NAMES,
                  limits: Sequence[AxisLimits] | None = None,
                  velocity_deg_s: Sequence[float] = (20.0,) * 3,
@@ -125,7 +127,11 @@ class Esp301Stage(PolledStage):
             self.port = port
         self._owns_port = isinstance(port, str)
         if configure:
-            self.configure()
+            try:
+                self.configure()
+            except BaseException:
+                self.close()
+                raise
 
     @classmethod
     def from_config(cls, config) -> "Esp301Stage":
@@ -163,11 +169,18 @@ class Esp301Stage(PolledStage):
             raise ProtocolError(f"garbled reply {raw!r}") from None
 
     def _resync(self) -> None:
-        """After a failed read: discard anything arriving until the line is quiet for one timeout."""
+        """After a failed read: flush, then ask ``VE?`` and discard every line up to its answer.
+
+        Replies come back in order, so a late answer to the failed query is read
+        and dropped here instead of being taken for the answer to the retry.
+        """
         try:
             self.port.reset_input_buffer()
-            while self.port.read_until(b"\n"):
-                pass
+            self._write(render("version"))
+            deadline = time.monotonic() + 2 * self.timeout_s
+            while time.monotonic() < deadline:
+                if b"ESP30" in self.port.read_until(b"\n"):
+                    return
         except Exception:
             pass
 
@@ -190,29 +203,39 @@ class Esp301Stage(PolledStage):
             assert c.query, name
             parts.append(render(name, n))
             parsers.append(c.parse)
-        line = ";".join(parts)
+        line = self._line(parts)
         last: DeviceError | None = None
-        for _ in range(self.retries + 1):
-            try:
-                return self._transact(line, parsers)
-            except (DeviceTimeout, ProtocolError) as exc:
-                last = exc
-                self._resync()
+        with self._io:
+            for _ in range(self.retries + 1):
+                try:
+                    return self._transact(line, parsers)
+                except (DeviceTimeout, ProtocolError) as exc:
+                    last = exc
+                    self._resync()
         assert last is not None
         raise last
+
+    @staticmethod
+    def _line(parts: list[str]) -> str:
+        line = ";".join(parts)
+        if len(line) > MAX_LINE:
+            raise ValueError(f"command line longer than {MAX_LINE} characters: {line!r}")
+        return line
 
     def command(self, cmds: list[tuple[str, int | None, object]]) -> None:
         """Non-query commands, sent once (never retried); the error FIFO is read after them."""
         parts = [render(name, n, v) for name, n, v in cmds]
         check = any(COMMANDS[name].can_fail for name, _, _ in cmds)
-        if not check:
-            self._write(";".join(parts))
-            return
-        try:
-            (err,) = self._transact(";".join(parts + ["TB?"]), [_tb])
-        except (DeviceTimeout, ProtocolError):
-            self._resync()
-            (err,) = self.query([("error", None)])  # a query: retried
+        with self._io:
+            if not check:
+                self._write(self._line(parts))
+                return
+            line = self._line(parts + ["TB?"])
+            try:
+                (err,) = self._transact(line, [_tb])
+            except (DeviceTimeout, ProtocolError):
+                self._resync()
+                (err,) = self.query([("error", None)])  # a query: retried
         self._raise_error(err)
 
     def _raise_error(self, err: tuple[int, int, str]) -> None:

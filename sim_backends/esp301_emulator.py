@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import queue
 import re
 import threading
 import time
@@ -40,7 +41,8 @@ class Esp301Emulator:
 
     version = "ESP301 Version 3.0.1 (sail-rig emulator)"
 
-    def __init__(self, model: MotionModel | None = None, faults: WireFaults | None = None):
+    def __init__(self, model: MotionModel | None = None, faults: WireFaults | None = None,
+                 keep_log: bool = True):
         self.model = model or MotionModel(clock=RealClock(), rng=np.random.default_rng(1))
         n = self.model.n_axes
         self.faults = faults or WireFaults()
@@ -52,8 +54,12 @@ class Esp301Emulator:
         self._buf = b""
         self._lock = threading.Lock()
         self.replies_sent = 0
-        self.received: list[str] = []  # every command line, for tests
+        self.received: list[str] = []  # every command line (tests; off when serving from the CLI)
+        self.keep_log = keep_log
         self._t0 = time.monotonic()
+        self._hold_until = 0.0
+        self._late: queue.Queue = queue.Queue()
+        self._sender: threading.Thread | None = None
 
     # ---- stream device
     def on_disconnect(self) -> None:
@@ -87,9 +93,24 @@ class Esp301Emulator:
             buf += data
         if not buf:
             return
-        if delayed:
-            threading.Timer(self.faults.delay_s, reply, args=(buf,)).start()
-        else:
+        now = time.monotonic()
+        t_send = max(now + (self.faults.delay_s if delayed else 0.0), self._hold_until)
+        if t_send <= now:
+            reply(buf)
+            return
+        # a late reply holds back everything after it, as on a real serial line
+        self._hold_until = t_send
+        if self._sender is None:
+            self._sender = threading.Thread(target=self._send_late, name="esp301-late", daemon=True)
+            self._sender.start()
+        self._late.put((t_send, buf, reply))
+
+    def _send_late(self) -> None:
+        while True:
+            t_send, buf, reply = self._late.get()
+            dt = t_send - time.monotonic()
+            if dt > 0:
+                time.sleep(dt)
             reply(buf)
 
     # ---- protocol
@@ -111,7 +132,8 @@ class Esp301Emulator:
                 self._tripped_reported[i] = None
 
     def handle_line(self, line: str) -> list[str]:
-        self.received.append(line)
+        if self.keep_log:
+            self.received.append(line)
         out: list[str] = []
         for cmd in line.replace(" ", "").replace("\t", "").upper().split(";"):
             if not cmd:
@@ -193,7 +215,7 @@ class Esp301Emulator:
             elif mn == "ST":
                 model.stop(i)
             elif mn == "MO":
-                model.reset_alarm(i) if not ax.alarm else None
+                model.reset_alarm(i)  # motor on clears an amplifier fault
                 model.set_enabled(i, True)
             elif mn == "MF":
                 model.set_enabled(i, False)
@@ -228,9 +250,9 @@ class Esp301Emulator:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     f = parser.add_argument_group("fault injection")
     f.add_argument("--drop-reply", type=int, action="append", default=[], metavar="N",
-                   help="drop the N-th reply line (repeatable)")
+                   help="drop the N-th reply (ESP301: line, Modbus: frame; repeatable)")
     f.add_argument("--garble-reply", type=int, action="append", default=[], metavar="N",
-                   help="garble one byte of the N-th reply line")
+                   help="garble one byte of the N-th reply")
     f.add_argument("--delay-reply", type=int, action="append", default=[], metavar="N",
                    help="send the N-th reply late (see --delay-s)")
     f.add_argument("--delay-s", type=float, default=1.0, help="lateness of a delayed reply")
@@ -260,7 +282,7 @@ def model_from_args(args) -> MotionModel:
 
 def serve(args, transport: str, host: str, port: int, announce) -> None:
     faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s)
-    dev = Esp301Emulator(model_from_args(args), faults)
+    dev = Esp301Emulator(model_from_args(args), faults, keep_log=False)
     server = PtyServer(dev) if transport == "pty" else TcpServer(dev, host, port)
     with server:
         announce(server.url)

@@ -119,6 +119,16 @@ def test_request_table(call, script, expected):
     assert not client.script, f"not sent: {list(client.script)}"
 
 
+def test_old_in_pos_right_after_a_move_is_not_done():
+    st, _ = make([(("r", k, 0x7E, 2), [0, az.OUT_IN_POS]) for k in (1, 2, 3)] +
+                 [(("r", 1, 0x7E, 2), [0, az.OUT_MOVE]), (("r", 2, 0x7E, 2), [0, az.OUT_IN_POS]),
+                  (("r", 3, 0x7E, 2), [0, az.OUT_IN_POS])])
+    st._arm_done_check()  # as a move does
+    st.start_grace_s = 1e9
+    assert st._hw_poll().tolist() == [False, False, False]  # MOVE not seen yet anywhere
+    assert st._hw_poll().tolist() == [False, False, False]  # X moving; Y, Z still unconfirmed
+
+
 def test_alarm_bit_raises_axis_error_with_code():
     st, _ = make([(("r", 1, 0x7E, 2), [0, az.OUT_IN_POS]), (("r", 2, 0x7E, 2), [0, az.OUT_ALM_A]),
                   (("r", 2, 0x80, 2), [0, 0x66])])
@@ -211,7 +221,7 @@ def test_stop_interrupts_a_waiting_move(rig):
 def test_read_fault_is_retried(rig, kind):
     emu, st = rig
     st.move([1, 2, 3]).wait(10)
-    emu.faults.delay_s = 0.25
+    emu.faults.delay_s = 0.2  # later than the driver's 0.15 s timeout
     getattr(emu.faults, kind).add(emu.replies_sent + 1)
     n = len(emu.requests)
     np.testing.assert_allclose(st.actual_deg(), [1, 2, 3], atol=0.011)
@@ -268,13 +278,14 @@ def test_drive_alarm_fails_and_stops_others(rig):
     st.move([0, 0, 0]).wait(10)
 
 
-def test_cli_modbus_emulator_tcp():
-    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "emulate", "modbus", "--tcp", "127.0.0.1:0",
+@pytest.mark.parametrize("transport", [["--tcp", "127.0.0.1:0"], ["--pty"]])
+def test_cli_modbus_emulator(transport):
+    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "emulate", "modbus", *transport,
                              "--velocity", "100", "--acceleration", "400"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = proc.stdout.readline().strip()
-        assert url.startswith("tcp://127.0.0.1:")
+        assert url.startswith("tcp://127.0.0.1:") if transport[0] == "--tcp" else url.startswith("/dev/")
         st = connect(url)
         st.move([1, -1, 2]).wait(10)
         np.testing.assert_allclose(st.actual_deg(), [1, -1, 2], atol=0.011)
