@@ -9,6 +9,7 @@ retries are off: reads are retried here (bounded), writes never.
 from __future__ import annotations
 
 import threading
+import time
 from typing import Sequence
 
 import numpy as np
@@ -80,6 +81,11 @@ class AzModbusStage(PolledStage):
         self.timeout_s, self.retries = float(timeout_s), int(retries)
         self._commanded = np.zeros(len(self.names))
         self._drain = threading.Event()
+        # a drive may raise MOVE a little after the trigger: until MOVE was seen (or this grace
+        # time passed) an old IN-POS does not count as done
+        self.start_grace_s = 0.1
+        self._move_t0 = 0.0
+        self._seen_move = np.ones(len(self.names), dtype=bool)
         if isinstance(port, str):
             from pymodbus.client import ModbusSerialClient, ModbusTcpClient
             from pymodbus.framer import FramerType
@@ -95,8 +101,12 @@ class AzModbusStage(PolledStage):
             self.client = port  # a pymodbus-like client (tests)
         if not self.client.connect():
             raise DeviceError(f"cannot connect to Modbus drives at {port}")
-        with self._io:
-            self._commanded = self._hw_actual()
+        try:
+            with self._io:
+                self._commanded = self._hw_actual()
+        except BaseException:
+            self.client.close()
+            raise
 
     @classmethod
     def from_config(cls, config) -> "AzModbusStage":
@@ -125,13 +135,15 @@ class AzModbusStage(PolledStage):
         from pymodbus.exceptions import ModbusException
 
         last: Exception | None = None
-        for _ in range(self.retries + 1):
-            try:
-                rr = self.client.read_holding_registers(address, count=count, device_id=self.stations[i])
-                return list(self._check(rr, f"read {address:#06x}", i).registers)
-            except (ModbusException, DeviceTimeout, OSError) as exc:
-                last = exc
-                self._recover()
+        with self._io:
+            for _ in range(self.retries + 1):
+                try:
+                    rr = self.client.read_holding_registers(address, count=count,
+                                                            device_id=self.stations[i])
+                    return list(self._check(rr, f"read {address:#06x}", i).registers)
+                except (ModbusException, DeviceTimeout, OSError) as exc:
+                    last = exc
+                    self._recover()
         raise DeviceTimeout(f"axis {self.names[i]}: read {address:#06x} failed after "
                             f"{self.retries + 1} tries: {last}")
 
@@ -141,22 +153,23 @@ class AzModbusStage(PolledStage):
             self.client.close()
         except Exception:
             pass
-        self._drain.wait(self.timeout_s)
+        self._drain.wait(2 * self.timeout_s)  # late replies (RTU has no transaction id) die meanwhile
         self.client.connect()
 
     def write(self, i: int, address: int, values: Sequence[int]) -> None:
         """Write registers once (never retried)."""
         from pymodbus.exceptions import ModbusException
 
-        try:
-            if len(values) == 1:
-                rr = self.client.write_register(address, int(values[0]), device_id=self.stations[i])
-            else:
-                rr = self.client.write_registers(address, [int(v) for v in values],
-                                                 device_id=self.stations[i])
-        except (ModbusException, OSError) as exc:
-            self._recover()
-            raise DeviceTimeout(f"axis {self.names[i]}: write {address:#06x} failed: {exc}") from None
+        with self._io:
+            try:
+                if len(values) == 1:
+                    rr = self.client.write_register(address, int(values[0]), device_id=self.stations[i])
+                else:
+                    rr = self.client.write_registers(address, [int(v) for v in values],
+                                                     device_id=self.stations[i])
+            except (ModbusException, OSError) as exc:
+                self._recover()
+                raise DeviceTimeout(f"axis {self.names[i]}: write {address:#06x} failed: {exc}") from None
         self._check(rr, f"write {address:#06x}", i)
 
     def status_word(self, i: int) -> int:
@@ -187,7 +200,12 @@ class AzModbusStage(PolledStage):
             pass
 
     # ------------------------------------------------------------------ primitives
+    def _arm_done_check(self) -> None:
+        self._move_t0 = time.monotonic()
+        self._seen_move[:] = False
+
     def _hw_move(self, target: np.ndarray) -> None:
+        self._arm_done_check()
         for i, t in enumerate(target):
             spd = self.steps_per_deg[i]
             regs = direct_data(round(t * spd), max(1, round(self._v[i] * spd)),
@@ -196,6 +214,7 @@ class AzModbusStage(PolledStage):
             self._commanded[i] = round(t * spd) / spd
 
     def _hw_home(self) -> None:
+        self._arm_done_check()
         for i in range(len(self.names)):
             self._pulse(i, IN_ZHOME)
             self._commanded[i] = 0.0
@@ -207,7 +226,10 @@ class AzModbusStage(PolledStage):
             if w & OUT_ALM_A:
                 code = self.alarm(i)
                 raise AxisError(self.names[i], code, ALARMS.get(code, "drive alarm"))
-            done[i] = bool(w & OUT_IN_POS) and not (w & OUT_MOVE)
+            if w & OUT_MOVE:
+                self._seen_move[i] = True
+            started = self._seen_move[i] or time.monotonic() - self._move_t0 > self.start_grace_s
+            done[i] = bool(w & OUT_IN_POS) and not (w & OUT_MOVE) and started
         return done
 
     def _hw_actual(self) -> np.ndarray:

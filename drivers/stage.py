@@ -169,10 +169,13 @@ class Stage(Protocol):
 # --------------------------------------------------------------------------- shared logic
 @dataclass
 class MotionSettings:
-    poll_interval_s: float = 0.005
+    poll_interval_s: float = 0.005  # near the expected end of a move
     timeout_factor: float = 1.5  # stall timeout = factor * expected + margin
     timeout_margin_s: float = 1.0
     position_tolerance_deg: float = 0.05  # final |actual - target| above this is a failure
+    slow_poll_s: float = 0.1  # poll interval before the expected end (progress, fault detection)
+    near_end_s: float = 0.05  # poll at poll_interval_s from this long before the expected end
+    home_timeout_s: float = 60.0  # a home search may take longer than the distance suggests
 
 
 class PolledStage:
@@ -191,6 +194,7 @@ class PolledStage:
         self._state = threading.Lock()
         self._status: MoveStatus | None = None
         self._cancel = threading.Event()
+        self._aborted = False
         self._thread: threading.Thread | None = None
 
     # ---- primitives a backend provides
@@ -282,6 +286,7 @@ class PolledStage:
             if self.busy():
                 raise DeviceError("a move is in progress: stop it or wait for it first")
             self._cancel.clear()
+            self._aborted = False
             with self._io:
                 start = self._hw_actual()
             expected = self.expected_time_s(start, target)
@@ -295,7 +300,12 @@ class PolledStage:
                 self._safe_stop()
                 status._finish(exc)
                 return status
+            if self._cancel.is_set():  # stop()/abort() raced with the start: repeat it now
+                self._hw_abort() if self._aborted else self._safe_stop()
+                return status
             timeout = self.settings.timeout_factor * expected + self.settings.timeout_margin_s
+            if home:
+                timeout = max(timeout, self.settings.home_timeout_s)
             self._thread = threading.Thread(target=self._watch, args=(status, t0, timeout),
                                             name="stage-move", daemon=True)
             self._thread.start()
@@ -326,7 +336,12 @@ class PolledStage:
                     raise MotionTimeout([self.names[i] for i in np.flatnonzero(~done)], timeout_s)
                 if status.expected_s > 0:
                     status._progress(min(elapsed / status.expected_s, 0.99))
-                self._sleep(s.poll_interval_s)
+                # poll slowly while far from the expected end, fast near it: low CPU, low latency
+                remaining = status.expected_s - elapsed
+                dt = s.poll_interval_s
+                if remaining > s.near_end_s:
+                    dt = max(dt, min(s.slow_poll_s, remaining - s.near_end_s))
+                self._sleep(dt)
         except DeviceError as exc:
             self._safe_stop()
             status._finish(exc)
@@ -359,10 +374,17 @@ class PolledStage:
 
     def abort(self) -> None:
         """Emergency stop of all axes (does not wait for the I/O lock where the backend allows)."""
+        self._aborted = True
         self._end_move(MoveCancelled("aborted"))
         self._hw_abort()
 
     def close(self) -> None:
+        """End the session; a move still running is stopped first (and fails)."""
+        if self.busy():
+            try:
+                self.stop()
+            except DeviceError:
+                self._end_move(MoveCancelled("closed"))
         self._cancel.set()
         t = self._thread
         if t is not None and t is not threading.current_thread():
@@ -376,11 +398,17 @@ class PolledStage:
 
 
 # --------------------------------------------------------------------------- factory
-def make_stage(config, *, clock=None, rng=None) -> Stage:
-    """The one switch: ``config.driver`` in "esp301" | "modbus" | "sim" | "mock".
+def make_stage(config, *, clock=None, rng=None, sim=None) -> Stage:
+    """The one switch: ``driver`` in "esp301" | "modbus" | "sim" | "mock".
 
-    ``config`` is a ``sail_rig.config.StageConfig``; ``clock``/``rng`` are used by "sim".
+    ``config`` is a ``sail_rig.config.RigConfig`` (its ``stage`` and ``sim``
+    sections are used) or a ``StageConfig``.  ``clock`` (default: a new
+    ``SimClock``), ``rng`` (default: seeded from ``[sim] seed``) and ``sim``
+    (a ``SimConfig``) matter for "sim" only.
     """
+    if hasattr(config, "stage"):
+        sim = sim if sim is not None else getattr(config, "sim", None)
+        config = config.stage
     driver = config.driver
     if driver == "esp301":
         from drivers.esp301 import Esp301Stage
@@ -390,7 +418,7 @@ def make_stage(config, *, clock=None, rng=None) -> Stage:
         return AzModbusStage.from_config(config)
     if driver == "sim":
         from sim_backends.sim_stage import SimStage
-        return SimStage.from_config(config, clock=clock, rng=rng)
+        return SimStage.from_config(config, clock=clock, rng=rng, sim=sim)
     if driver == "mock":
         from sim_backends.sim_stage import MockStage
         return MockStage.from_config(config)
