@@ -123,6 +123,12 @@ def test_finished_run_opens_and_steps(make_window, qtbot):
     qtbot.mouseClick(r.prev_button, QtCore.Qt.MouseButton.LeftButton)
     assert r.index == 38
     assert "sim truth" in r.sample_label.text()
+    if analysis.ppe_available():  # every estimator's peaks on the image, and its error vs the truth
+        for m in analysis.methods():
+            assert m in r.sample_label.text()
+            assert r.plot.method_scatter[m].getData()[0].size >= 3
+        assert all(r.plot.peak_lines[n].isVisible() for n in ("x1", "x2", "y1", "y2"))
+        assert r.plot.model_curve.getData()[1].size == 256
 
 
 def test_bad_run_file_is_a_message(make_window, qtbot, tmp_path):

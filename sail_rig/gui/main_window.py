@@ -265,7 +265,6 @@ class MainWindow(QtWidgets.QMainWindow):
             self.survey_panel.set_state(self.survey_state)
             self.stage_panel.set_controls_enabled(True)
             self.state_label.setText(f"survey {self.survey_state}")
-            self.results_path = str(r.writer.path)
 
     # ================================================================= stage
     def _stage_command(self, what: str, fn) -> None:
