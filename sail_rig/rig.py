@@ -99,8 +99,12 @@ def open_rig(config: RigConfig, *, wire: str | None = None, realtime: bool = Fal
     from sim_backends.world import World
 
     s = config.sim
-    axis_params = [AxisParams(velocity_deg_s=a.velocity_deg_s if config.stage.driver != "sim" else s.velocity_deg_s,
-                              acceleration_deg_s2=s.acceleration_deg_s2, settle_s=s.settle_s)
+    def sim_or_axis(sim_value, axis_value):  # [sim] speeds, when given, replace the axes' for driver "sim"
+        return sim_value if (config.stage.driver == "sim" and sim_value is not None) else axis_value
+
+    axis_params = [AxisParams(velocity_deg_s=sim_or_axis(s.velocity_deg_s, a.velocity_deg_s),
+                              acceleration_deg_s2=sim_or_axis(s.acceleration_deg_s2, a.acceleration_deg_s2),
+                              settle_s=sim_or_axis(s.settle_s, a.settle_s))
                    for a in config.stage.axes]
     clock = RealClock() if (realtime or wire) else None
     world = World(unit, seed=s.seed if seed is None else seed, clock=clock, axis_params=axis_params)
