@@ -35,8 +35,8 @@ def _stage_at_rest(rig) -> bool:
 def make_window(qtbot, tmp_path):
     made = []
 
-    def make(realtime=False, n=40, rings=5, settle=0.05, **rig_kw):
-        cfg = dataclasses.replace(sim_config(), sim=FAST)  # real-time motion, quick enough for a test
+    def make(realtime=False, n=40, rings=5, settle=0.05, fast=True, **rig_kw):
+        cfg = dataclasses.replace(sim_config(), sim=FAST) if fast else sim_config()  # FAST: quick real time
         rig = open_rig(cfg, realtime=realtime, **rig_kw)
         w = MainWindow(rig, owns_rig=True, default_dir=tmp_path)
         qtbot.addWidget(w)
@@ -98,7 +98,7 @@ def test_survey_progress_pause_resume_abort(make_window, qtbot):
 
 
 def test_finished_run_opens_and_steps(make_window, qtbot):
-    w = make_window(realtime=False, n=40, rings=5)
+    w = make_window(realtime=False, n=40, rings=5, fast=False)  # the default simulated rig
     assert w.start_survey()
     qtbot.waitUntil(lambda: w.runner is None and w.survey_state == "finished", timeout=LONG)
     assert w._n_done == 40

@@ -349,11 +349,15 @@ class MainWindow(QtWidgets.QMainWindow):
         from sequences.plans import ring_survey
 
         sp = self.survey_panel
-        config = self.rig.config
-        sim = config.stage.driver == "sim"  # the visiting order uses the speeds, as sail-rig survey does
-        kw = {"velocity_deg_s": [config.sim.velocity_deg_s if sim else a.velocity_deg_s for a in config.stage.axes],
-              "acceleration_deg_s2": [config.sim.acceleration_deg_s2 if sim else a.acceleration_deg_s2
-                                      for a in config.stage.axes]}
+        # The visiting order minimises motion time at the table's own speeds.
+        kw = {}
+        try:
+            kw["velocity_deg_s"] = [float(v) for v in self.rig.stage.velocity_deg_s()]
+            kw["acceleration_deg_s2"] = [float(v) for v in self.rig.stage.acceleration_deg_s2()]
+        except Exception:
+            axes = self.rig.config.stage.axes
+            kw = {"velocity_deg_s": [a.velocity_deg_s for a in axes],
+                  "acceleration_deg_s2": [a.acceleration_deg_s2 for a in axes]}
         return ring_survey(n=sp.n_points.value(), zeta_max_deg=sp.zeta_max.value(), n_rings=sp.n_rings.value(),
                            settle_s=sp.settle.value(), **kw)
 
