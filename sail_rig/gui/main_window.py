@@ -62,6 +62,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._n_done = 0
         self._n_total = 0
         self._last_seq = 0
+        self._unseen = 0  # faults, warnings, retries, suspensions not yet seen on the Messages tab
         self.tick_times: collections.deque[float] = collections.deque(maxlen=100000)
         self.tick_work_s: collections.deque[float] = collections.deque(maxlen=100000)
         self._build_ui(default_dir)
@@ -186,13 +187,13 @@ class MainWindow(QtWidgets.QMainWindow):
     def _flag_messages(self) -> None:
         i = self.tabs.indexOf(self.messages)
         if self.tabs.currentIndex() != i:
-            n = self.messages.counts.get("fault", 0) + self.messages.counts.get("warning", 0) \
-                + self.messages.counts.get("suspended", 0) + self.messages.counts.get("retry", 0)
-            self.tabs.setTabText(i, f"Messages ({n})")
+            self._unseen += 1
+            self.tabs.setTabText(i, f"Messages ({self._unseen})")
             self.tabs.tabBar().setTabTextColor(i, QtGui.QColor("#c00000"))
 
     def _tab_changed(self, i: int) -> None:
         if i == self.tabs.indexOf(self.messages):
+            self._unseen = 0
             self.tabs.setTabText(i, "Messages")
             self.tabs.tabBar().setTabTextColor(i, self.palette().color(QtGui.QPalette.ColorRole.WindowText))
 
@@ -226,9 +227,10 @@ class MainWindow(QtWidgets.QMainWindow):
                 if k == "fault" and ev.data.get("fatal"):
                     text = "survey stopped: " + text
                 self.messages.add(EVENT_LEVELS[k], text, ev.time)
+                if k != "unsuspended":
+                    self._flag_messages()
                 if k in ("fault", "suspended"):
                     self.statusBar().showMessage(text, 15000)
-                    self._flag_messages()
             elif k == "run_finished":
                 s = ev.data.get("summary")
                 self.skymap.set_current(None)
