@@ -70,6 +70,24 @@ def _limits(config: RigConfig) -> list[AxisLimits]:
     return [AxisLimits(a.lo_deg, a.hi_deg) for a in config.stage.axes]
 
 
+def sim_axis_params(config: RigConfig):
+    """Motion of the simulated table: the ``[sim]`` speeds where given, else the emulators' defaults."""
+    from sim_backends.motion import AxisParams
+
+    s, d = config.sim, AxisParams()
+    return [AxisParams(velocity_deg_s=s.velocity_deg_s or d.velocity_deg_s,
+                       acceleration_deg_s2=s.acceleration_deg_s2 or d.acceleration_deg_s2,
+                       settle_s=d.settle_s if s.settle_s is None else s.settle_s) for _ in config.stage.axes]
+
+
+def axis_speeds(config: RigConfig) -> tuple[list[float], list[float]]:
+    """(velocity_deg_s, acceleration_deg_s2) per axis of the table ``config`` drives."""
+    if config.stage.driver == "sim" and config.sensor.driver == "sim":
+        ps = sim_axis_params(config)
+        return [p.velocity_deg_s for p in ps], [p.acceleration_deg_s2 for p in ps]
+    return ([a.velocity_deg_s for a in config.stage.axes], [a.acceleration_deg_s2 for a in config.stage.axes])
+
+
 def open_rig(config: RigConfig, *, wire: str | None = None, realtime: bool = False, unit=None,
              seed: int | None = None, stage_faults=None, sensor_faults=None, measurement_s: float = 0.02) -> Rig:
     """Build the rig that ``config`` names. ``wire``: None, "pty" or "tcp" (simulated rigs only)."""
@@ -95,13 +113,10 @@ def open_rig(config: RigConfig, *, wire: str | None = None, realtime: bool = Fal
         stage = make_stage(config.stage)
         return Rig(stage, SS330.from_config(config.sensor), config, description="simulated stage, real sensor")
 
-    from sim_backends.motion import AxisParams, RealClock
+    from sim_backends.motion import RealClock
     from sim_backends.world import World
 
-    s = config.sim
-    axis_params = [AxisParams(velocity_deg_s=a.velocity_deg_s if config.stage.driver != "sim" else s.velocity_deg_s,
-                              acceleration_deg_s2=s.acceleration_deg_s2, settle_s=s.settle_s)
-                   for a in config.stage.axes]
+    axis_params = sim_axis_params(config)
     clock = RealClock() if (realtime or wire) else None
     world = World(unit, seed=s.seed if seed is None else seed, clock=clock, axis_params=axis_params)
     if not wire:

@@ -28,12 +28,37 @@ _CMD = re.compile(r"^(\d*)([A-Z]{2})(\?)?(.*)$")
 
 @dataclass
 class WireFaults:
-    """Reply numbers (1-based, counting every reply line sent) to drop, garble or delay."""
+    """Reply numbers (1-based, counting every reply line sent) to drop, garble or delay,
+    and random faults: each reply line dropped with probability ``drop_p`` or garbled
+    with ``garble_p`` (one seeded generator)."""
 
     drop: set[int] = field(default_factory=set)
     garble: set[int] = field(default_factory=set)
     delay: set[int] = field(default_factory=set)
     delay_s: float = 1.0
+    drop_p: float = 0.0
+    garble_p: float = 0.0
+    seed: int | None = None
+    injected: int = 0  # random faults injected so far
+
+    def __post_init__(self):
+        self._rng = np.random.default_rng(self.seed)
+
+    def draw(self, k: int) -> str | None:
+        """The fault for reply number k: "drop", "garble" or None."""
+        if k in self.drop:
+            return "drop"
+        if k in self.garble:
+            return "garble"
+        if self.drop_p or self.garble_p:
+            u = self._rng.random()
+            if u < self.drop_p:
+                self.injected += 1
+                return "drop"
+            if u < self.drop_p + self.garble_p:
+                self.injected += 1
+                return "garble"
+        return None
 
 
 class Esp301Emulator:
@@ -83,10 +108,11 @@ class Esp301Emulator:
         for text in out:
             self.replies_sent += 1
             k = self.replies_sent
-            if k in self.faults.drop:
+            fault = self.faults.draw(k)
+            if fault == "drop":
                 continue
             data = (text + "\r\n").encode("ascii")
-            if k in self.faults.garble:
+            if fault == "garble":
                 data = bytes([data[0] | 0x80]) + data[1:]
             if k in self.faults.delay:
                 delayed = True
@@ -256,6 +282,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--delay-reply", type=int, action="append", default=[], metavar="N",
                    help="send the N-th reply late (see --delay-s)")
     f.add_argument("--delay-s", type=float, default=1.0, help="lateness of a delayed reply")
+    f.add_argument("--drop-p", type=float, default=0.0, metavar="P", help="drop each reply with probability P")
+    f.add_argument("--garble-p", type=float, default=0.0, metavar="P", help="garble each reply with probability P")
     f.add_argument("--stall-axis", type=int, action="append", default=[], metavar="AXIS",
                    help="axis number (1..3) that stalls on every move")
     f.add_argument("--limit-axis", type=int, action="append", default=[], metavar="AXIS",
@@ -263,8 +291,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--alarm-axis", type=int, action="append", default=[], metavar="AXIS",
                    help="axis whose drive alarms at the start of a move")
     m = parser.add_argument_group("motion model")
-    m.add_argument("--velocity", type=float, default=20.0, help="deg/s (default 20)")
-    m.add_argument("--acceleration", type=float, default=40.0, help="deg/s^2 (default 40)")
+    m.add_argument("--velocity", type=float, default=AxisParams.velocity_deg_s,
+                   help=f"deg/s (default {AxisParams.velocity_deg_s:g})")
+    m.add_argument("--acceleration", type=float, default=AxisParams.acceleration_deg_s2,
+                   help=f"deg/s^2 (default {AxisParams.acceleration_deg_s2:g})")
     m.add_argument("--settle", type=float, default=0.05, help="settle time, s (default 0.05)")
     m.add_argument("--seed", type=int, default=1, help="repeatability noise seed")
 
@@ -281,7 +311,9 @@ def model_from_args(args) -> MotionModel:
 
 
 def serve(args, transport: str, host: str, port: int, announce) -> None:
-    faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s)
+    faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s,
+                        drop_p=getattr(args, "drop_p", 0.0), garble_p=getattr(args, "garble_p", 0.0),
+                        seed=args.seed)
     dev = Esp301Emulator(model_from_args(args), faults, keep_log=False)
     server = PtyServer(dev) if transport == "pty" else TcpServer(dev, host, port)
     with server:

@@ -16,7 +16,7 @@ import select
 import threading
 import time
 import tty
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -27,12 +27,7 @@ from sim_backends.motion import AxisParams, FaultKind, MotionError, MotionModel,
 N_REGS = 0x0200
 
 
-@dataclass
-class WireFaults:
-    drop: set[int] = field(default_factory=set)
-    garble: set[int] = field(default_factory=set)
-    delay: set[int] = field(default_factory=set)
-    delay_s: float = 1.0
+from sim_backends.esp301_emulator import WireFaults  # noqa: E402  (the same fault model on both links)
 
 
 class PtyBridge:
@@ -172,9 +167,10 @@ class AzEmulator:
         k = self.replies_sent
         if k in self.faults.delay:
             time.sleep(self.faults.delay_s)  # blocks the server: the reply is late
-        if k in self.faults.drop:
+        fault = self.faults.draw(k)
+        if fault == "drop":
             return b""
-        if k in self.faults.garble:
+        if fault == "garble":
             j = len(data) - 1 if self._transport == "rtu" else 0  # RTU: CRC byte; TCP: transaction id
             data = data[:j] + bytes([data[j] ^ 0x5A]) + data[j + 1:]
         return data
@@ -257,7 +253,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def serve(args, transport: str, host: str, port: int, announce) -> None:
     from sim_backends.esp301_emulator import model_from_args
 
-    faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s)
+    faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s,
+                        drop_p=args.drop_p, garble_p=args.garble_p, seed=args.seed)
     emu = AzEmulator(model_from_args(args), faults, steps_per_deg=args.steps_per_deg, keep_log=False)
     with emu.start(transport, host, port):
         announce(emu.url)

@@ -62,8 +62,11 @@ class SimClock:
 
 @dataclass
 class AxisParams:
-    velocity_deg_s: float = 20.0
-    acceleration_deg_s2: float = 40.0
+    """One simulated axis. The default speeds are a brisk lab rotary stage's (the emulators'
+    defaults): fast enough that a 400-point survey on the wire takes under two minutes."""
+
+    velocity_deg_s: float = 90.0
+    acceleration_deg_s2: float = 450.0
     settle_s: float = 0.05
     resolution_deg: float = 0.001
     repeatability_deg: float = 0.002  # 1 sigma

@@ -101,6 +101,7 @@ def run(args) -> int:
     from sail_rig.config import load_config, sim_config
     from sail_rig.session import (RigOptions, Session, create_run, estimated_duration_s, make_engine,
                                   open_session_rig, read_resume_info)
+    from sail_rig.rig import axis_speeds
     from sail_rig.runfile import RunWriter
     from sequences.engine import State
     from sequences.plans import ring_survey
@@ -125,10 +126,7 @@ def run(args) -> int:
         if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
             raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
         options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model)
-        axes = config.stage.axes
-        v = [a.velocity_deg_s if config.stage.driver != "sim" else config.sim.velocity_deg_s for a in axes]
-        acc = [a.acceleration_deg_s2 if config.stage.driver != "sim" else config.sim.acceleration_deg_s2
-               for a in axes]
+        v, acc = axis_speeds(config)
         plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
                            az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
                            order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
