@@ -1,0 +1,616 @@
+"""Calibration of Eq. 51: the 12 construction and laboratory parameters (Section IV B).
+
+The fit minimises the rms angle between the sun vector from the image (peaks ->
+Eqs. 4-8 with candidate construction parameters) and the sun vector from the
+platform kinematics (Eq. 51 with candidate lab parameters and the logged joint
+angles), over the samples used.
+
+Residuals. Each sample contributes two numbers: the measured s0 projected on an
+orthonormal tangent basis (e1, e2) at the kinematic s0.  The basis is the
+minimal rotation of the sensor's x/y axes onto the kinematic direction, smooth
+everywhere short of 180 deg from the boresight, so the residual is differentiable
+at zero and its length is sin(angle).
+
+Optimiser (nlopt).  Parameters are scaled to O(1) steps (``SCALE``).
+
+1. A short bounded global stage (GN_CRS2_LM, a few hundred evaluations, the box
+   ``HALF_WIDTH`` around the prior) seeds the fit.
+2. A gradient polish with LD_LBFGS.  The gradient is exact for the residuals'
+   central-difference Jacobian (all 2p perturbed parameter sets go through the
+   vectorised residual in one call).  The polish runs in coordinates whitened by
+   the SVD of the Jacobian at the seed (z = z_seed + V S^-1 y), where the
+   Gauss-Newton Hessian is the identity: the strongly correlated parameters
+   (|r| > 0.99) would otherwise leave L-BFGS crawling along narrow valleys.
+   It is repeated (re-whitened) until a Gauss-Newton step from the result
+   would move no parameter by more than a hundredth of its standard error.
+
+Uncertainties: sigma^2 (J^T J)^-1 with sigma^2 the residual sum of squares over
+(2 n - p) and J the Jacobian of the (tangent) residuals at the optimum.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import nlopt
+import numpy as np
+
+from .kinematics import LAB_FIELDS, LabParams, k_inverse
+from .optics import CONSTRUCTION_FIELDS, SensorParams, angle_between
+
+PARAM_NAMES = CONSTRUCTION_FIELDS + LAB_FIELDS  # the 12 of CONVENTIONS, in order
+N_PARAMS = len(PARAM_NAMES)
+# One scaled unit of each parameter (SI): steps of this size move s0 by ~1e-3 rad.
+SCALE = np.array([1e-4, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])
+# Half-width of the global stage's box about the prior (SI).
+HALF_WIDTH = np.array([3e-4, 3e-4, 3e-4, 0.03, 0.03, 0.035, 0.035, 0.03, 0.03, 0.03, 0.03, 0.03])
+STRONG_CORRELATION = 0.99
+FD_STEP = 1e-3  # central-difference step, scaled units
+DEG = 180.0 / math.pi
+CAL_FORMAT = "sail-rig-calibration"
+CAL_FORMAT_VERSION = 1
+
+# What strong correlations mean, for the operator (printed beside the pairs).
+CORRELATION_NOTE = (
+    "A pair correlated beyond |0.99| is nearly one combination of the two: the survey "
+    "constrains their combination well but not each alone, so their individual values "
+    "and standard errors should not be read as independent measurements (e.g. h against "
+    "r2_z: a sensor-to-centre offset along the boresight and a thicker glass both scale "
+    "the boresight angle). The sun directions the calibration predicts are still accurate; "
+    "to separate the pair, hold one fixed at a known value (--fix) or survey a wider field.")
+
+
+class CalibrationError(ValueError):
+    """The data cannot be calibrated (too few samples, no convergence, bad file)."""
+
+
+# ---------------------------------------------------------------------------
+# Residuals
+# ---------------------------------------------------------------------------
+
+def params_vector(sensor: SensorParams, lab: LabParams) -> np.ndarray:
+    """The 12 parameters in CONVENTIONS order (SI)."""
+    return np.concatenate([np.asarray(sensor.construction_vector(), dtype=float), lab.vector()])
+
+
+def split_vector(x, base: SensorParams) -> tuple[SensorParams, LabParams]:
+    x = np.asarray(x, dtype=float)
+    return base.with_construction(x[:5]), LabParams.from_vector(x[5:])
+
+
+def tangent_basis(u) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal (e1, e2) perpendicular to unit vectors u (..., 3); smooth for u_z > -1."""
+    ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
+    k = 1.0 / (1.0 + uz)
+    e1 = np.stack([1.0 - ux * ux * k, -ux * uy * k, -ux], axis=-1)
+    e2 = np.stack([-ux * uy * k, 1.0 - uy * uy * k, -uy], axis=-1)
+    return e1, e2
+
+
+class Problem:
+    """Residuals of Eq. 51 against Eqs. 4-8 for fixed peaks and joint angles.
+
+    ``peaks`` (n, 4) pixels, ``joints_rad`` (n, 3); the optics not calibrated
+    (n_glass, pixel pitch, D_x, D_y, ...) come from ``base``.
+    """
+
+    def __init__(self, peaks, joints_rad, base: SensorParams, weights=None):
+        peaks = np.asarray(peaks, dtype=float)
+        joints = np.asarray(joints_rad, dtype=float)
+        if peaks.ndim != 2 or peaks.shape[1] != 4:
+            raise ValueError(f"peaks must have shape (n, 4), got {peaks.shape}")
+        if joints.shape != (peaks.shape[0], 3):
+            raise ValueError(f"joint angles must have shape ({peaks.shape[0]}, 3), got {joints.shape}")
+        self.n = peaks.shape[0]
+        self.base = base
+        self.mx = 0.5 * (peaks[:, 0] + peaks[:, 1])
+        self.my = 0.5 * (peaks[:, 2] + peaks[:, 3])
+        self.kinv = k_inverse(joints)  # (n, 3, 3), fixed by the data
+        w = np.ones(self.n) if weights is None else np.asarray(weights, dtype=float)
+        self.sqrt_w = np.sqrt(w / w.sum())
+        self.calls = 0  # parameter sets evaluated
+
+    # -- the two sun vectors, vectorised over parameter sets X (k, 12) -------
+    def measured(self, x) -> np.ndarray:
+        """s0 from Eqs. 4-8 with Eq. 1 undone, (k, n, 3) for x (k, 12) SI."""
+        x = np.atleast_2d(x)
+        h, rho_x, rho_y, psi, phi = (x[:, i:i + 1] for i in range(5))
+        dt, ng = self.base.pixel_pitch, self.base.n_glass
+        a = dt * np.cos(psi) * self.mx + rho_y
+        b = dt * np.sin(psi) * self.my + rho_x
+        q = np.sqrt(a * a + b * b + h * h)
+        sx, sy = a / q, b / q
+        c, s = np.cos(phi), np.sin(phi)
+        s0x = ng * (c * sx - s * sy)
+        s0y = ng * (s * sx + c * sy)
+        # Beyond the critical angle (never at the survey's angles) keep the residual
+        # finite and large rather than NaN, so the optimiser turns back.
+        s0z = -np.sqrt(np.maximum(1.0 - s0x * s0x - s0y * s0y, 1e-12))
+        return np.stack([s0x, s0y, s0z], axis=-1)
+
+    def kinematic(self, x) -> np.ndarray:
+        """s0 from Eq. 51, (k, n, 3)."""
+        x = np.atleast_2d(x)
+        eta1, eta2, r1x, r1y, r2x, r2y, r2z = (x[:, 5 + i, None, None] for i in range(7))
+        v = (self.kinv[None, :, :, 0] * r1x + self.kinv[None, :, :, 1] * r1y + self.kinv[None, :, :, 2]
+             + np.concatenate([r2x, r2y, r2z], axis=-1))  # (k, n, 3)
+        c1, s1 = np.cos(eta1[..., 0]), np.sin(eta1[..., 0])
+        c2, s2 = np.cos(eta2[..., 0]), np.sin(eta2[..., 0])
+        # R_x(eta1) R_y(eta2) v, with the frame rotations of CONVENTIONS.
+        vx = c2 * v[..., 0] - s2 * v[..., 2]
+        vy = v[..., 1]
+        vz = s2 * v[..., 0] + c2 * v[..., 2]
+        wx = vx
+        wy = c1 * vy + s1 * vz
+        wz = -s1 * vy + c1 * vz
+        w = np.stack([wx, wy, wz], axis=-1)
+        return -w / np.linalg.norm(w, axis=-1, keepdims=True)
+
+    def residuals(self, x) -> np.ndarray:
+        """Weighted tangent residuals (k, 2 n) (rad x sqrt(w / W)); sum of squares = mean sin^2."""
+        x = np.atleast_2d(x)
+        self.calls += x.shape[0]
+        sm = self.measured(x)
+        u = -self.kinematic(x)
+        e1, e2 = tangent_basis(u)
+        r = np.stack([np.sum(sm * e1, axis=-1), np.sum(sm * e2, axis=-1)], axis=-1)  # (k, n, 2)
+        return (r * self.sqrt_w[None, :, None]).reshape(x.shape[0], -1)
+
+    def angles(self, x) -> np.ndarray:
+        """Angle (rad) between measured and kinematic s0 per sample, (n,)."""
+        x = np.asarray(x, dtype=float)
+        return angle_between(self.measured(x)[0], self.kinematic(x)[0])
+
+    def jacobian(self, x, free) -> tuple[np.ndarray, np.ndarray]:
+        """(residual (2n,), J (2n, p_free) per scaled unit) by central differences."""
+        x = np.asarray(x, dtype=float)
+        idx = np.flatnonzero(free)
+        xs = np.repeat(x[None, :], 2 * idx.size + 1, axis=0)
+        for j, i in enumerate(idx):
+            xs[1 + 2 * j, i] += FD_STEP * SCALE[i]
+            xs[2 + 2 * j, i] -= FD_STEP * SCALE[i]
+        r = self.residuals(xs)
+        jac = (r[1::2] - r[2::2]).T / (2 * FD_STEP)
+        return r[0], jac
+
+
+# ---------------------------------------------------------------------------
+# The fit
+# ---------------------------------------------------------------------------
+
+@dataclass
+class FitResult:
+    x: np.ndarray  # (12,) SI
+    free: np.ndarray  # (12,) bool
+    stderr: np.ndarray  # (12,) SI, 0 for fixed
+    correlation: np.ndarray  # (12, 12), NaN rows/columns for fixed
+    angles: np.ndarray  # (n,) rad, per sample of the problem
+    rms: float  # rad, over samples (weights of the problem)
+    evaluations: dict
+    converged: bool
+    message: str
+    gn_step_sigma: float  # largest Gauss-Newton step left, in standard errors
+
+
+def _objective_scale(rms_guess: float) -> float:
+    return 1.0 / max(rms_guess, 1e-9) ** 2
+
+
+def _run_nlopt(opt: nlopt.opt, y0) -> tuple[np.ndarray, int, str]:
+    try:
+        y = opt.optimize(np.asarray(y0, dtype=float))
+        code = opt.last_optimize_result()
+        return y, code, _NLOPT_CODES.get(code, str(code))
+    except nlopt.RoundoffLimited:
+        return None, nlopt.ROUNDOFF_LIMITED, "roundoff limited"
+
+
+_NLOPT_CODES = {nlopt.SUCCESS: "success", nlopt.STOPVAL_REACHED: "stopval reached",
+                nlopt.FTOL_REACHED: "ftol reached", nlopt.XTOL_REACHED: "xtol reached",
+                nlopt.MAXEVAL_REACHED: "maxeval reached", nlopt.MAXTIME_REACHED: "maxtime reached"}
+
+
+def fit(problem: Problem, x0, fixed=(), global_evals: int = 300, local_evals: int = 400,
+        max_rounds: int = 4, seed: int = 0) -> FitResult:
+    """Minimise the rms angle of ``problem`` from the prior ``x0`` (12, SI)."""
+    x0 = np.asarray(x0, dtype=float).copy()
+    free = np.ones(N_PARAMS, dtype=bool)
+    for name in fixed:
+        if name not in PARAM_NAMES:
+            raise ValueError(f"unknown parameter {name!r} to hold fixed (choose from {', '.join(PARAM_NAMES)})")
+        free[PARAM_NAMES.index(name)] = False
+    idx = np.flatnonzero(free)
+    p = idx.size
+    if p == 0:
+        raise ValueError("every parameter is held fixed: nothing to calibrate")
+    evals = {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0}
+
+    def x_of(z):
+        x = x0.copy()
+        x[idx] += z * SCALE[idx]
+        return x
+
+    f_scale = _objective_scale(float(np.sqrt(np.sum(problem.residuals(x0) ** 2))))
+
+    # Stage 1: bounded global search for a seed (derivative-free, short).
+    z_seed = np.zeros(p)
+    best = float(np.sum(problem.residuals(x0) ** 2))
+    if global_evals > 0:
+        nlopt.srand(seed)
+        opt = nlopt.opt(nlopt.GN_CRS2_LM, p)
+        half = HALF_WIDTH[idx] / SCALE[idx]
+        opt.set_lower_bounds(-half)
+        opt.set_upper_bounds(half)
+        opt.set_maxeval(int(global_evals))
+
+        def f_global(z, grad):
+            evals["global"] += 1
+            return float(np.sum(problem.residuals(x_of(z)) ** 2) * f_scale)
+
+        opt.set_min_objective(f_global)
+        z, code, _ = _run_nlopt(opt, z_seed)
+        if z is not None:
+            fz = float(np.sum(problem.residuals(x_of(z)) ** 2))
+            if fz < best:
+                z_seed, best = np.asarray(z), fz
+
+    # Stage 2: L-BFGS in whitened coordinates, re-whitened until the GN step vanishes.
+    z = z_seed
+    message, converged, step_sigma = "", False, float("inf")
+    for _ in range(max_rounds):
+        r, jac = problem.jacobian(x_of(z), free)
+        evals["jacobians"] += 1
+        u_, s_, vt = np.linalg.svd(jac, full_matrices=False)
+        s_ = np.maximum(s_, s_[0] * 1e-12)
+        tmat = vt.T / s_  # z = z_c + tmat @ y
+        z_c = z.copy()
+        f_scale = _objective_scale(float(np.sqrt(np.sum(r ** 2))))
+
+        def f_local(y, grad, z_c=z_c, tmat=tmat, f_scale=f_scale):
+            evals["local"] += 1
+            zz = z_c + tmat @ y
+            rr, jj = problem.jacobian(x_of(zz), free)
+            if grad.size > 0:
+                grad[:] = 2.0 * f_scale * (tmat.T @ (jj.T @ rr))
+            return float(np.sum(rr ** 2) * f_scale)
+
+        opt = nlopt.opt(nlopt.LD_LBFGS, p)
+        opt.set_min_objective(f_local)
+        opt.set_maxeval(int(local_evals))
+        opt.set_ftol_rel(1e-14)
+        opt.set_xtol_abs(1e-7)  # y units: relative change of the residual norm
+        y, code, message = _run_nlopt(opt, np.zeros(p))
+        evals["local_rounds"] += 1
+        if y is not None:
+            z_new = z_c + tmat @ y
+            if np.sum(problem.residuals(x_of(z_new)) ** 2) <= np.sum(r ** 2):
+                z = z_new
+        # Convergence: the Gauss-Newton step from here, in standard errors.
+        r, jac = problem.jacobian(x_of(z), free)
+        evals["jacobians"] += 1
+        step, *_ = np.linalg.lstsq(jac, -r, rcond=None)
+        dof = max(r.size - p, 1)
+        sigma2 = float(np.sum(r ** 2)) * problem.n / dof  # residuals carry 1/n weights
+        cov = sigma2 / problem.n * np.linalg.pinv(jac.T @ jac)
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        step_sigma = float(np.max(np.abs(step) / np.maximum(se, 1e-300)))
+        if step_sigma < 0.01:
+            converged = True
+            break
+    x = x_of(z)
+    stderr = np.zeros(N_PARAMS)
+    stderr[idx] = se * SCALE[idx]
+    corr = np.full((N_PARAMS, N_PARAMS), np.nan)
+    d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    corr[np.ix_(idx, idx)] = cov / np.outer(d, d)
+    angles = problem.angles(x)
+    rms = float(np.sqrt(np.sum(problem.sqrt_w ** 2 * angles ** 2)))
+    return FitResult(x=x, free=free, stderr=stderr, correlation=corr, angles=angles, rms=rms,
+                     evaluations=evals, converged=converged, message=message, gn_step_sigma=step_sigma)
+
+
+def strong_pairs(correlation, threshold: float = STRONG_CORRELATION) -> list[tuple[str, str, float]]:
+    out = []
+    c = np.asarray(correlation)
+    for i in range(N_PARAMS):
+        for j in range(i + 1, N_PARAMS):
+            if np.isfinite(c[i, j]) and abs(c[i, j]) > threshold:
+                out.append((PARAM_NAMES[i], PARAM_NAMES[j], float(c[i, j])))
+    return sorted(out, key=lambda t: -abs(t[2]))
+
+
+# ---------------------------------------------------------------------------
+# A calibration: the result the rest of the project loads
+# ---------------------------------------------------------------------------
+
+@dataclass
+class Calibration:
+    """The calibrated sensor and lab parameters with their uncertainties and fit record."""
+
+    sensor: SensorParams
+    lab: LabParams
+    stderr: dict  # name -> SI standard error (0.0 for parameters held fixed)
+    correlation: np.ndarray  # (12, 12), NaN for parameters held fixed
+    fixed: tuple = ()
+    rms_error_deg: float = float("nan")
+    max_error_deg: float = float("nan")
+    mean_error_deg: float = float("nan")  # solid-angle weighted (Eq. 50) over samples used
+    n_used: int = 0
+    n_rejected: int = 0
+    rejected: dict = field(default_factory=dict)  # reason -> count
+    evaluations: dict = field(default_factory=dict)
+    converged: bool = False
+    message: str = ""
+    iterations: int = 0  # peak re-estimation rounds
+    method: str = "nlsq"
+    zeta_max_deg: float | None = None
+    source: str = ""
+    created: str = ""
+    wall_time_s: float = float("nan")
+
+    @property
+    def vector(self) -> np.ndarray:
+        return params_vector(self.sensor, self.lab)
+
+    @property
+    def params(self) -> dict:
+        return dict(zip(PARAM_NAMES, (float(v) for v in self.vector)))
+
+    @property
+    def strong_pairs(self) -> list[tuple[str, str, float]]:
+        return strong_pairs(self.correlation)
+
+    def to_dict(self) -> dict:
+        """The CONVENTIONS calibrate --json object (params, rms_error_deg, n_used) and more."""
+        base = dataclasses.asdict(self.sensor)
+        for f in CONSTRUCTION_FIELDS:
+            base.pop(f)
+        corr = [[None if not np.isfinite(c) else float(c) for c in row] for row in self.correlation]
+        return {
+            "format": CAL_FORMAT, "format_version": CAL_FORMAT_VERSION,
+            "params": self.params,
+            "rms_error_deg": self.rms_error_deg, "max_error_deg": self.max_error_deg,
+            "mean_error_deg": self.mean_error_deg,
+            "n_used": self.n_used, "n_rejected": self.n_rejected, "rejected": dict(self.rejected),
+            "stderr": {k: float(self.stderr.get(k, 0.0)) for k in PARAM_NAMES},
+            "param_names": list(PARAM_NAMES), "correlation": corr,
+            "strong_pairs": [{"a": a, "b": b, "r": r} for a, b, r in self.strong_pairs],
+            "strong_pairs_note": CORRELATION_NOTE if self.strong_pairs else "",
+            "fixed": list(self.fixed), "converged": bool(self.converged), "message": self.message,
+            "evaluations": dict(self.evaluations), "iterations": self.iterations,
+            "method": self.method, "zeta_max_deg": self.zeta_max_deg, "source": self.source,
+            "created": self.created, "wall_time_s": self.wall_time_s,
+            "sensor_fixed": base,  # the optics the calibration did not adjust (SI)
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict, name: str = "calibration") -> "Calibration":
+        if not isinstance(d, dict) or "params" not in d:
+            raise CalibrationError(f"{name}: not a sail-rig calibration (no \"params\" object)")
+        if d.get("format", CAL_FORMAT) != CAL_FORMAT:
+            raise CalibrationError(f"{name}: format is {d.get('format')!r}, expected {CAL_FORMAT!r}")
+        params = d["params"]
+        missing = [k for k in PARAM_NAMES if k not in params]
+        if missing:
+            raise CalibrationError(f"{name}: \"params\" lacks {', '.join(missing)}")
+        try:
+            x = np.array([float(params[k]) for k in PARAM_NAMES])
+            base = SensorParams(**(d.get("sensor_fixed") or {}))
+            sensor, lab = split_vector(x, base)
+        except (TypeError, ValueError) as exc:
+            raise CalibrationError(f"{name}: bad parameter value ({exc})") from None
+        corr = d.get("correlation")
+        corr = (np.array([[np.nan if c is None else c for c in row] for row in corr], dtype=float)
+                if corr is not None else np.full((N_PARAMS, N_PARAMS), np.nan))
+        if corr.shape != (N_PARAMS, N_PARAMS):
+            raise CalibrationError(f"{name}: correlation matrix has shape {corr.shape}, expected (12, 12)")
+        fnum = lambda k: float(d[k]) if d.get(k) is not None else float("nan")  # noqa: E731
+        return cls(sensor=sensor, lab=lab, stderr={k: float(v) for k, v in (d.get("stderr") or {}).items()},
+                   correlation=corr, fixed=tuple(d.get("fixed", ())), rms_error_deg=fnum("rms_error_deg"),
+                   max_error_deg=fnum("max_error_deg"), mean_error_deg=fnum("mean_error_deg"),
+                   n_used=int(d.get("n_used", 0)), n_rejected=int(d.get("n_rejected", 0)),
+                   rejected=dict(d.get("rejected", {})), evaluations=dict(d.get("evaluations", {})),
+                   converged=bool(d.get("converged", True)), message=str(d.get("message", "")),
+                   iterations=int(d.get("iterations", 0)), method=str(d.get("method", "")),
+                   zeta_max_deg=d.get("zeta_max_deg"), source=str(d.get("source", "")),
+                   created=str(d.get("created", "")), wall_time_s=fnum("wall_time_s"))
+
+    def summary(self) -> str:
+        """Human-readable table: parameters, standard errors, fit quality, strong pairs."""
+        units = {"h": ("mm", 1e3), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("mrad", 1e3),
+                 "phi": ("mrad", 1e3), "eta1": ("deg", DEG), "eta2": ("deg", DEG)}
+        lines = [f"Calibration of {self.source or 'run'} ({self.method} peaks"
+                 + (f", samples to {self.zeta_max_deg:g} deg" if self.zeta_max_deg else "") + ")",
+                 f"  {'param':8s} {'value':>14s} {'std err':>12s}  unit"]
+        for k, v in self.params.items():
+            unit, f = units.get(k, ("1e-3", 1e3))
+            se = self.stderr.get(k, 0.0)
+            se_s = "fixed" if k in self.fixed else f"{se * f:.3g}"
+            lines.append(f"  {k:8s} {v * f:14.6f} {se_s:>12s}  {unit}")
+        lines.append(f"  residual angle: rms {self.rms_error_deg:.4f} deg, max {self.max_error_deg:.4f} deg, "
+                     f"weighted mean {self.mean_error_deg:.4f} deg")
+        rej = ", ".join(f"{v} {k}" for k, v in self.rejected.items()) or "none"
+        lines.append(f"  samples: {self.n_used} used, {self.n_rejected} rejected ({rej})")
+        ev = self.evaluations
+        lines.append(f"  convergence: {'converged' if self.converged else 'NOT CONVERGED'} ({self.message}); "
+                     f"{self.iterations} peak round(s); evaluations: global {ev.get('global', 0)}, "
+                     f"local {ev.get('local', 0)} (+{ev.get('jacobians', 0)} Jacobians), "
+                     f"wall {self.wall_time_s:.2f} s")
+        pairs = self.strong_pairs
+        if pairs:
+            lines.append("  strongly correlated pairs (|r| > 0.99): "
+                         + ", ".join(f"{a}/{b} {r:+.4f}" for a, b, r in pairs))
+            lines.append("  " + CORRELATION_NOTE)
+        else:
+            c = np.where(np.isfinite(self.correlation), np.abs(self.correlation), 0) - np.eye(N_PARAMS)
+            i, j = np.unravel_index(np.argmax(c), c.shape)
+            lines.append(f"  no pair correlated beyond |0.99| (largest {PARAM_NAMES[i]}/{PARAM_NAMES[j]} "
+                         f"{self.correlation[i, j]:+.3f})")
+        return "\n".join(lines)
+
+
+def save(cal: Calibration, path, force: bool = False) -> None:
+    """Write ``cal`` as JSON; refuses to replace an existing file unless ``force``."""
+    path = os.fspath(path)
+    if os.path.exists(path) and not force:
+        raise FileExistsError(f"{path} exists; not overwriting a calibration (use --force)")
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        json.dump(cal.to_dict(), fh, indent=1, allow_nan=True)
+        fh.write("\n")
+    os.replace(tmp, path)
+
+
+def load(path) -> Calibration:
+    path = os.fspath(path)
+    try:
+        with open(path) as fh:
+            d = json.load(fh)
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: no such calibration file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{path}: not a JSON calibration file ({exc})") from None
+    return Calibration.from_dict(d, name=path)
+
+
+# ---------------------------------------------------------------------------
+# Calibrating survey data
+# ---------------------------------------------------------------------------
+
+OUTLIER_FACTOR = 5.0  # residuals beyond this times the rms are rejected (and refitted)
+OUTLIER_FLOOR_DEG = 0.01
+
+
+def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorParams(),
+                    lab: LabParams = LabParams(), weights=None, zeta_max_deg=None, fixed=(),
+                    global_evals: int = 300, local_evals: int = 400, max_rounds: int = 4,
+                    x0=None, rejected=None, name: str = "run") -> tuple[FitResult, np.ndarray, dict]:
+    """Fit the 12 parameters to given peaks (n, 4) and logged joints (n, 3, deg).
+
+    Returns (fit, used mask (n,), rejected counts by reason).  ``base``/``lab`` are
+    the prior (and the optics held as given); ``x0`` overrides the start.
+    """
+    peaks = np.asarray(peaks, dtype=float)
+    joints = np.radians(np.asarray(joints_deg, dtype=float))
+    n = peaks.shape[0]
+    use = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).copy()
+    use &= np.all(np.isfinite(peaks), axis=1) & np.all(np.isfinite(joints), axis=1)
+    rejected = dict(rejected or {})
+    n_bad = int(n - use.sum()) - sum(rejected.values())
+    if n_bad > 0:
+        rejected["no valid peaks"] = rejected.get("no valid peaks", 0) + n_bad
+    x_start = params_vector(base, lab) if x0 is None else np.asarray(x0, dtype=float)
+    if zeta_max_deg is not None:
+        from .kinematics import sun_vector_from_joints_v
+        s_nom = sun_vector_from_joints_v(np.where(np.isfinite(joints), joints, 0.0), x_start[5:])
+        beyond = np.degrees(np.arccos(np.clip(-s_nom[:, 2], -1, 1))) > zeta_max_deg
+        k = int(np.count_nonzero(beyond & use))
+        if k:
+            rejected[f"beyond {zeta_max_deg:g} deg"] = k
+        use &= ~beyond
+    w_all = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+    p_free = N_PARAMS - len(set(fixed))
+    result = None
+    evals = {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0}
+    for round_ in range(5):
+        n_use = int(use.sum())
+        if n_use < 2 * p_free:
+            why = ", ".join(f"{v} {k}" for k, v in rejected.items()) or "none rejected"
+            raise CalibrationError(f"{name}: {n_use} usable samples of {n} are too few to calibrate "
+                                   f"{p_free} parameters (need at least {2 * p_free}; {why})")
+        prob = Problem(peaks[use], joints[use], base, None)
+        result = fit(prob, x_start, fixed=fixed, global_evals=global_evals if round_ == 0 else 0,
+                     local_evals=local_evals, max_rounds=max_rounds)
+        for k in evals:
+            evals[k] += result.evaluations[k]
+        x_start = result.x
+        # Outliers: mis-assigned or merged peaks give residuals far beyond the rest.
+        limit = max(OUTLIER_FACTOR * result.rms, np.radians(OUTLIER_FLOOR_DEG))
+        out = result.angles > limit
+        if not np.any(out):
+            break
+        idx = np.flatnonzero(use)
+        use[idx[out]] = False
+        rejected["outlier"] = rejected.get("outlier", 0) + int(out.sum())
+    result.evaluations = evals
+    full = np.full(n, np.nan)
+    full[use] = result.angles
+    result.angles = full
+    return result, use, rejected
+
+
+def _weighted(values, weights):
+    w = np.asarray(weights, dtype=float)
+    return float(np.sum(w * values) / np.sum(w))
+
+
+def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabParams = LabParams(),
+              method: str = "nlsq", zeta_max_deg=None, fixed=(), weights=None,
+              global_evals: int = 300, local_evals: int = 400, max_rounds: int = 4,
+              max_iterations: int = 4, name: str = "run") -> Calibration:
+    """Peaks by ``method`` for every image, then the 12 parameters; re-estimate the peaks
+    with the calibrated parameters (psi sets the pair spacing) and fit again until no
+    parameter moves by more than a tenth of its standard error."""
+    from .estimation import TEMPLATE, estimate_peaks
+    from .kinematics import sun_vector_from_joints
+
+    t0 = time.perf_counter()
+    joints_deg = np.asarray(joints_deg, dtype=float)
+    images = np.asarray(images)
+    n = joints_deg.shape[0]
+    if joints_deg.ndim != 2 or joints_deg.shape[1] != 3:
+        raise CalibrationError(f"{name}: joint angles have shape {joints_deg.shape}, expected (n, 3)")
+    if images.shape != (n, base.n_pixels):
+        raise CalibrationError(f"{name}: images have shape {images.shape}, expected ({n}, {base.n_pixels})")
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+    sensor, lab_cur = base, lab
+    x_prev, result, total = None, None, {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0,
+                                         "peak_estimates": 0}
+    settled = False
+    for it in range(1, max_iterations + 1):
+        prior = None
+        if method == TEMPLATE:
+            from .optics import forward_peaks
+            finite = np.all(np.isfinite(joints_deg), axis=1)
+            s_kin = sun_vector_from_joints(np.radians(np.where(finite[:, None], joints_deg, 0.0)), lab_cur)
+            prior = np.where(finite[:, None], forward_peaks(sensor, s_kin), np.nan)
+        try:
+            pk = estimate_peaks(images, sensor, method, prior_peaks=prior)
+        except ValueError as exc:
+            raise CalibrationError(f"{name}: {exc}") from None
+        total["peak_estimates"] += n
+        rejected = {}
+        for r in pk.reason[~pk.valid]:
+            key = str(r) or "invalid"
+            rejected[key] = rejected.get(key, 0) + 1
+        result, use, rejected = calibrate_peaks(
+            pk.peaks, joints_deg, pk.valid, base=sensor, lab=lab_cur, zeta_max_deg=zeta_max_deg,
+            fixed=fixed, global_evals=global_evals if it == 1 else 0, local_evals=local_evals,
+            max_rounds=max_rounds, x0=None if x_prev is None else x_prev, rejected=rejected, name=name)
+        for k in result.evaluations:
+            total[k] += result.evaluations[k]
+        sensor, lab_cur = split_vector(result.x, base)
+        if x_prev is not None:
+            se = np.where(result.free, result.stderr, np.inf)
+            if np.all(np.abs(result.x - x_prev) <= 0.1 * np.maximum(se, 1e-300)):
+                settled = True
+                break
+        x_prev = result.x
+    ang = result.angles[use]
+    converged = bool(result.converged and settled)
+    msg = result.message + ("" if settled else f"; peaks not settled after {max_iterations} rounds")
+    if not result.converged:
+        msg += f"; Gauss-Newton step left {result.gn_step_sigma:.3g} standard errors"
+    return Calibration(
+        sensor=sensor, lab=lab_cur, stderr=dict(zip(PARAM_NAMES, map(float, result.stderr))),
+        correlation=result.correlation, fixed=tuple(fixed), rms_error_deg=float(np.degrees(np.sqrt(np.mean(ang ** 2)))),
+        max_error_deg=float(np.degrees(ang.max())), mean_error_deg=float(np.degrees(_weighted(ang, w[use]))),
+        n_used=int(use.sum()), n_rejected=int(n - use.sum()), rejected=rejected, evaluations=total,
+        converged=converged, message=msg, iterations=it, method=method, zeta_max_deg=zeta_max_deg,
+        source=name, created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        wall_time_s=time.perf_counter() - t0)
