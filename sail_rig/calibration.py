@@ -57,12 +57,14 @@ CAL_FORMAT_VERSION = 1
 
 # What strong correlations mean, for the operator (printed beside the pairs).
 CORRELATION_NOTE = (
-    "A pair correlated beyond |0.99| is nearly one combination of the two: the survey "
-    "constrains their combination well but not each alone, so their individual values "
-    "and standard errors should not be read as independent measurements (e.g. h against "
-    "r2_z: a sensor-to-centre offset along the boresight and a thicker glass both scale "
-    "the boresight angle). The sun directions the calibration predicts are still accurate; "
-    "to separate the pair, hold one fixed at a known value (--fix) or survey a wider field.")
+    "A pair correlated beyond |0.99| acts as one combination: the survey pins down the "
+    "combination but hardly each alone, so their separate values and standard errors are not "
+    "independent measurements and will move together from one calibration to the next. "
+    "Typical pairs: h with r2_z (a thicker glass and an offset along the boresight both scale "
+    "the boresight angle), rho_x with eta1 and rho_y with eta2 (a shifted detector and a tilted "
+    "mount both turn the whole field). The sun directions the calibration predicts over the "
+    "surveyed field are still good; outside it (e.g. beyond --zeta-max) they may not be. To "
+    "separate a pair, survey the full 70 deg field or hold one member at a known value (--fix).")
 
 
 class CalibrationError(ValueError):
@@ -454,6 +456,23 @@ class Calibration:
         return "\n".join(lines)
 
 
+def json_clean(obj):
+    """Plain JSON types, NaN and infinities as null (strict JSON for other tools)."""
+    if isinstance(obj, dict):
+        return {str(k): json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_clean(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(float(obj)) else None
+    return obj
+
+
 def save(cal: Calibration, path, force: bool = False) -> None:
     """Write ``cal`` as JSON; refuses to replace an existing file unless ``force``."""
     path = os.fspath(path)
@@ -461,7 +480,7 @@ def save(cal: Calibration, path, force: bool = False) -> None:
         raise FileExistsError(f"{path} exists; not overwriting a calibration (use --force)")
     tmp = path + ".tmp"
     with open(tmp, "w") as fh:
-        json.dump(cal.to_dict(), fh, indent=1, allow_nan=True)
+        json.dump(json_clean(cal.to_dict()), fh, indent=1)
         fh.write("\n")
     os.replace(tmp, path)
 

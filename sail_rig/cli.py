@@ -13,6 +13,9 @@ import sys
 COMMANDS = [
     "sail_rig.commands.demo",
     "sail_rig.commands.emulate",
+    "sail_rig.commands.calibrate",
+    "sail_rig.commands.evaluate",
+    "sail_rig.commands.report",
 ]
 
 
