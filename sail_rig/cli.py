@@ -16,6 +16,7 @@ COMMANDS = [
     "sail_rig.commands.calibrate",
     "sail_rig.commands.evaluate",
     "sail_rig.commands.report",
+    "sail_rig.commands.stage",
 ]
 
 
