@@ -203,13 +203,30 @@ def _objective_scale(rms_guess: float) -> float:
     return 1.0 / max(rms_guess, 1e-9) ** 2
 
 
-def _run_nlopt(opt: nlopt.opt, y0) -> tuple[np.ndarray, int, str]:
+class _Best:
+    """Keeps the best point an nlopt run evaluated (nlopt's Python exceptions lose it)."""
+
+    def __init__(self):
+        self.f, self.x = float("inf"), None
+
+    def see(self, x, f):
+        if f < self.f:
+            self.f, self.x = f, np.array(x, dtype=float)
+
+
+def _run_nlopt(opt: nlopt.opt, y0, best: _Best) -> tuple[np.ndarray, int, str]:
+    """Run ``opt`` from y0: (best point, result code, message); a failed run returns the
+    best point its objective saw (or None)."""
     try:
         y = opt.optimize(np.asarray(y0, dtype=float))
         code = opt.last_optimize_result()
+        if best.x is not None and best.f < opt.last_optimum_value():
+            y = best.x
         return y, code, _NLOPT_CODES.get(code, str(code))
     except nlopt.RoundoffLimited:
-        return None, nlopt.ROUNDOFF_LIMITED, "roundoff limited"
+        return best.x, nlopt.ROUNDOFF_LIMITED, "roundoff limited"
+    except (nlopt.runtime_error, RuntimeError, ValueError) as exc:  # nlopt.runtime_error is its own class
+        return best.x, nlopt.FAILURE, f"nlopt failure ({opt.get_errmsg() or exc})"
 
 
 _NLOPT_CODES = {nlopt.SUCCESS: "success", nlopt.STOPVAL_REACHED: "stopval reached",
@@ -250,12 +267,16 @@ def fit(problem: Problem, x0, fixed=(), global_evals: int = 300, local_evals: in
         opt.set_upper_bounds(half)
         opt.set_maxeval(int(global_evals))
 
+        best_g = _Best()
+
         def f_global(z, grad):
             evals["global"] += 1
-            return float(np.sum(problem.residuals(x_of(z)) ** 2) * f_scale)
+            f = float(np.sum(problem.residuals(x_of(z)) ** 2) * f_scale)
+            best_g.see(z, f)
+            return f
 
         opt.set_min_objective(f_global)
-        z, code, _ = _run_nlopt(opt, z_seed)
+        z, code, _ = _run_nlopt(opt, z_seed, best_g)
         if z is not None:
             fz = float(np.sum(problem.residuals(x_of(z)) ** 2))
             if fz < best:
@@ -273,20 +294,24 @@ def fit(problem: Problem, x0, fixed=(), global_evals: int = 300, local_evals: in
         z_c = z.copy()
         f_scale = _objective_scale(float(np.sqrt(np.sum(r ** 2))))
 
-        def f_local(y, grad, z_c=z_c, tmat=tmat, f_scale=f_scale):
+        best_l = _Best()
+
+        def f_local(y, grad, z_c=z_c, tmat=tmat, f_scale=f_scale, best_l=best_l):
             evals["local"] += 1
             zz = z_c + tmat @ y
             rr, jj = problem.jacobian(x_of(zz), free)
             if grad.size > 0:
                 grad[:] = 2.0 * f_scale * (tmat.T @ (jj.T @ rr))
-            return float(np.sum(rr ** 2) * f_scale)
+            f = float(np.sum(rr ** 2) * f_scale)
+            best_l.see(y, f)
+            return f
 
         opt = nlopt.opt(nlopt.LD_LBFGS, p)
         opt.set_min_objective(f_local)
         opt.set_maxeval(int(local_evals))
         opt.set_ftol_rel(1e-14)
         opt.set_xtol_abs(1e-7)  # y units: relative change of the residual norm
-        y, code, message = _run_nlopt(opt, np.zeros(p))
+        y, code, message = _run_nlopt(opt, np.zeros(p), best_l)
         evals["local_rounds"] += 1
         if y is not None:
             z_new = z_c + tmat @ y
@@ -354,6 +379,10 @@ class Calibration:
     source: str = ""
     created: str = ""
     wall_time_s: float = float("nan")
+    # The last round's data (not saved): peaks (n, 4), samples used (n,), residual angles (n,) rad.
+    peaks: np.ndarray | None = field(default=None, repr=False, compare=False)
+    used: np.ndarray | None = field(default=None, repr=False, compare=False)
+    residual_angles: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def vector(self) -> np.ndarray:
@@ -632,4 +661,4 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         n_used=int(use.sum()), n_rejected=int(n - use.sum()), rejected=rejected, evaluations=total,
         converged=converged, message=msg, iterations=it, method=method, zeta_max_deg=zeta_max_deg,
         source=name, created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        wall_time_s=time.perf_counter() - t0)
+        wall_time_s=time.perf_counter() - t0, peaks=pk.peaks, used=use, residual_angles=result.angles)

@@ -89,9 +89,18 @@ def method_errors(images, s_ref, cal: Calibration, method: str, weights) -> Meth
 
 def image_fidelity(images, s_ref, cal: Calibration) -> np.ndarray:
     """RMS difference (fraction of the peak) between each prepared image and the noise-free
-    paper-model image for the same direction (Fig. 7)."""
+    paper-model image for the same direction (Fig. 7).
+
+    Raw (integer) images are prepared as the paper does (minimum subtracted, maximum
+    scaled to 1); the simulated image then gets the same normalisation, so that the
+    comparison is of shapes, not of the unknown gain.  Float images are taken as
+    normalised already and compared with the simulation as it is.
+    """
     real = prepare_images(images)
     sim = render(cal.sensor, s_ref)
+    if np.issubdtype(np.asarray(images).dtype, np.integer):
+        sim = sim - sim.min(axis=-1, keepdims=True)
+        sim = sim / sim.max(axis=-1, keepdims=True)
     return np.sqrt(np.mean((real - sim) ** 2, axis=-1))
 
 

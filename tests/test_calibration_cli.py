@@ -1,0 +1,163 @@
+"""End to end: rendered survey images in a minimal-layout run file through the CLI."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from sail_rig.calibration import PARAM_NAMES, load
+from sail_rig.cli import main
+from sail_rig.estimation import TEMPLATE, estimate_peaks, ppe_available
+from sail_rig.optics import angle_between, forward_peaks, solve_sun_vector
+from sail_rig.kinematics import sun_vector_from_joints
+from sail_rig.runfile import read_run
+from sail_rig.survey import weighted_stats
+
+from _calib_data import survey, write_run
+
+METHOD = "nlsq" if ppe_available() else TEMPLATE
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("runs")
+    cal_run, ev_run = d / "cal.h5", d / "eval.h5"
+    ev = survey(0.5, seed=2)  # other points than the calibration survey
+    write_run(cal_run, survey(0.0, seed=1), image_dtype="uint16")  # raw counts with a dark level
+    write_run(ev_run, ev)
+    return d, cal_run, ev_run, ev
+
+
+@pytest.fixture(scope="module")
+def calibrated(runs):
+    d, cal_run, _, _ = runs
+    cal_file = d / "unit.cal.json"
+    return cal_file, _run_main(["calibrate", str(cal_run), "--json", "--out", str(cal_file), "--method", METHOD])
+
+
+def _run_main(argv):
+    import contextlib
+    import io
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def test_minimal_run_calibrates_with_conventions_json(calibrated):
+    cal_file, (rc, out, err) = calibrated
+    assert rc == 0, err
+    d = json.loads(out)
+    assert set(d["params"]) == set(PARAM_NAMES) and len(d["params"]) == 12
+    assert isinstance(d["rms_error_deg"], float) and d["rms_error_deg"] < 0.02
+    assert d["n_used"] >= 390 and d["n_used"] + d["n_rejected"] == 400
+    assert d["converged"] is True and d["evaluations"]["global"] > 0 and d["evaluations"]["local"] > 0
+    cal = load(cal_file)
+    assert cal.params == pytest.approx(d["params"], rel=0, abs=0)
+
+
+def test_calibrated_model_matches_truth_on_another_survey(calibrated, runs):
+    cal = load(calibrated[0])
+    _, _, ev_run, ev = runs
+    run = read_run(ev_run)  # the evaluation survey's images, as written
+    prior = forward_peaks(cal.sensor, sun_vector_from_joints(np.radians(run.joints_deg), cal.lab))
+    pk = estimate_peaks(run.image, cal.sensor, METHOD, prior_peaks=prior if METHOD == TEMPLATE else None)
+    s_est, ok = solve_sun_vector(cal.sensor, np.where(pk.valid[:, None], pk.peaks, 0.0))
+    st = weighted_stats(np.degrees(angle_between(s_est, ev.sun_vector)), run.weights, ok & pk.valid)
+    assert st.n_valid >= 395
+    assert st.rms <= 0.015
+
+
+def test_evaluate_json_has_conventions_keys(calibrated, runs):
+    _, _, ev_run, _ = runs
+    rc, out, err = _run_main(["evaluate", str(ev_run), "--cal", str(calibrated[0]), "--json"])
+    assert rc == 0, err
+    d = json.loads(out)
+    assert d["n"] == 400
+    for m in ("peak", "centroid", "linear_phase", "nlsq"):
+        assert {"mean_error_deg", "rms_error_deg", "max_error_deg", "n_valid"} <= set(d["methods"][m])
+    assert 0.5 < d["fidelity"]["weighted_mean_percent"] < 2.0  # sigma_g = 1% noise, same model
+    if not ppe_available():
+        assert d["methods"]["nlsq"]["available"] is False
+        t = d["methods"][TEMPLATE]
+        assert t["n_valid"] >= 395 and t["rms_error_deg"] < 0.02 and t["synthetic"]["rms_error_deg"] < 0.02
+
+
+def test_zeta_max_and_fix_options(runs, tmp_path):
+    rc, out, err = _run_main(["calibrate", str(runs[1]), "--json", "--zeta-max", "45", "--fix", "h,r2_z",
+                              "--method", METHOD, "--global-evals", "100"])
+    assert rc == 0, err
+    d = json.loads(out)
+    assert d["n_used"] < 300 and d["rejected"]["beyond 45 deg"] >= 100
+    assert d["params"]["h"] == 4.37e-3 and d["params"]["r2_z"] == 0.0  # held at the prior (Table 1)
+    assert d["stderr"]["h"] == 0.0 and d["fixed"] == ["h", "r2_z"]
+    rc, _, err = _run_main(["calibrate", str(runs[1]), "--fix", "height"])
+    assert rc == 2 and "unknown parameter(s) height" in err
+
+
+def test_out_refuses_to_overwrite(calibrated, runs):
+    cal_file, _ = calibrated
+    before = cal_file.read_bytes()
+    rc, out, err = _run_main(["calibrate", str(runs[1]), "--out", str(cal_file)])
+    assert rc == 2 and "exists" in err and "--force" in err and out == ""
+    assert cal_file.read_bytes() == before
+
+
+def test_report_writes_pngs_and_html(calibrated, runs, tmp_path):
+    out_dir = tmp_path / "report"
+    rc, out, err = _run_main(["report", str(runs[2]), "--cal", str(calibrated[0]), "--out", str(out_dir)])
+    assert rc == 0, err
+    pngs = sorted(p.name for p in out_dir.glob("*.png"))
+    assert pngs == ["cumulative_error.png", "error_map.png", "fidelity.png", "residual_vectors.png"]
+    for p in out_dir.glob("*.png"):
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+    page = (out_dir / "index.html").read_text()
+    assert all(n in page for n in pngs) and "r2_z" in page and "Table 3" in page
+    rc, _, err = _run_main(["report", str(runs[2]), "--cal", str(calibrated[0]), "--out", str(out_dir)])
+    assert rc == 2 and "--force" in err
+
+
+def _copy_without(src, dst, drop=None, replace=None):
+    with h5py.File(src, "r") as f, h5py.File(dst, "w") as g:
+        for k, v in f.attrs.items():
+            g.attrs[k] = v
+        for name in ("samples/joints_deg", "samples/image", "samples/ring", "samples/time",
+                     "rings/zeta_lo_deg", "rings/zeta_hi_deg", "rings/count"):
+            if name == drop:
+                continue
+            g[name] = (replace or {}).get(name, f[name][...])
+
+
+@pytest.mark.parametrize("case, expect", [
+    ("missing", r"has no dataset /samples/ring"),
+    ("shape", r"/samples/image has shape \(400, 128\)"),
+    ("few", r"too few to calibrate 12 parameters"),
+    ("not_hdf5", r"not an HDF5 file"),
+    ("absent", r"no such file"),
+])
+def test_bad_files_give_clear_messages(runs, tmp_path, case, expect):
+    _, cal_run, _, _ = runs
+    bad = tmp_path / f"{case}.h5"
+    if case == "missing":
+        _copy_without(cal_run, bad, drop="samples/ring")
+    elif case == "shape":
+        with h5py.File(cal_run, "r") as f:
+            img = f["samples/image"][:, :128]
+        _copy_without(cal_run, bad, replace={"samples/image": img})
+    elif case == "few":
+        with h5py.File(cal_run, "r") as f:
+            img = f["samples/image"][...]
+        img[20:] = 500  # dark frames: no sun in 380 of the images
+        _copy_without(cal_run, bad, replace={"samples/image": img})
+    elif case == "not_hdf5":
+        bad.write_text("joints,image\n")
+    out_cal = tmp_path / "never.json"
+    rc, out, err = _run_main(["calibrate", str(bad), "--out", str(out_cal), "--method", METHOD])
+    assert rc == 2 and "Traceback" not in err
+    assert str(bad) in err
+    import re
+
+    assert re.search(expect, err), err
+    assert not out_cal.exists()
