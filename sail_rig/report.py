@@ -45,7 +45,7 @@ def fig_error_map(ev: Evaluation, path):
     methods = list(ev.real)
     rows = 2 if ev.synthetic else 1
     fig, axes = plt.subplots(rows, len(methods), subplot_kw={"projection": "polar"},
-                             figsize=(3.0 * len(methods) + 1, 3.2 * rows), squeeze=False)
+                             figsize=(max(3.0 * len(methods) + 1, 6.0), 3.2 * rows), squeeze=False)
     for j, m in enumerate(methods):
         sets = [("run images", ev.real[m])] + ([("synthetic", ev.synthetic[m])] if ev.synthetic else [])
         vals = np.concatenate([r.errors_deg for _, r in sets])

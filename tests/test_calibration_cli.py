@@ -97,6 +97,14 @@ def test_zeta_max_and_fix_options(runs, tmp_path):
     assert rc == 2 and "unknown parameter(s) height" in err
 
 
+def test_unconverged_fit_is_refused(runs, tmp_path):
+    out_cal = tmp_path / "cal.json"
+    rc, out, err = _run_main(["calibrate", str(runs[1]), "--out", str(out_cal), "--method", METHOD,
+                              "--global-evals", "0", "--local-evals", "1"])
+    assert rc == 2 and "did not converge" in err and str(runs[1]) in err and "nothing written" in err
+    assert not out_cal.exists()
+
+
 def test_out_refuses_to_overwrite(calibrated, runs):
     cal_file, _ = calibrated
     before = cal_file.read_bytes()
