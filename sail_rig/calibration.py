@@ -537,11 +537,15 @@ OUTLIER_FLOOR_DEG = 0.01
 def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorParams(),
                     lab: LabParams = LabParams(), weights=None, zeta_max_deg=None, fixed=(),
                     global_evals: int = 300, local_evals: int = 400, max_rounds: int = 4,
-                    x0=None, rejected=None, name: str = "run") -> tuple[FitResult, np.ndarray, dict]:
+                    x0=None, rejected=None, name: str = "run", zeta_lab: LabParams | None = None
+                    ) -> tuple[FitResult, np.ndarray, dict]:
     """Fit the 12 parameters to given peaks (n, 4) and logged joints (n, 3, deg).
 
     Returns (fit, used mask (n,), rejected counts by reason).  ``base``/``lab`` are
-    the prior (and the optics held as given); ``x0`` overrides the start.
+    the prior (and the optics held as given); ``x0`` overrides the start.  Samples
+    beyond ``zeta_max_deg`` are selected by Eq. 51 with ``zeta_lab`` (default
+    ``lab``): the planned boresight angle, so that the selection stays put while
+    the fit moves.
     """
     peaks = np.asarray(peaks, dtype=float)
     joints = np.radians(np.asarray(joints_deg, dtype=float))
@@ -555,7 +559,8 @@ def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorPa
     x_start = params_vector(base, lab) if x0 is None else np.asarray(x0, dtype=float)
     if zeta_max_deg is not None:
         from .kinematics import sun_vector_from_joints_v
-        s_nom = sun_vector_from_joints_v(np.where(np.isfinite(joints), joints, 0.0), x_start[5:])
+        sel_lab = (zeta_lab or lab).vector()
+        s_nom = sun_vector_from_joints_v(np.where(np.isfinite(joints), joints, 0.0), sel_lab)
         beyond = np.degrees(np.arccos(np.clip(-s_nom[:, 2], -1, 1))) > zeta_max_deg
         k = int(np.count_nonzero(beyond & use))
         if k:
@@ -619,14 +624,17 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
     sensor, lab_cur = base, lab
     x_prev, result, total = None, None, {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0,
                                          "peak_estimates": 0}
-    settled = False
+    settled, failed_round, kept_pk = False, "", None
     for it in range(1, max_iterations + 1):
         prior = None
         if method == TEMPLATE:
+            # Positions predicted by the prior (not by the fit so far, which may extrapolate
+            # badly beyond --zeta-max); the fit re-centres them, the pair spacing comes from
+            # the current psi.
             from .optics import forward_peaks
             finite = np.all(np.isfinite(joints_deg), axis=1)
-            s_kin = sun_vector_from_joints(np.radians(np.where(finite[:, None], joints_deg, 0.0)), lab_cur)
-            prior = np.where(finite[:, None], forward_peaks(sensor, s_kin), np.nan)
+            s_kin = sun_vector_from_joints(np.radians(np.where(finite[:, None], joints_deg, 0.0)), lab)
+            prior = np.where(finite[:, None], forward_peaks(base, s_kin), np.nan)
         try:
             pk = estimate_peaks(images, sensor, method, prior_peaks=prior)
         except ValueError as exc:
@@ -636,10 +644,21 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         for r in pk.reason[~pk.valid]:
             key = str(r) or "invalid"
             rejected[key] = rejected.get(key, 0) + 1
-        result, use, rejected = calibrate_peaks(
-            pk.peaks, joints_deg, pk.valid, base=sensor, lab=lab_cur, zeta_max_deg=zeta_max_deg,
-            fixed=fixed, global_evals=global_evals if it == 1 else 0, local_evals=local_evals,
-            max_rounds=max_rounds, x0=None if x_prev is None else x_prev, rejected=rejected, name=name)
+        try:
+            fitted = calibrate_peaks(
+                pk.peaks, joints_deg, pk.valid, base=sensor, lab=lab_cur, zeta_max_deg=zeta_max_deg,
+                fixed=fixed, global_evals=global_evals if it == 1 else 0, local_evals=local_evals,
+                max_rounds=max_rounds, x0=None if x_prev is None else x_prev, rejected=rejected, name=name,
+                zeta_lab=lab)
+        except CalibrationError as exc:
+            if result is None:
+                raise
+            # The peaks re-estimated with the calibrated parameters are worse than before:
+            # keep the last fit, and say that it did not settle.
+            failed_round = str(exc)
+            break
+        result, use, rejected = fitted
+        kept_pk = pk
         for k in result.evaluations:
             total[k] += result.evaluations[k]
         sensor, lab_cur = split_vector(result.x, base)
@@ -649,9 +668,12 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
                 settled = True
                 break
         x_prev = result.x
+    pk = kept_pk
     ang = result.angles[use]
     converged = bool(result.converged and settled)
-    msg = result.message + ("" if settled else f"; peaks not settled after {max_iterations} rounds")
+    msg = result.message + ("" if settled else f"; peaks not settled after {it} rounds")
+    if failed_round:
+        msg += f"; round {it} with re-estimated peaks failed ({failed_round})"
     if not result.converged:
         msg += f"; Gauss-Newton step left {result.gn_step_sigma:.3g} standard errors"
     return Calibration(
