@@ -530,8 +530,9 @@ def load(path) -> Calibration:
 # Calibrating survey data
 # ---------------------------------------------------------------------------
 
-OUTLIER_FACTOR = 5.0  # residuals beyond this times the rms are rejected (and refitted)
+OUTLIER_FACTOR = 5.0  # residuals beyond this times the (robust) rms are rejected, and the fit repeated
 OUTLIER_FLOOR_DEG = 0.01
+MAX_OUTLIER_ROUNDS = 5
 
 
 def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorParams(),
@@ -570,7 +571,7 @@ def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorPa
     p_free = N_PARAMS - len(set(fixed))
     result = None
     evals = {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0}
-    for round_ in range(5):
+    for round_ in range(MAX_OUTLIER_ROUNDS):
         n_use = int(use.sum())
         if n_use < 2 * p_free:
             why = ", ".join(f"{v} {k}" for k, v in rejected.items()) or "none rejected"
@@ -582,10 +583,13 @@ def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorPa
         for k in evals:
             evals[k] += result.evaluations[k]
         x_start = result.x
-        # Outliers: mis-assigned or merged peaks give residuals far beyond the rest.
-        limit = max(OUTLIER_FACTOR * result.rms, np.radians(OUTLIER_FLOOR_DEG))
+        # Outliers: mis-assigned or merged peaks give residuals far beyond the rest.  The
+        # scale is robust (the median of a 2-D Gaussian error's length is 0.8326 of its rms),
+        # so that the outliers do not hide themselves and rejection does not cascade.
+        robust_rms = float(np.median(result.angles)) / 0.8326
+        limit = max(OUTLIER_FACTOR * robust_rms, np.radians(OUTLIER_FLOOR_DEG))
         out = result.angles > limit
-        if not np.any(out):
+        if not np.any(out) or round_ == MAX_OUTLIER_ROUNDS - 1:
             break
         idx = np.flatnonzero(use)
         use[idx[out]] = False
