@@ -16,12 +16,12 @@ COMMANDS = [
     "sail_rig.commands.calibrate",
     "sail_rig.commands.evaluate",
     "sail_rig.commands.report",
+    "sail_rig.commands.survey",
     "sail_rig.commands.stage",
 ]
 
 
-class UserError(Exception):
-    """An error the operator can fix (bad file, bad option): printed without a traceback."""
+from sail_rig.errors import UserError  # noqa: E402  (re-exported for command modules)
 
 
 def build_parser() -> argparse.ArgumentParser:
