@@ -247,7 +247,8 @@ def fit(problem: Problem, x0, fixed=(), global_evals: int = 300, local_evals: in
     p = idx.size
     if p == 0:
         raise ValueError("every parameter is held fixed: nothing to calibrate")
-    evals = {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0}
+    evals = {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0, "residual_sets": 0}
+    calls0 = problem.calls
 
     def x_of(z):
         x = x0.copy()
@@ -337,6 +338,7 @@ def fit(problem: Problem, x0, fixed=(), global_evals: int = 300, local_evals: in
     corr[np.ix_(idx, idx)] = cov / np.outer(d, d)
     angles = problem.angles(x)
     rms = float(np.sqrt(np.sum(problem.sqrt_w ** 2 * angles ** 2)))
+    evals["residual_sets"] = problem.calls - calls0  # parameter sets through the vectorised residual
     return FitResult(x=x, free=free, stderr=stderr, correlation=corr, angles=angles, rms=rms,
                      evaluations=evals, converged=converged, message=message, gn_step_sigma=step_sigma)
 
@@ -374,6 +376,7 @@ class Calibration:
     converged: bool = False
     message: str = ""
     iterations: int = 0  # peak re-estimation rounds
+    gn_step_sigma: float = float("nan")  # largest Gauss-Newton step left at the optimum, in std errors
     method: str = "nlsq"
     zeta_max_deg: float | None = None
     source: str = ""
@@ -414,6 +417,7 @@ class Calibration:
             "strong_pairs_note": CORRELATION_NOTE if self.strong_pairs else "",
             "fixed": list(self.fixed), "converged": bool(self.converged), "message": self.message,
             "evaluations": dict(self.evaluations), "iterations": self.iterations,
+            "gn_step_sigma": self.gn_step_sigma,
             "method": self.method, "zeta_max_deg": self.zeta_max_deg, "source": self.source,
             "created": self.created, "wall_time_s": self.wall_time_s,
             "sensor_fixed": base,  # the optics the calibration did not adjust (SI)
@@ -448,6 +452,7 @@ class Calibration:
                    rejected=dict(d.get("rejected", {})), evaluations=dict(d.get("evaluations", {})),
                    converged=bool(d.get("converged", True)), message=str(d.get("message", "")),
                    iterations=int(d.get("iterations", 0)), method=str(d.get("method", "")),
+                   gn_step_sigma=fnum("gn_step_sigma"),
                    zeta_max_deg=d.get("zeta_max_deg"), source=str(d.get("source", "")),
                    created=str(d.get("created", "")), wall_time_s=fnum("wall_time_s"))
 
@@ -470,8 +475,9 @@ class Calibration:
         ev = self.evaluations
         lines.append(f"  convergence: {'converged' if self.converged else 'NOT CONVERGED'} ({self.message}); "
                      f"{self.iterations} peak round(s); evaluations: global {ev.get('global', 0)}, "
-                     f"local {ev.get('local', 0)} (+{ev.get('jacobians', 0)} Jacobians), "
-                     f"wall {self.wall_time_s:.2f} s")
+                     f"local {ev.get('local', 0)} (+{ev.get('jacobians', 0)} Jacobians; "
+                     f"{ev.get('residual_sets', 0)} residual evaluations in all), "
+                     f"wall {self.wall_time_s:.2f} s; Gauss-Newton step left {self.gn_step_sigma:.1e} std. errors")
         pairs = self.strong_pairs
         if pairs:
             lines.append("  strongly correlated pairs (|r| > 0.99): "
@@ -570,7 +576,7 @@ def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorPa
     w_all = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
     p_free = N_PARAMS - len(set(fixed))
     result = None
-    evals = {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0}
+    evals = {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0, "residual_sets": 0}
     for round_ in range(MAX_OUTLIER_ROUNDS):
         n_use = int(use.sum())
         if n_use < 2 * p_free:
@@ -627,7 +633,7 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
     sensor, lab_cur = base, lab
     x_prev, result, total = None, None, {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0,
-                                         "peak_estimates": 0}
+                                         "residual_sets": 0, "peak_estimates": 0}
     settled, failed_round, kept_pk = False, "", None
     for it in range(1, max_iterations + 1):
         prior = None
@@ -685,6 +691,7 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         correlation=result.correlation, fixed=tuple(fixed), rms_error_deg=float(np.degrees(np.sqrt(np.mean(ang ** 2)))),
         max_error_deg=float(np.degrees(ang.max())), mean_error_deg=float(np.degrees(_weighted(ang, w[use]))),
         n_used=int(use.sum()), n_rejected=int(n - use.sum()), rejected=rejected, evaluations=total,
-        converged=converged, message=msg, iterations=it, method=method, zeta_max_deg=zeta_max_deg,
+        converged=converged, message=msg, iterations=it, gn_step_sigma=result.gn_step_sigma,
+        method=method, zeta_max_deg=zeta_max_deg,
         source=name, created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         wall_time_s=time.perf_counter() - t0, peaks=pk.peaks, used=use, residual_angles=result.angles)
