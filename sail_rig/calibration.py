@@ -536,7 +536,7 @@ def load(path) -> Calibration:
 # Calibrating survey data
 # ---------------------------------------------------------------------------
 
-OUTLIER_FACTOR = 5.0  # residuals beyond this times the (robust) rms are rejected, and the fit repeated
+OUTLIER_FACTOR = 8.0  # residuals beyond this times the (robust) rms are rejected, and the fit repeated
 OUTLIER_FLOOR_DEG = 0.01
 MAX_OUTLIER_ROUNDS = 5
 
