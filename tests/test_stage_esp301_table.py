@@ -9,6 +9,8 @@ from drivers.stage import AxisLimits
 from stage_fakes import ScriptedPort
 
 OK = "0, 451322, NO ERROR DETECTED\r\n"
+# after a failed read the driver flushes, asks VE? and drops every line up to its answer
+RESYNC = ("VE?\r", "ESP301 Version 3.0.1\r\n")
 
 
 def make(script, **kw):
@@ -39,6 +41,9 @@ TABLE = [
     (lambda s: s.query([("error", None)]), [("TB?\r", OK)], [(0, 451322, "NO ERROR DETECTED")]),
     (lambda s: s.query([("version", None)]), [("VE?\r", "ESP301 Version 3.0.1\r\n")], ["ESP301 Version 3.0.1"]),
     (lambda s: s.query([("ident", 1)]), [("1ID?\r", "URS100BPP\r\n")], ["URS100BPP"]),
+    (lambda s: s._hw_move(np.array([1.0, -2.0, 3.5])), [("1PA1.0000;2PA-2.0000;3PA3.5000;TB?\r", OK)], None),
+    (lambda s: s._hw_poll().tolist(), [("1MD?;2MD?;3MD?;TB?\r", "1\r\n0\r\n1\r\n" + OK)], [True, False, True]),
+    (lambda s: s._hw_home(), [("1OR0;2OR0;3OR0;TB?\r", OK)], None),
     (lambda s: s.command([("move_rel", 2, -1.5)]), [("2PR-1.5000;TB?\r", OK)], None),
     (lambda s: s.command([("home", 1, 0)]), [("1OR0;TB?\r", OK)], None),
     (lambda s: s.read_errors(), [("TB?\r", "104, 9, POSITIVE HARDWARE LIMIT DETECTED\r\n"), ("TB?\r", OK)],
@@ -80,34 +85,42 @@ def test_general_error_has_no_axis():
     assert ei.value.axis is None and ei.value.code == 6
 
 
+def test_stale_reply_is_dropped_by_resync():
+    # the first answer comes late, after the timeout: it precedes the VE? answer and is dropped
+    stage, port = make([("1TP?\r", ""), ("VE?\r", "1.0000\r\nESP301 Version 3.0.1\r\n"),
+                        ("1TP?\r", "1.0000\r\n"), ("2TP?\r", "2.0000\r\n")])
+    assert stage.query([("actual", 1)]) == [1.0]
+    assert stage.query([("actual", 2)]) == [2.0]
+
+
 def test_query_retried_after_garbled_reply():
-    stage, port = make([("1TP?;2TP?;3TP?\r", b"\xb1.0\r\n2.0\r\n3.0\r\n"),
+    stage, port = make([("1TP?;2TP?;3TP?\r", b"\xb1.0\r\n2.0\r\n3.0\r\n"), RESYNC,
                         ("1TP?;2TP?;3TP?\r", "1.0\r\n2.0\r\n3.0\r\n")])
     np.testing.assert_allclose(stage.actual_deg(), [1, 2, 3])
     assert port.done()
 
 
 def test_query_retried_after_missing_reply():
-    stage, port = make([("VE?\r", ""), ("VE?\r", "ESP301\r\n")])
+    stage, port = make([("VE?\r", ""), RESYNC, ("VE?\r", "ESP301\r\n")])
     assert stage.query([("version", None)]) == ["ESP301"]
 
 
 def test_query_retries_are_bounded():
-    stage, port = make([("1TP?\r", "")] * 3, retries=2)
+    stage, port = make([("1TP?\r", ""), RESYNC] * 3, retries=2)
     with pytest.raises(DeviceTimeout):
         stage.query([("actual", 1)])
-    assert len(port.sent) == 3
+    assert port.sent.count(b"1TP?\r") == 3
 
 
 def test_unparsable_reply_is_a_protocol_error_after_retries():
-    stage, port = make([("1TP?\r", "hello\r\n")] * 2, retries=1)
+    stage, port = make([("1TP?\r", "hello\r\n"), RESYNC] * 2, retries=1)
     with pytest.raises(ProtocolError):
         stage.query([("actual", 1)])
 
 
 def test_move_is_never_retried_only_the_error_query():
     # the reply to the move line's TB? is lost: the driver asks TB? again, never resends PA
-    stage, port = make([("1PA1.0000;TB?\r", ""), ("TB?\r", OK)], axis_numbers=(1,), names=("X",),
+    stage, port = make([("1PA1.0000;TB?\r", ""), RESYNC, ("TB?\r", OK)], axis_numbers=(1,), names=("X",),
                        limits=[AxisLimits(-5, 5)], velocity_deg_s=[1], acceleration_deg_s2=[1])
     stage.command([("move_abs", 1, 1.0)])
     assert [s for s in port.sent if b"PA" in s] == [b"1PA1.0000;TB?\r"]
@@ -138,3 +151,33 @@ def test_configure_refuses_wrong_units():
     script = [("VE?\r", "ESP301\r\n"), ("TB?\r", OK), ("1SN?;2SN?;3SN?\r", "7\r\n2\r\n7\r\n")]
     with pytest.raises(Exception, match="units"):
         Esp301Stage(ScriptedPort(script), timeout_s=0.05)
+
+
+def test_lines_longer_than_80_characters_are_refused_unsent():
+    stage, port = make([])
+    with pytest.raises(ValueError, match="80"):
+        stage.command([("set_velocity", n, 123456.0) for n in (1, 2, 3)] * 2)
+    assert port.sent == []
+
+
+def test_whole_move_sequence():
+    stage, port = make([("1TP?;2TP?;3TP?\r", "0\r\n0\r\n0\r\n"),
+                        ("1PA1.0000;2PA2.0000;3PA3.0000;TB?\r", OK),
+                        ("1MD?;2MD?;3MD?;TB?\r", "1\r\n1\r\n1\r\n" + OK),
+                        ("1TP?;2TP?;3TP?\r", "1.0001\r\n1.9990\r\n3.0000\r\n")])
+    st = stage.move([1, 2, 3])
+    st.wait(5)
+    assert st.success and port.done()
+    np.testing.assert_allclose(st.actual_deg, [1.0001, 1.999, 3.0])
+
+
+def test_error_seen_while_polling_fails_the_move_and_stops_every_axis():
+    stage, port = make([("1TP?;2TP?;3TP?\r", "0\r\n0\r\n0\r\n"),
+                        ("1PA1.0000;2PA-2.0000;3PA3.0000;TB?\r", OK),
+                        ("1MD?;2MD?;3MD?;TB?\r", "0\r\n1\r\n0\r\n205, 7, NEGATIVE HARDWARE LIMIT DETECTED\r\n"),
+                        ("1ST;2ST;3ST;TB?\r", OK)])
+    st = stage.move([1, -2, 3])
+    with pytest.raises(AxisError) as ei:
+        st.wait(5)
+    assert (ei.value.axis, ei.value.code) == ("Y", 205)
+    assert port.done()
