@@ -289,7 +289,7 @@ def fit(problem: Problem, x0, fixed=(), global_evals: int = 300, local_evals: in
     for _ in range(max_rounds):
         r, jac = problem.jacobian(x_of(z), free)
         evals["jacobians"] += 1
-        u_, s_, vt = np.linalg.svd(jac, full_matrices=False)
+        _, s_, vt = np.linalg.svd(jac, full_matrices=False)
         s_ = np.maximum(s_, s_[0] * 1e-12)
         tmat = vt.T / s_  # z = z_c + tmat @ y
         z_c = z.copy()
@@ -542,7 +542,7 @@ MAX_OUTLIER_ROUNDS = 5
 
 
 def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorParams(),
-                    lab: LabParams = LabParams(), weights=None, zeta_max_deg=None, fixed=(),
+                    lab: LabParams = LabParams(), zeta_max_deg=None, fixed=(),
                     global_evals: int = 300, local_evals: int = 400, max_rounds: int = 4,
                     x0=None, rejected=None, name: str = "run", zeta_lab: LabParams | None = None
                     ) -> tuple[FitResult, np.ndarray, dict]:
@@ -573,7 +573,6 @@ def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorPa
         if k:
             rejected[f"beyond {zeta_max_deg:g} deg"] = k
         use &= ~beyond
-    w_all = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
     p_free = N_PARAMS - len(set(fixed))
     result = None
     evals = {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0, "residual_sets": 0}
@@ -618,7 +617,16 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
               max_iterations: int = 4, name: str = "run") -> Calibration:
     """Peaks by ``method`` for every image, then the 12 parameters; re-estimate the peaks
     with the calibrated parameters (psi sets the pair spacing) and fit again until no
-    parameter moves by more than a tenth of its standard error."""
+    parameter moves by more than a tenth of its standard error.
+
+    ``joints_deg`` (n, 3) logged joint angles, ``images`` (n, N) as read; ``base`` and
+    ``lab`` are the prior (and ``base`` holds the optics not calibrated); ``fixed`` names
+    parameters held at the prior; ``zeta_max_deg`` keeps samples whose planned boresight
+    angle is within it.  The fit minimises the plain rms angle over the samples used
+    (CONVENTIONS); ``weights`` (Eq. 48) only weight the reported mean.  Raises
+    CalibrationError (with ``name``) when the data cannot be calibrated; a fit that
+    stops short comes back with ``converged`` False and the reason in ``message``.
+    """
     from .estimation import TEMPLATE, estimate_peaks
     from .kinematics import sun_vector_from_joints
 
