@@ -118,7 +118,7 @@ def open_rig(config: RigConfig, *, wire: str | None = None, realtime: bool = Fal
 
     axis_params = sim_axis_params(config)
     clock = RealClock() if (realtime or wire) else None
-    world = World(unit, seed=s.seed if seed is None else seed, clock=clock, axis_params=axis_params)
+    world = World(unit, seed=config.sim.seed if seed is None else seed, clock=clock, axis_params=axis_params)
     if not wire:
         stage = world.stage(_limits(config), [a.name for a in config.stage.axes],
                             MotionSettings(poll_interval_s=0.01, timeout_factor=config.stage.timeout_factor,
