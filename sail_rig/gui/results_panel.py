@@ -85,6 +85,7 @@ class ResultsPanel(QtWidgets.QWidget):
         rl.addLayout(cal_row)
         self.cal_label = QtWidgets.QLabel(an.CALIBRATION_MISSING or "no calibration")
         self.cal_label.setWordWrap(True)
+        self.cal_label.setMinimumHeight(2 * self.cal_label.fontMetrics().lineSpacing() + 4)
         rl.addWidget(self.cal_label)
         self.table = QtWidgets.QTableWidget(0, 4)
         self.table.setHorizontalHeaderLabels(["parameter", "value", "std err", "unit"])
@@ -260,8 +261,8 @@ class ResultsPanel(QtWidgets.QWidget):
                 self.table.setItem(r, c, item)
         self.table.resizeColumnsToContents()
         self.cal_label.setText(f"rms error {cal.rms_error_deg * 3600:.2f} arcsec, {cal.n_used} used, "
-                               f"{cal.n_rejected} rejected"
-                               + ("" if cal.converged else f"; not converged: {cal.message}"))
+                               f"{cal.n_rejected} rejected" + ("" if cal.converged else "; not converged (hover)"))
+        self.cal_label.setToolTip(cal.message or "")
         self.estimator.calibration = cal
 
     def show_outcome(self, outcome: an.CalibrationOutcome) -> None:
