@@ -12,11 +12,13 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from drivers.errors import DeviceError
+
 N_PIXELS = 256
 
 
-class SensorError(Exception):
-    """Base of every sun-sensor error (the lead reconciles it with drivers/errors.py)."""
+class SensorError(DeviceError):
+    """Base of every sun-sensor error; a ``DeviceError`` like every driver's."""
 
 
 class SensorTimeout(SensorError, TimeoutError):

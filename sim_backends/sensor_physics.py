@@ -32,7 +32,7 @@ class Realism:
     scatter_fraction: float = 0.012  # broad scattered-light halo, fraction of a peak
     scatter_width_px: float = 25.0
     floor_fraction: float = 0.003  # uniform stray light, fraction of a peak
-    read_noise: float = 6.0  # counts rms
+    read_noise: float = 18.0  # counts rms (with shot noise about 0.8% of a peak, the paper's "less than 1%")
     electrons_per_count: float = 12.0  # shot noise: variance = signal / this
     target_brightness: float = 3200.0  # auto-exposure aims the brightest pixel here
     exposure_min_us: float = 20.0

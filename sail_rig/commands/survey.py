@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import hashlib
 import math
 import signal
 import sys
@@ -36,6 +38,7 @@ def add_arguments(p):
     p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--capture-log", metavar="FILE", help=argparse.SUPPRESS)  # reliability tests: point, sha1
 
 
 class Progress:
@@ -86,6 +89,24 @@ class Progress:
             self.stream.write(text + "\n")
             self.stream.flush()
         self.last_pct = pct
+
+
+class CaptureLog:
+    """Appends ``point sha1(image)`` for every recorded sample (for the kill -9 reliability checks)."""
+
+    def __init__(self, path):
+        self.f = open(path, "a", buffering=1)
+
+    def __call__(self, ev) -> None:
+        if ev.kind == "recorded":
+            self.f.write(f"{ev.point} {image_digest(ev.data['image'])}\n")
+            self.f.flush()
+
+
+def image_digest(image) -> str:
+    import numpy as np
+
+    return hashlib.sha1(np.ascontiguousarray(image, dtype=np.uint16).tobytes()).hexdigest()
 
 
 def _fmt(seconds: float) -> str:
@@ -153,7 +174,10 @@ def run(args) -> int:
     print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg; "
           f"estimated duration on the real rig {_fmt(real_rig)}")
     progress = Progress(quiet=args.quiet)
-    engine = make_engine(rig, plan, writer, observers=[progress])
+    observers = [progress]
+    if args.capture_log:
+        observers.append(CaptureLog(args.capture_log))
+    engine = make_engine(rig, plan, writer, observers=observers)
     session = Session(rig, plan, writer, engine, path, options)
     result: dict = {}
 

@@ -1,0 +1,44 @@
+"""The survey command end to end on the simulated rig: run, resume, kill -9 and resume."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sail_rig.cli import main
+from sail_rig.runfile import read_run
+
+from survey_reliability import kill_and_resume
+
+
+def test_survey_command_runs_and_resume_has_nothing_to_do(tmp_path, capsys):
+    path = tmp_path / "run.h5"
+    assert main(["survey", "--sim", "--n", "30", "--rings", "4", "--out", str(path), "--quiet",
+                 "--note", "bench 3"]) == 0
+    out = capsys.readouterr().out
+    assert "estimated duration on the real rig" in out and "finished: 30/30" in out
+    run = read_run(path)
+    assert run.n == 30 and run.attrs["note"] == "bench 3" and run.attrs["simulated"]
+    assert json.loads(run.attrs["rig_config"])["stage"]["driver"] == "sim"
+    assert main(["survey", "--resume", str(path)]) == 0
+    assert "nothing to do" in capsys.readouterr().out
+    # An existing file is not overwritten.
+    assert main(["survey", "--sim", "--n", "30", "--out", str(path)]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+def test_preflight_refuses_targets_outside_limits(tmp_path, capsys):
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[stage]\ndriver = "sim"\n[stage.axes.Y]\nlo_deg = -45.0\nhi_deg = 45.0\n'
+                   '[sensor]\ndriver = "sim"\n')
+    path = tmp_path / "run.h5"
+    assert main(["survey", "--config", str(cfg), "--out", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "outside the software limits" in err and "axis Y" in err and "nothing moved" in err
+    assert not path.exists()
+
+
+@pytest.mark.parametrize("trial", range(3))
+def test_kill_9_then_resume(tmp_path, trial):
+    result = kill_and_resume(tmp_path, n=120, rng=np.random.default_rng(100 + trial), kills=2)
+    assert result["rows"] == 120 and result["checked"] > 0
