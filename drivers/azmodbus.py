@@ -79,6 +79,7 @@ class AzModbusStage(PolledStage):
         self.stations = tuple(int(s) for s in stations)
         self.steps_per_deg = np.asarray(steps_per_deg, dtype=float)
         self.timeout_s, self.retries = float(timeout_s), int(retries)
+        self.retry_count = 0  # reads re-sent so far (the sequencer records them per point)
         self._commanded = np.zeros(len(self.names))
         self._drain = threading.Event()
         # a drive may raise MOVE a little after the trigger: until MOVE was seen (or this grace
@@ -143,6 +144,7 @@ class AzModbusStage(PolledStage):
                     return list(self._check(rr, f"read {address:#06x}", i).registers)
                 except (ModbusException, DeviceTimeout, OSError) as exc:
                     last = exc
+                    self.retry_count += 1
                     self._recover()
         raise DeviceTimeout(f"axis {self.names[i]}: read {address:#06x} failed after "
                             f"{self.retries + 1} tries: {last}")

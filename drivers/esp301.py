@@ -114,6 +114,7 @@ class Esp301Stage(PolledStage):
                          velocity_deg_s, acceleration_deg_s2, settle_s, settings)
         self.axis_numbers = tuple(int(n) for n in axis_numbers)
         self.timeout_s, self.retries, self.home_mode = float(timeout_s), int(retries), int(home_mode)
+        self.retry_count = 0  # queries re-sent so far (the sequencer records them per point)
         self._wlock = threading.Lock()  # writes only: abort() never waits for a read
         if isinstance(port, str):
             import serial
@@ -211,6 +212,7 @@ class Esp301Stage(PolledStage):
                     return self._transact(line, parsers)
                 except (DeviceTimeout, ProtocolError) as exc:
                     last = exc
+                    self.retry_count += 1
                     self._resync()
         assert last is not None
         raise last

@@ -32,6 +32,7 @@ class RigOptions:
     seed: int | None = None
     paper_model: bool = False
     measurement_s: float = 0.02
+    fault_rate: float = 0.0  # wire only: fraction of replies dropped or corrupted, on both links
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -57,8 +58,17 @@ def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None 
             unit = TrueUnit.from_dict(truth)
         elif options.paper_model:
             unit = TrueUnit.paper_model()
+    stage_faults = sensor_faults = None
+    if options.fault_rate:
+        from sim_backends.esp301_emulator import WireFaults
+        from sim_backends.nsp_emulator import Faults
+
+        p = float(options.fault_rate) / 2
+        seed = 7 if options.seed is None else options.seed
+        stage_faults = WireFaults(drop_p=p, garble_p=p, seed=seed)
+        sensor_faults = Faults(drop_p=p, crc_error_p=p, seed=seed + 1)
     return open_rig(config, wire=options.wire, realtime=options.realtime, unit=unit, seed=options.seed,
-                    measurement_s=options.measurement_s)
+                    measurement_s=options.measurement_s, stage_faults=stage_faults, sensor_faults=sensor_faults)
 
 
 def estimated_duration_s(plan: Plan, config: RigConfig, capture_s: float = 0.2) -> float:

@@ -284,10 +284,14 @@ class Engine:
         if self._abort.is_set():
             raise _Aborted()
 
+    def _stage_retries(self) -> int:
+        return int(getattr(self.stage, "retry_count", 0) or 0)
+
     def _run_point(self, point: Point) -> None:
         self._emit("point_started", point, target_deg=point.target_deg, ring=point.ring)
         frame = None
         point_retries = 0
+        stage_retries0 = self._stage_retries()
         for step in point.steps():
             self._check_abort()
             if isinstance(step, Move):
@@ -298,7 +302,9 @@ class Engine:
                 frame, point_retries = self._capture(point)
             elif isinstance(step, Record):
                 self._check_abort()
-                self._record(point, frame, point_retries)
+                stage_retries = self._stage_retries() - stage_retries0
+                self.retries += stage_retries
+                self._record(point, frame, point_retries + stage_retries)
 
     def _move(self, point: Point, step: Move) -> None:
         status = self.stage.move(step.target_deg)
@@ -334,7 +340,9 @@ class Engine:
                     raise
                 reason = f"sensor not answering ({exc})"
             else:
-                retries += int(getattr(frame, "retries", 0) or 0)
+                driver_retries = int(getattr(frame, "retries", 0) or 0)
+                retries += driver_retries
+                self.retries += driver_retries
                 reason = None
                 for s in self.suspenders:
                     reason = s.check(frame, point)

@@ -62,12 +62,13 @@ class SimClock:
 
 @dataclass
 class AxisParams:
-    """One simulated axis. The default speeds are a brisk lab rotary stage's (the emulators'
-    defaults): fast enough that a 400-point survey on the wire takes under two minutes."""
+    """One simulated axis. The default motion is a direct-drive rotary stage's (the emulators'
+    defaults): fast enough that a 400-point survey on the wire takes under two minutes.  A
+    survey's small Z steps are acceleration-limited, so the acceleration sets its duration."""
 
-    velocity_deg_s: float = 90.0
-    acceleration_deg_s2: float = 450.0
-    settle_s: float = 0.05
+    velocity_deg_s: float = 120.0
+    acceleration_deg_s2: float = 1800.0
+    settle_s: float = 0.03
     resolution_deg: float = 0.001
     repeatability_deg: float = 0.002  # 1 sigma
     hard_lo_deg: float = -190.0

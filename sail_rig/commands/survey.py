@@ -30,11 +30,14 @@ def add_arguments(p):
                    help="azimuth offset in steps of each ring (0.5: the evaluation survey)")
     p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
     p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine", help="visiting order")
-    p.add_argument("--settle", type=float, default=0.2, metavar="S", help="settle time after each move")
+    p.add_argument("--settle", type=float, default=0.05, metavar="S",
+                   help="extra settle time after each move is reported done (default 0.05 s)")
     p.add_argument("--note", default="", help="operator's note stored in the run file")
     p.add_argument("--wire", choices=("pty", "tcp"), help="simulated rig: real drivers against wire-level emulators")
     p.add_argument("--realtime", action="store_true", help="simulated rig: real time instead of modelled time")
     p.add_argument("--seed", type=int, help="simulated rig: random seed")
+    p.add_argument("--fault-rate", type=float, default=0.0, metavar="P",
+                   help="with --wire: drop or corrupt this fraction of the emulators' replies (e.g. 0.01)")
     p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -146,7 +149,12 @@ def run(args) -> int:
         config = sim_config() if args.sim else load_config(args.config)
         if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
             raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
-        options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model)
+        if args.fault_rate and not args.wire:
+            raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
+        if not 0 <= args.fault_rate < 0.5:
+            raise UserError(f"--fault-rate must be in [0, 0.5), got {args.fault_rate}")
+        options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
+                             fault_rate=args.fault_rate)
         v, acc = axis_speeds(config)
         plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
                            az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
