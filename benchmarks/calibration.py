@@ -26,7 +26,7 @@ from sail_rig.estimation import TEMPLATE, estimate_peaks, ppe_available  # noqa:
 from sail_rig.kinematics import joints_for_sun, sun_vector_from_joints  # noqa: E402
 from sail_rig.optics import angle_between, forward_peaks, render, solve_sun_vector  # noqa: E402
 from sail_rig.survey import ring_grid, weighted_stats  # noqa: E402
-from sim_backends.sensor_physics import Realism, SensorPhysics  # noqa: E402
+from sim_backends.sensor_physics import SensorPhysics  # noqa: E402
 from sim_backends.world import TrueUnit  # noqa: E402
 
 
@@ -98,7 +98,7 @@ def main():
               f"{cal.rms_error_deg:.4f} deg, {cal.n_used} used / {cal.n_rejected} rejected; converged {cal.converged}")
         print(f"  scipy least_squares (trf) from the prior: differs from nlopt's optimum by at most {r['dev'].max():.2e} standard errors "
               f"({r['ls_nfev']} evaluations, {r['t_ls']:.2f} s)")
-        print(f"  parameters vs truth, in standard errors: "
+        print("  parameters vs truth, in standard errors: "
               + ", ".join(f"{k} {z:+.1f}" for k, z in zip(C.PARAM_NAMES, r["z_truth"])))
         pairs = cal.strong_pairs
         print(f"  strongly correlated pairs: {', '.join(f'{a}/{b} {c:+.4f}' for a, b, c in pairs) or 'none'}")

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
-from sail_rig import __version__
 from sail_rig.config import AxisConfig, RigConfig, SensorConfig, SimConfig, StageConfig
 from sail_rig.rig import Rig, open_rig
 from sail_rig.runfile import RunFileError, RunWriter, read_run

@@ -16,13 +16,12 @@ import select
 import threading
 import time
 import tty
-from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
 
 from drivers import azmodbus as az
-from sim_backends.motion import AxisParams, FaultKind, MotionError, MotionModel, RealClock
+from sim_backends.motion import MotionError, MotionModel, RealClock
 
 N_REGS = 0x0200
 

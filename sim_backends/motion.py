@@ -14,50 +14,14 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence
+from typing import Sequence
 
 import numpy as np
 
+from sim_backends.clock import Clock, RealClock, SimClock  # noqa: F401  (re-exported)
+
 AXES = ("X", "Y", "Z")
-
-
-class Clock(Protocol):
-    def now(self) -> float: ...
-
-    def sleep(self, dt: float) -> None: ...
-
-
-class RealClock:
-    """Wall time (monotonic)."""
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    def sleep(self, dt: float) -> None:
-        if dt > 0:
-            time.sleep(dt)
-
-
-class SimClock:
-    """Simulated time: ``sleep`` advances time instantly.  Thread-safe."""
-
-    def __init__(self, start: float = 0.0):
-        self._t = float(start)
-        self._lock = threading.Lock()
-
-    def now(self) -> float:
-        with self._lock:
-            return self._t
-
-    def sleep(self, dt: float) -> None:
-        if dt > 0:
-            self.advance(dt)
-
-    def advance(self, dt: float) -> None:
-        with self._lock:
-            self._t += float(dt)
 
 
 @dataclass

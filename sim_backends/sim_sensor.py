@@ -9,48 +9,20 @@
 
 from __future__ import annotations
 
-import threading
-import time
-from typing import Protocol
 
 from drivers.sensor import Frame, SensorSettings, updated_settings
+from sim_backends.clock import Clock, RealClock, SimClock
 from sim_backends.image_source import ImageSource, SimMeasurement, StandInPeaksSource
 
 
-class Clock(Protocol):
-    def now(self) -> float:
-        """POSIX seconds."""
-        ...
-
-    def sleep(self, dt: float) -> None:
-        ...
-
-
-class SystemClock:
-    def now(self) -> float:
-        return time.time()
-
-    def sleep(self, dt: float) -> None:
-        if dt > 0:
-            time.sleep(dt)
-
-
-class ManualClock:
-    """Virtual time: ``sleep`` advances ``now`` at once (thread-safe)."""
+class ManualClock(SimClock):
+    """Modelled time starting at a fixed POSIX-like instant (``sleep`` advances it at once)."""
 
     def __init__(self, start: float = 1_800_000_000.0):
-        self._t = float(start)
-        self._lock = threading.Lock()
+        super().__init__(start)
 
-    def now(self) -> float:
-        with self._lock:
-            return self._t
 
-    def sleep(self, dt: float) -> None:
-        with self._lock:
-            self._t += max(0.0, float(dt))
-
-    advance = sleep
+SystemClock = RealClock
 
 
 def frame_from_measurement(m: SimMeasurement, timestamp: float, **extras) -> Frame:
@@ -84,11 +56,12 @@ class SimSensor:
 
     def capture(self) -> Frame:
         t0 = self.clock.now()
+        stamp = self.clock.wall() if hasattr(self.clock, "wall") else t0
         self.clock.sleep(self.measurement_s)
         m = self.source.measure()
         self.clock.sleep(self.transfer_s)
         self.captures += 1
-        return frame_from_measurement(m, t0, capture_s=self.clock.now() - t0)
+        return frame_from_measurement(m, stamp, capture_s=self.clock.now() - t0)
 
     def read_settings(self) -> SensorSettings:
         return self._settings

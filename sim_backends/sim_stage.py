@@ -12,9 +12,9 @@ from typing import Sequence
 
 import numpy as np
 
-from drivers.errors import AxisError, DeviceError
+from drivers.errors import AxisError
 from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, MoveStatus, PolledStage, check_targets
-from sim_backends.motion import AxisParams, Clock, MotionError, MotionModel, RealClock, SimClock
+from sim_backends.motion import AxisParams, Clock, MotionError, MotionModel, SimClock
 
 
 def _axis_cfgs(config):

@@ -11,7 +11,7 @@ from drivers import make_stage
 from drivers.azmodbus import AzModbusStage
 from drivers.esp301 import Esp301Stage
 from sail_rig.cli import UserError
-from sail_rig.config import ConfigError, StageConfig, load_config, parse_config
+from sail_rig.config import ConfigError, StageConfig, parse_config
 from sim_backends.sim_stage import MockStage, SimStage
 
 ROOT = Path(__file__).resolve().parents[1]

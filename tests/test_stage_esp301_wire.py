@@ -1,7 +1,6 @@
 """ESP301 driver end to end against its wire-level emulator (pty and TCP), the emulator's
 protocol, and every fault the emulator can inject."""
 
-import os
 import subprocess
 import sys
 import threading

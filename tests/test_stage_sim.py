@@ -220,7 +220,7 @@ def test_no_out_of_limit_command_reaches_the_wire(lims, fracs, driver):
         sent = client.sent
     n = len(sent)
     try:
-        status = st.move(targets)
+        st.move(targets)
     except LimitError as e:
         event("move refused")
         assert len(sent) == n  # refused before a single byte

@@ -22,7 +22,7 @@ from .results_panel import ResultsPanel
 from .skymap import SkyMap
 from .stage_panel import StagePanel
 from .survey_panel import SurveyPanel
-from .worker import AnalysisThread, Hub, RigMonitor, SurveyRunner, SurveySetupError, build_survey, run_in_thread
+from .worker import AnalysisThread, Hub, RigMonitor, SurveyRunner, build_survey, run_in_thread
 
 ABORT_KEYS = ("Ctrl+Shift+A", "F12")
 GIL_SWITCH_S = 0.001  # the GUI thread gets the interpreter back within ~1 ms of a busy worker

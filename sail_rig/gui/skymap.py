@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6 import QtCore, QtWidgets
 
 
 def polar_xy(zeta_deg, az_deg) -> tuple[np.ndarray, np.ndarray]:
