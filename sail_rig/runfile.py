@@ -169,14 +169,13 @@ class RunWriter:
             if f.attrs.get("format") != FORMAT:
                 raise RunFileError(path, "is not a sail-rig run file that can be resumed")
             s = f["samples"]
-            point = s["point"][...]
-            done = int(np.argmax(point < 0)) if np.any(point < 0) else point.size
-            if done < point.size:
-                for ds in s.values():
+            rows = _common_rows(f)
+            point = s["point"][:rows]
+            done = int(np.argmax(point < 0)) if np.any(point < 0) else rows
+            per_sample = list(s.values()) + (list(f["truth"].values()) if "truth" in f else [])
+            for ds in per_sample:
+                if ds.shape[0] != done:
                     ds.resize(done, axis=0)
-                if "truth" in f:
-                    for ds in f["truth"].values():
-                        ds.resize(done, axis=0)
         return cls._open_for_append(path)
 
     # Writing ---------------------------------------------------------------
@@ -215,6 +214,7 @@ class RunWriter:
         for g in groups:
             for ds in g.values():
                 ds.flush()
+        self._f.flush()  # every extent and value on disk before the row is marked complete
         self._samples["point"][i] = int(sample["point"])
         self._samples["point"].flush()
         self._f.flush()
@@ -231,6 +231,14 @@ class RunWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _common_rows(f: h5py.File) -> int:
+    """Rows present in every per-sample dataset (a killed writer may leave extents unequal)."""
+    lengths = [ds.shape[0] for ds in f["samples"].values() if isinstance(ds, h5py.Dataset)]
+    if "truth" in f:
+        lengths += [ds.shape[0] for ds in f["truth"].values() if isinstance(ds, h5py.Dataset)]
+    return min(lengths) if lengths else 0
 
 
 def recover(path) -> bool:
@@ -339,8 +347,11 @@ def read_run(path) -> RunData:
             raise RunFileError(path, f"/samples/image has shape {image.shape}, expected (n, {N_PIXELS})")
         n = image.shape[0]
         if "point" in s:
-            point = s["point"][:n]
-            complete = point >= 0
+            # sail-rig's own file: rows are complete when marked; a crash may leave the
+            # last row's datasets of unequal length, and that row is not complete.
+            n = _common_rows(f)
+            image = image[:n]
+            complete = s["point"][:n] >= 0
         else:
             complete = np.ones(n, dtype=bool)
         lengths = {k: s[k].shape[0] for k in ("joints_deg", "ring", "time")}

@@ -146,3 +146,24 @@ def test_reopen_drops_incomplete_last_row(tmp_path):
     run = read_run(path)
     np.testing.assert_array_equal(run.extra["point"], [0, 1, 2, 3])
     np.testing.assert_array_equal(run.image[3], sample(3, grid)["image"])
+
+
+def test_unequal_extents_after_a_crash_drop_the_last_row(tmp_path):
+    grid = ring_grid()
+    path = tmp_path / "run.h5"
+    w = RunWriter.create(path, rings=rings_of(grid), truth={"h": 4.3e-3})
+    for i in range(3):
+        w.append(sample(i, grid), truth={"sun_vector": grid.sun_vectors[i], "joints_deg": [0, 0, i]})
+    # A writer killed mid-row: samples extended (and even marked), truth not.
+    for ds in w._samples.values():
+        ds.resize(4, axis=0)
+    w._samples["point"][3] = 3
+    w.close()
+    run = read_run(path)
+    assert run.n == 3 and run.truth.sun_vector.shape == (3, 3)
+    w = RunWriter.reopen(path)
+    assert w.n_samples == 3
+    w.append(sample(3, grid), truth={"sun_vector": grid.sun_vectors[3], "joints_deg": [0, 0, 3]})
+    w.close()
+    run = read_run(path)
+    assert run.n == 4 and run.truth.sun_vector.shape == (4, 3)
