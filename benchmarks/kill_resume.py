@@ -41,7 +41,7 @@ def main():
                 continue
         ok += 1
         print(f"trial {k + 1}: {r['rows']} distinct points, {r['checked']} images checked against the captures, "
-              f"file opened after {r['opens_after_kill']} of {args.kills} kills")
+              f"the file existed and opened after {r['opens_after_kill']} of {args.kills} kills (the others came before it was created)")
     print(f"{ok} of {args.trials} trials passed in {time.monotonic() - t0:.0f} s")
     return 0 if ok == args.trials else 1
 
