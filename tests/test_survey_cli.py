@@ -42,3 +42,42 @@ def test_preflight_refuses_targets_outside_limits(tmp_path, capsys):
 def test_kill_9_then_resume(tmp_path, trial):
     result = kill_and_resume(tmp_path, n=120, rng=np.random.default_rng(100 + trial), kills=2)
     assert result["rows"] == 120 and result["checked"] > 0
+
+
+def test_ctrl_c_stops_the_table_closes_the_file_and_prints_the_resume_command(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    path = tmp_path / "run.h5"
+    env = dict(os.environ, PYTHONPATH=str(root))
+    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "survey", "--sim", "--realtime", "--n", "60",
+                             "--out", str(path), "--quiet"], cwd=root, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if path.exists():
+                try:
+                    if read_run(path).n >= 3:
+                        break
+                except Exception:
+                    pass
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "aborted" in out and f"sail-rig survey --resume {path}" in out
+    run = read_run(path)  # closed consistent: opens without recovery
+    import h5py
+
+    with h5py.File(path, "r") as f:  # a normal (non-SWMR) open works only on a cleanly closed file
+        assert f["samples/point"].shape[0] == run.n
+    assert 3 <= run.n < 60

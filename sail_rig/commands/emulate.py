@@ -35,6 +35,11 @@ def add_arguments(parser):
         p.set_defaults(_emulator=mod)
 
 
+def _terminate(signum, frame):
+    """SIGTERM ends the serve loop as Ctrl-C does."""
+    raise KeyboardInterrupt
+
+
 def _announce(url: str) -> None:
     print(url, flush=True)
 
@@ -42,8 +47,7 @@ def _announce(url: str) -> None:
 def run(args) -> int:
     from sim_backends.link import parse_hostport
 
-    # SIGTERM ends the serve loop like Ctrl-C does.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, _terminate)
     host, port = ("127.0.0.1", 0)
     transport = "pty"
     if args.tcp:
