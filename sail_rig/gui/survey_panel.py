@@ -79,13 +79,19 @@ class SurveyPanel(QtWidgets.QGroupBox):
             buttons.addWidget(b)
         lay.addRow(buttons)
         self.progress = QtWidgets.QProgressBar()
-        self.progress.setRange(0, 1)
+        self.progress.setRange(0, self.n_points.value())
         self.progress.setValue(0)
         self.progress.setFormat("%v / %m points")
+        self.n_points.valueChanged.connect(self._planned_points_changed)
         lay.addRow(self.progress)
         self.eta_label = QtWidgets.QLabel("idle")
         lay.addRow(self.eta_label)
         self.set_state("idle")
+
+    def _planned_points_changed(self, n: int) -> None:
+        """Before a survey starts, the bar shows the planned number of points."""
+        if self.progress.value() == 0:
+            self.progress.setRange(0, n)
 
     def _browse(self) -> None:
         path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Run file", self.out_path.text(), "HDF5 (*.h5 *.hdf5)")
