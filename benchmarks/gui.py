@@ -1,7 +1,7 @@
 """Benchmark: the operator's window while a simulated survey runs with a 10 Hz sensor (issue: GUI).
 
-Runs the window offscreen on the simulated rig in real time (``measurement_s =
-0.1``: a 10 Hz sensor), starts a ring survey from the window and measures, over
+Runs the window offscreen on the simulated rig in real time (a 40 ms
+measurement plus the 60 ms line transfer of a capture: a 10 Hz sensor), starts a ring survey from the window and measures, over
 ``--seconds`` of the survey, the redraw rate (ticks of the GUI timer, each
 reading the latest data and redrawing what changed), how often the live plot
 was repainted, and the longest gap between timer ticks (the longest time the
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     from sail_rig.rig import open_rig
 
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
-    rig = open_rig(sim_config(), realtime=True, measurement_s=0.1)
+    rig = open_rig(sim_config(), realtime=True, measurement_s=0.04)
     with tempfile.TemporaryDirectory() as tmp:
         w = MainWindow(rig, owns_rig=True, default_dir=tmp)
         w.ask_close = lambda: True
@@ -107,7 +107,7 @@ def main(argv=None) -> int:
     ldt = live["t1"] - live["t0"]
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; GIL switch interval "
           f"{sys.getswitchinterval() * 1e3:.1f} ms; timer interval {w.timer.interval()} ms")
-    print(f"GUI benchmark, phase 1: {ldt:.1f} s of live view (no survey; sensor measurement 0.1 s + 0.06 s line)")
+    print(f"GUI benchmark, phase 1: {ldt:.1f} s of live view (no survey; sensor measurement 0.04 s + 0.06 s line: 10 Hz)")
     print(f"  live image updates:             {(live['n1'] - live['n0']) / ldt:.1f} /s")
     print(f"  redraws (timer ticks):          {ls['ticks']} = {ls['rate_hz']:.1f} /s")
     print(f"  longest gap between ticks:      {ls['max_gap_ms']:.1f} ms; 99th percentile {ls['p99_gap_ms']:.1f} ms")
