@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from sail_rig.optics import (
-    InvalidPeaks, SensorParams, forward_peaks, inverse_sun_vector, peaks_on_array,
+    InvalidPeaks, SensorParams, forward_peaks, forward_peaks_checked, inverse_sun_vector, peaks_on_array,
     solve_sun_vector, sun_from_angles,
 )
 from sail_rig.survey import ring_grid
@@ -46,6 +46,15 @@ def test_boresight_peaks_symmetric_about_pixel_zero():
 def test_field_of_view_stays_on_array():
     p = SensorParams()
     assert np.all(peaks_on_array(p, forward_peaks(p, fov_directions())))
+
+
+def test_peaks_that_leave_the_array_are_flagged():
+    # With Table 1 the critical angle keeps every peak on the array; a thicker filter does not.
+    p = SensorParams(h=8.0e-3)
+    s0 = sun_from_angles(np.radians([30.0, 80.0, 60.0]), np.radians([0.0, 90.0, 90.0]))
+    m, valid = forward_peaks_checked(p, s0)
+    assert valid.tolist() == [True, False, False]
+    assert np.all(np.isfinite(m))
 
 
 @pytest.mark.parametrize("bad, match", [

@@ -14,6 +14,7 @@ from .geometry import (
     boresight_azimuth,
     check_sun_vector,
     forward_peaks,
+    forward_peaks_checked,
     inverse_sun_vector,
     peaks_on_array,
     refract,
@@ -25,7 +26,7 @@ from .params import CONSTRUCTION_FIELDS, SensorParams
 
 __all__ = [
     "CONSTRUCTION_FIELDS", "InvalidPeaks", "SensorParams", "SlitResponse", "add_noise",
-    "angle_between", "boresight_azimuth", "check_sun_vector", "forward_peaks",
+    "angle_between", "boresight_azimuth", "check_sun_vector", "forward_peaks", "forward_peaks_checked",
     "inverse_sun_vector", "peaks_on_array", "refract", "render", "render_peaks",
     "render_peaks_direct", "render_peaks_fast", "slit_pattern", "slit_response",
     "solve_sun_vector", "sun_bands", "sun_from_angles", "sun_scale",

@@ -64,6 +64,12 @@ def peaks_on_array(p: SensorParams, m, margin_px: float = 0.0) -> np.ndarray:
     return np.all((m >= lo - 0.5 + margin_px) & (m <= hi - 0.5 - margin_px), axis=-1)
 
 
+def forward_peaks_checked(p: SensorParams, s0, margin_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs. 1-3 with a flag: (peaks (..., 4), valid (...)), valid where all four fall on the array."""
+    m = forward_peaks(p, s0)
+    return m, peaks_on_array(p, m, margin_px)
+
+
 def solve_sun_vector(p: SensorParams, m) -> tuple[np.ndarray, np.ndarray]:
     """Eqs. 4-8 with Eq. 1 undone: peaks (..., 4) -> (s0 (..., 3), valid (...)).
 
