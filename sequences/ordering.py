@@ -8,20 +8,11 @@ avoids the full turn of Z that visiting every ring in azimuth order costs.
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
+from drivers.stage import trapezoid_time
 
 
-
-def trapezoid_time(distance_deg: float, v_deg_s: float, a_deg_s2: float) -> float:
-    """Time of a rest-to-rest move with speed limit v and acceleration a."""
-    d = abs(distance_deg)
-    if d == 0:
-        return 0.0
-    if d >= v_deg_s * v_deg_s / a_deg_s2:
-        return d / v_deg_s + v_deg_s / a_deg_s2
-    return 2.0 * math.sqrt(d / a_deg_s2)
 
 
 def move_time(a_deg, b_deg, v_deg_s: Sequence[float], acc_deg_s2: Sequence[float]) -> float:

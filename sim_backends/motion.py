@@ -19,6 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
+from drivers.stage import trapezoid_time  # noqa: F401  (one profile-time formula for all)
 from sim_backends.clock import Clock, RealClock, SimClock  # noqa: F401  (re-exported)
 
 AXES = ("X", "Y", "Z")
@@ -67,16 +68,6 @@ class AxisState:
     alarm: int = 0  # drive alarm code, 0 none
     homed: bool = False
     faults: set = field(default_factory=set)  # armed FaultKind values
-
-
-def trapezoid_time(distance_deg: float, v: float, a: float) -> float:
-    """Time of a rest-to-rest trapezoidal (or triangular) move."""
-    d = abs(distance_deg)
-    if d == 0:
-        return 0.0
-    if d >= v * v / a:
-        return d / v + v / a
-    return 2.0 * math.sqrt(d / a)
 
 
 def _trapezoid(t0: float, p0: float, p1: float, v: float, a: float) -> list[_Phase]:
