@@ -53,7 +53,7 @@ class SurveyPanel(QtWidgets.QGroupBox):
         cell("zeta max:", self.zeta_max)
         self.settle = QtWidgets.QDoubleSpinBox()
         self.settle.setRange(0.0, 60.0)
-        self.settle.setValue(0.2)
+        self.settle.setValue(0.05)  # as the survey command: extra settle after "done"
         self.settle.setDecimals(2)
         self.settle.setSuffix(" s")
         cell("settle:", self.settle)
