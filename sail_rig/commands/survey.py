@@ -188,24 +188,31 @@ def run(args) -> int:
     engine = make_engine(rig, plan, writer, observers=observers)
     session = Session(rig, plan, writer, engine, path, options)
     result: dict = {}
+    finished = threading.Event()
 
     def work():
         try:
             result["summary"] = engine.run()
         except BaseException as exc:  # reported below; the engine stopped the stage
             result["error"] = exc
+        finally:
+            finished.set()
 
     old_term = signal.signal(signal.SIGTERM, lambda *_: engine.abort())
     worker = threading.Thread(target=work, name="survey", daemon=True)
     worker.start()
     interrupted = False
+    # Wait on an Event, not Thread.join: a join interrupted by Ctrl-C can leave the thread
+    # looking finished to later joins (CPython 3.11), and the summary would be missing.
     try:
-        while worker.is_alive():
-            worker.join(0.2)
+        while not finished.wait(0.2):
+            pass
     except KeyboardInterrupt:
         interrupted = True
         engine.abort()
-        worker.join(30)
+        if not finished.wait(60):
+            print("the survey did not stop within 60 s of the abort; the stage was told to abort",
+                  file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, old_term)
         session.close()
@@ -213,6 +220,9 @@ def run(args) -> int:
         sys.stderr.write("\n")
     if "error" in result:
         raise result["error"]
+    if "summary" not in result:
+        print(f"interrupted; continue with:  sail-rig survey --resume {path}")
+        return 130
     s = result["summary"]
     print(f"{s.state.value}: {s.n_recorded}/{s.n_total} points recorded in {path} "
           f"({s.n_this_run} this run, {_fmt(s.elapsed_s)} wall, {_fmt(s.modelled_s)} rig time, "
