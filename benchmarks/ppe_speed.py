@@ -17,12 +17,12 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from _timing import median_time  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 from sail_rig.optics import SensorParams, angle_between, render, solve_sun_vector  # noqa: E402
@@ -30,15 +30,6 @@ from sail_rig.ppe import METHODS, estimate, estimate_batch  # noqa: E402
 from sail_rig.ppe import nlsq as _nlsq  # noqa: E402
 from sail_rig.ppe.estimate import front_end  # noqa: E402
 from sail_rig.survey import ring_grid, weighted_stats  # noqa: E402
-
-
-def median_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def scipy_fit(x, pix, start, cls, spacing, sigma, half_width):

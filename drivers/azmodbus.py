@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from drivers.errors import AxisError, DeviceError, DeviceTimeout
-from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, PolledStage
+from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, PolledStage, axis_kwargs
 
 # ---- register map (PROTOCOLS section 3)
 REG_DIRECT = 0x0058          # 16 registers: 8 x 32-bit
@@ -111,16 +111,10 @@ class AzModbusStage(PolledStage):
 
     @classmethod
     def from_config(cls, config) -> "AzModbusStage":
-        axes = config.axes
-        settings = MotionSettings(config.poll_interval_s, config.timeout_factor,
-                                  config.timeout_margin_s, config.position_tolerance_deg)
         return cls(config.port, baudrate=config.baudrate, parity=config.parity,
                    timeout_s=config.timeout_s, retries=config.retries,
-                   stations=[a.number for a in axes], steps_per_deg=[a.steps_per_deg for a in axes],
-                   names=[a.name for a in axes], limits=[AxisLimits(a.lo_deg, a.hi_deg) for a in axes],
-                   velocity_deg_s=[a.velocity_deg_s for a in axes],
-                   acceleration_deg_s2=[a.acceleration_deg_s2 for a in axes],
-                   settle_s=[a.settle_s for a in axes], settings=settings)
+                   stations=[a.number for a in config.axes],
+                   steps_per_deg=[a.steps_per_deg for a in config.axes], **axis_kwargs(config))
 
     # ------------------------------------------------------------------ wire
     def _check(self, rr, what: str, i: int):

@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from drivers.errors import AxisError, DeviceError, DeviceTimeout, ProtocolError
-from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, PolledStage
+from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, PolledStage, axis_kwargs
 
 
 @dataclass(frozen=True)
@@ -136,16 +136,10 @@ class Esp301Stage(PolledStage):
 
     @classmethod
     def from_config(cls, config) -> "Esp301Stage":
-        axes = config.axes
-        settings = MotionSettings(config.poll_interval_s, config.timeout_factor,
-                                  config.timeout_margin_s, config.position_tolerance_deg)
         return cls(config.port, baudrate=config.baudrate, timeout_s=config.timeout_s,
                    retries=config.retries, rtscts=config.rtscts,
-                   axis_numbers=[a.number for a in axes], names=[a.name for a in axes],
-                   limits=[AxisLimits(a.lo_deg, a.hi_deg) for a in axes],
-                   velocity_deg_s=[a.velocity_deg_s for a in axes],
-                   acceleration_deg_s2=[a.acceleration_deg_s2 for a in axes],
-                   settle_s=[a.settle_s for a in axes], settings=settings, home_mode=config.home_mode)
+                   axis_numbers=[a.number for a in config.axes], home_mode=config.home_mode,
+                   **axis_kwargs(config))
 
     # ------------------------------------------------------------------ wire
     def _write(self, line: str) -> None:

@@ -397,6 +397,17 @@ class PolledStage:
         self.close()
 
 
+def axis_kwargs(config) -> dict:
+    """Constructor arguments every PolledStage driver reads from a ``StageConfig``."""
+    axes = config.axes
+    return dict(names=[a.name for a in axes], limits=[AxisLimits(a.lo_deg, a.hi_deg) for a in axes],
+                velocity_deg_s=[a.velocity_deg_s for a in axes],
+                acceleration_deg_s2=[a.acceleration_deg_s2 for a in axes],
+                settle_s=[a.settle_s for a in axes],
+                settings=MotionSettings(config.poll_interval_s, config.timeout_factor,
+                                        config.timeout_margin_s, config.position_tolerance_deg))
+
+
 # --------------------------------------------------------------------------- factory
 def make_stage(config, *, clock=None, rng=None, sim=None) -> Stage:
     """The one switch: ``driver`` in "esp301" | "modbus" | "sim" | "mock".

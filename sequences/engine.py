@@ -201,10 +201,10 @@ class Engine:
         return self.clock.now() if self.clock is not None else time.monotonic()
 
     def _sleep(self, dt: float) -> None:
-        """Modelled wait; wakes early on abort or resume."""
+        """Wait dt (modelled time with a clock, real time without); wakes early on abort or resume."""
         if dt <= 0:
             return
-        if self.clock is not None and not getattr(self.clock, "real", False):
+        if self.clock is not None:
             self.clock.sleep(dt)
         else:
             self._wake.wait(dt)
@@ -368,12 +368,10 @@ class Engine:
     def _hold(self, dt: float) -> None:
         """Wait while suspended: modelled time advances, and real time passes too, so that
         a condition cleared from outside (an operator, a test) is seen."""
-        if self.clock is not None and not getattr(self.clock, "real", False):
-            self.clock.sleep(dt)
+        self._sleep(dt)
+        if self.clock is not None:
             self._wake.wait(min(dt, 0.02))
             self._wake.clear()
-        else:
-            self._sleep(dt)
 
     def _record(self, point: Point, frame, retries: int) -> None:
         actual = np.asarray(self.stage.actual_deg(), dtype=float)
