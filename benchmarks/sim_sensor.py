@@ -22,7 +22,9 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     world = World(seed=1)
-    world.stage().move((0.0, -35.0, 60.0)).wait(30)
+    stage = world.stage()
+    stage.enable()
+    stage.move((0.0, -35.0, 60.0)).wait(30)
     sensor = world.sensor(measurement_s=0.0, transfer_s=0.0)
     sensor.capture()  # tables built
     rates = []

@@ -1,8 +1,5 @@
-"""Device drivers: the stage interface and its real backends."""
+"""Device drivers: the stage and sensor interfaces, their codecs and real backends.
 
-
-def make_stage(config, **kw):
-    """See ``drivers.stage.make_stage``."""
-    from drivers.stage import make_stage as _make
-
-    return _make(config, **kw)
+Nothing here imports ``sim_backends``: the switch between real, simulated and
+mock devices is the application's (``sail_rig.rig.make_stage``).
+"""

@@ -4,18 +4,33 @@ One drive per axis (station ids from configuration).  Register map and bits:
 PROTOCOLS section 3, all in the constants below (one place to edit).
 Uses pymodbus's synchronous clients with ``device_id=``; the client's own
 retries are off: reads are retried here (bounded), writes never.
+
+Excitation (PROTOCOLS section 3): a drive is READY only while excited and
+not in alarm.  FREE (bit 6 of the input command) is a level: the driver keeps
+it in every write to the input command, so a STOP pulse never excites a drive
+that was freed.  ``enable`` resets a present alarm, excites each drive that is
+not excited with a falling edge of FREE (set, then clear; a drive already
+excited is left alone, so its shaft is never let go) and checks READY; a move
+reads READY first and is refused, before anything is sent, to a drive that is
+not ready.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from typing import Sequence
 
 import numpy as np
 
-from drivers.errors import AxisError, DeviceError, DeviceTimeout
-from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, PolledStage, axis_kwargs
+from drivers.errors import AxisError, DeviceError, DeviceTimeout, PortError, os_error_cause
+from drivers.stage import AXIS_NAMES, AxisLimits, HwAxis, MotionSettings, PolledStage, axis_kwargs
+
+DEVICE = "stage (AZ Modbus)"
+# pymodbus logs connection failures itself; without a handler Python would print them to stderr
+# next to our one-line message.  An application that configures logging still sees them.
+logging.getLogger("pymodbus").addHandler(logging.NullHandler())
 
 # ---- register map (PROTOCOLS section 3)
 REG_DIRECT = 0x0058          # 16 registers: 8 x 32-bit
@@ -66,6 +81,23 @@ def _is_tcp(port: str) -> tuple[str, int] | None:
     return None
 
 
+def probe_open(port: str, timeout_s: float) -> None:
+    """Open and close the port once, so that a failure says why (pymodbus only says it failed)."""
+    tcp = _is_tcp(port)
+    try:
+        if tcp:
+            import socket
+
+            socket.create_connection(tcp, timeout=timeout_s).close()
+        else:
+            import serial
+
+            serial.Serial(port, exclusive=True).close()
+    except (OSError, ValueError) as exc:  # serial.SerialException is an OSError
+        raise PortError(DEVICE, port, "cannot open" if not tcp else "cannot connect",
+                        os_error_cause(exc) or str(exc)) from None
+
+
 class AzModbusStage(PolledStage):
     def __init__(self, port, *, baudrate: int = 19200, parity: str = "N", timeout_s: float = 0.5,
                  retries: int = 2, stations: Sequence[int] = (1, 2, 3),
@@ -87,7 +119,11 @@ class AzModbusStage(PolledStage):
         self.start_grace_s = 0.1
         self._move_t0 = 0.0
         self._seen_move = np.ones(len(self.names), dtype=bool)
+        self._free = np.zeros(len(self.names), dtype=bool)  # the FREE level this driver holds per drive
+        self._moving_at_start = False
+        self.port_name = port if isinstance(port, str) else "<injected client>"
         if isinstance(port, str):
+            probe_open(port, timeout_s)
             from pymodbus.client import ModbusSerialClient, ModbusTcpClient
             from pymodbus.framer import FramerType
 
@@ -101,10 +137,18 @@ class AzModbusStage(PolledStage):
         else:
             self.client = port  # a pymodbus-like client (tests)
         if not self.client.connect():
-            raise DeviceError(f"cannot connect to Modbus drives at {port}")
+            raise PortError(DEVICE, self.port_name, "cannot connect", "pymodbus could not open it")
         try:
             with self._io:
-                self._commanded = self._hw_actual()
+                try:
+                    self._commanded = self._hw_actual()
+                except DeviceTimeout:
+                    raise PortError(DEVICE, self.port_name,
+                                    f"station {self.stations[0]} does not answer ({self.retries + 1} tries, "
+                                    f"{self.timeout_s:g} s each)",
+                                    f"drives off, wrong port, station numbers or baud rate ({baudrate})?") from None
+                for i in range(len(self.names)):  # learn the FREE level the drives hold now
+                    self._free[i] = bool(self.read(i, REG_INPUT_CMD, 1)[0] & IN_FREE)
         except BaseException:
             self.client.close()
             raise
@@ -185,8 +229,20 @@ class AzModbusStage(PolledStage):
                 self.write(i, REG_ALARM_RESET, [0])
 
     def _pulse(self, i: int, bit: int) -> None:
-        self.write(i, REG_INPUT_CMD, [bit])
-        self.write(i, REG_INPUT_CMD, [0])
+        level = IN_FREE if self._free[i] else 0  # FREE is a level: keep it through the pulse
+        self.write(i, REG_INPUT_CMD, [bit | level])
+        self.write(i, REG_INPUT_CMD, [level])
+
+    def identify(self) -> str:
+        return (f"Oriental AZ drives at stations {', '.join(map(str, self.stations))} "
+                f"({', '.join(f'{s:g}' for s in self.steps_per_deg)} steps/deg)")
+
+    def _axis_state(self, i: int) -> HwAxis:
+        regs = self.read(i, REG_OUTPUT_STATUS, 4)  # status pair, then the present alarm pair
+        w, alarm = regs[1], from_words(regs[2:4])
+        code = (alarm or 0xFF) if w & OUT_ALM_A else 0
+        return HwAxis(bool(w & (OUT_READY | OUT_MOVE)) and not code, bool(w & OUT_MOVE), code,
+                      ALARMS.get(code, "drive alarm") if code else "")
 
     def close(self) -> None:
         super().close()
@@ -200,7 +256,19 @@ class AzModbusStage(PolledStage):
         self._move_t0 = time.monotonic()
         self._seen_move[:] = False
 
+    def _wait_at_rest(self, limit_s: float = 3.0) -> None:
+        """A START while a drive still moves (decelerating after a stop) does nothing: wait for rest."""
+        deadline = time.monotonic() + limit_s
+        for i in range(len(self.names)):
+            while self.status_word(i) & OUT_MOVE:
+                if time.monotonic() > deadline:
+                    raise DeviceError(f"{DEVICE} on {self.port_name}: axis {self.names[i]} still moving "
+                                      f"{limit_s:g} s after a stop")
+                self._drain.wait(0.02)
+
     def _hw_move(self, target: np.ndarray) -> None:
+        if self._moving_at_start:
+            self._wait_at_rest()
         self._arm_done_check()
         for i, t in enumerate(target):
             spd = self.steps_per_deg[i]
@@ -210,6 +278,8 @@ class AzModbusStage(PolledStage):
             self._commanded[i] = round(t * spd) / spd
 
     def _hw_home(self) -> None:
+        if self._moving_at_start:
+            self._wait_at_rest()
         self._arm_done_check()
         for i in range(len(self.names)):
             self._pulse(i, IN_ZHOME)
@@ -248,6 +318,35 @@ class AzModbusStage(PolledStage):
     def _hw_abort(self) -> None:
         self._hw_stop()
 
+    def _hw_motors(self, with_moving: bool = True) -> list[HwAxis]:
+        return [self._axis_state(i) for i in range(len(self.names))]
+
+    def _hw_start_state(self) -> tuple[np.ndarray, list[HwAxis]]:
+        hw = self._hw_motors(with_moving=True)
+        self._moving_at_start = any(h.moving for h in hw)
+        return self._hw_actual(), hw
+
     def _hw_enable(self, on: bool) -> None:
+        if not on:
+            for i in range(len(self.names)):
+                self.write(i, REG_INPUT_CMD, [IN_FREE])
+                self._free[i] = True
+            return
         for i in range(len(self.names)):
-            self.write(i, REG_INPUT_CMD, [0 if on else IN_FREE])
+            h = self._axis_state(i)
+            if h.alarm_code:
+                self.write(i, REG_ALARM_RESET, [1])
+                self.write(i, REG_ALARM_RESET, [0])
+            if not h.enabled or self._free[i]:
+                self.write(i, REG_INPUT_CMD, [IN_FREE])  # a falling edge of FREE excites the drive
+                self.write(i, REG_INPUT_CMD, [0])
+            self._free[i] = False
+        bad = {}
+        for i, name in enumerate(self.names):
+            h = self._axis_state(i)
+            if not h.enabled:
+                bad[name] = (f"alarm {h.alarm_code:#x} ({h.alarm_text}) still present" if h.alarm_code
+                             else "not READY after excitation (the drive's own excitation input off?)")
+        if bad:
+            raise DeviceError(f"{DEVICE} on {self.port_name}: "
+                              + "; ".join(f"axis {a}: {r}" for a, r in bad.items()))

@@ -9,6 +9,14 @@ controller answers each query with one line ending CR LF; several commands
 share a line separated by ``;``.  The driver appends ``TB?`` to every line
 holding a command that can fail and raises ``AxisError`` for a non-zero
 code; every read has a timeout; queries are retried (bounded), moves never.
+
+Power-up (PROTOCOLS section 2): motors off, positions 0, software limits and
+speeds lost.  The driver reads ``nMO?`` with the start positions of every move
+and refuses one to a motor that is off before sending it; ``enable`` sends the
+limits and speeds again, then ``nMO`` and checks that every motor came on;
+``stop`` sends ``nST`` only to axes whose motor is on (``nST`` to a motor that
+is off is an error on the controller).  A port that cannot be used raises
+``PortError`` naming the device, the port and the likely cause.
 """
 
 from __future__ import annotations
@@ -20,8 +28,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from drivers.errors import AxisError, DeviceError, DeviceTimeout, ProtocolError
-from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, PolledStage, axis_kwargs
+from drivers.errors import (AxisError, DeviceError, DeviceTimeout, NotReadyError, PortError, ProtocolError,
+                            os_error_cause)
+from drivers.stage import AXIS_NAMES, AxisLimits, HwAxis, MotionSettings, PolledStage, axis_kwargs
+
+DEVICE = "stage (ESP301)"
 
 
 @dataclass(frozen=True)
@@ -89,6 +100,7 @@ AXIS_ERRORS: dict[int, str] = {
     13: "MOTOR NOT ENABLED",
 }
 ERR_AMPLIFIER, ERR_HW_POS, ERR_HW_NEG, ERR_SW_POS, ERR_SW_NEG, ERR_MOTOR_OFF = 2, 4, 5, 6, 7, 13
+ALARM_CODES = (2, 3, 4, 5)  # axis faults the driver remembers as the axis's alarm until the next enable
 ERR_NO_COMMAND, ERR_AXIS_RANGE, ERR_AXIS_MISSING, ERR_PARAM_MISSING = 6, 9, 37, 38
 
 
@@ -115,15 +127,20 @@ class Esp301Stage(PolledStage):
         self.axis_numbers = tuple(int(n) for n in axis_numbers)
         self.timeout_s, self.retries, self.home_mode = float(timeout_s), int(retries), int(home_mode)
         self.retry_count = 0  # queries re-sent so far (the sequencer records them per point)
+        self.version = ""
+        self.baudrate = int(baudrate)
+        self.port_name = port if isinstance(port, str) else str(getattr(port, "port", None) or "<injected port>")
+        self._alarm: list[tuple[int, str]] = [(0, "")] * len(self.names)  # last axis fault since enable
         self._wlock = threading.Lock()  # writes only: abort() never waits for a read
         if isinstance(port, str):
             import serial
 
             try:
                 self.port = serial.serial_for_url(port, baudrate=baudrate, timeout=timeout_s,
-                                                  write_timeout=timeout_s, rtscts=rtscts)
-            except (serial.SerialException, ValueError) as exc:
-                raise DeviceError(f"cannot open {port}: {exc}") from None
+                                                  write_timeout=timeout_s, rtscts=rtscts,
+                                                  exclusive=not port.startswith(("socket://", "rfc2217://")))
+            except (serial.SerialException, ValueError, OSError) as exc:
+                raise PortError(DEVICE, port, "cannot open", os_error_cause(exc) or str(exc)) from None
         else:
             self.port = port
         self._owns_port = isinstance(port, str)
@@ -149,13 +166,13 @@ class Esp301Stage(PolledStage):
                 self.port.write(data)
                 self.port.flush()
             except Exception as exc:  # serial.SerialException, OSError, write timeout
-                raise DeviceError(f"write failed: {exc}") from None
+                raise PortError(DEVICE, self.port_name, "write failed", os_error_cause(exc) or str(exc)) from None
 
     def _readline(self) -> str:
         try:
             raw = self.port.read_until(b"\n")
         except Exception as exc:
-            raise DeviceError(f"read failed: {exc}") from None
+            raise PortError(DEVICE, self.port_name, "read failed", os_error_cause(exc) or str(exc)) from None
         if not raw.endswith(b"\n"):
             raise DeviceTimeout(f"no reply within {self.timeout_s} s (got {raw!r})")
         try:
@@ -190,8 +207,9 @@ class Esp301Stage(PolledStage):
                 raise ProtocolError(f"cannot parse reply {text!r} to {line!r}") from None
         return out
 
-    def query(self, cmds: list[tuple[str, int | None]]) -> list:
-        """Queries only (retried): ``[("actual", 1), ("error", None)]`` -> parsed replies."""
+    def query(self, cmds: list[tuple[str, int | None]], retries: int | None = None) -> list:
+        """Queries only (retried ``retries`` times, default the driver's):
+        ``[("actual", 1), ("error", None)]`` -> parsed replies."""
         parts, parsers = [], []
         for name, n in cmds:
             c = COMMANDS[name]
@@ -201,7 +219,7 @@ class Esp301Stage(PolledStage):
         line = self._line(parts)
         last: DeviceError | None = None
         with self._io:
-            for _ in range(self.retries + 1):
+            for _ in range((self.retries if retries is None else retries) + 1):
                 try:
                     return self._transact(line, parsers)
                 except (DeviceTimeout, ProtocolError) as exc:
@@ -242,6 +260,10 @@ class Esp301Stage(PolledStage):
         if code >= 100:
             n = code // 100
             axis = self.names[self.axis_numbers.index(n)] if n in self.axis_numbers else str(n)
+            if code % 100 == ERR_MOTOR_OFF:
+                raise NotReadyError({axis: f"motor off (the controller answered error {code}, {msg})"})
+            if code % 100 in ALARM_CODES and n in self.axis_numbers:
+                self._alarm[self.axis_numbers.index(n)] = (code, msg)
         raise AxisError(axis, code, msg)
 
     def read_errors(self) -> list[tuple[int, int, str]]:
@@ -262,21 +284,51 @@ class Esp301Stage(PolledStage):
                 self.port.reset_input_buffer()
             except Exception:
                 pass
-            (ver,) = self.query([("version", None)])
+            tries = f"{self.retries + 1} tr{'y' if self.retries == 0 else 'ies'}"
+            try:
+                (ver,) = self.query([("version", None)])
+            except DeviceTimeout:
+                raise PortError(DEVICE, self.port_name, f"no reply to VE? within {self.timeout_s:g} s ({tries})",
+                                "controller off, cable unplugged, wrong port or wrong baud rate "
+                                f"({self.baudrate})?") from None
+            except ProtocolError as exc:
+                raise PortError(DEVICE, self.port_name, "garbled replies to VE?",
+                                f"wrong baud rate ({self.baudrate}), or another kind of device? {exc}") from None
             if "ESP30" not in ver:
-                raise DeviceError(f"not an ESP300/301: VE? answered {ver!r}")
+                raise PortError(DEVICE, self.port_name, f"VE? answered {ver!r}, not an ESP300/301",
+                                "another device on this port?")
             self.version = ver
             self.read_errors()
-            units = self.query([("units", n) for n in self.axis_numbers])
+            units = self.units()
             for n, u in zip(self.axis_numbers, units):
                 if u != UNIT_DEGREE:
-                    raise DeviceError(f"axis {n}: units {u}, expected {UNIT_DEGREE} (degree)")
-            cmds = []
-            for n, v, a, lim in zip(self.axis_numbers, self._v, self._a, self._limits):
-                cmds += [("set_velocity", n, v), ("set_accel", n, a),
-                         ("set_left", n, lim.lo_deg), ("set_right", n, lim.hi_deg)]
-            for k in range(0, len(cmds), 4):  # keep lines under 80 characters
-                self.command(cmds[k:k + 4])
+                    raise DeviceError(f"{DEVICE} on {self.port_name}: axis {n}: units {u}, expected "
+                                      f"{UNIT_DEGREE} (degree): set the controller's units (nSN7)")
+            self._send_settings()
+
+    def _send_settings(self) -> None:
+        """Speeds and software limits to the controller (it forgets them at power-up)."""
+        cmds = []
+        for n, v, a, lim in zip(self.axis_numbers, self._v, self._a, self._limits):
+            cmds += [("set_velocity", n, v), ("set_accel", n, a),
+                     ("set_left", n, lim.lo_deg), ("set_right", n, lim.hi_deg)]
+        for k in range(0, len(cmds), 4):  # keep lines under 80 characters
+            self.command(cmds[k:k + 4])
+
+    def identify(self) -> str:
+        return self.version or "ESP301 (not asked)"
+
+    def units(self) -> list[int]:
+        """``nSN?`` of every axis (7 = degree)."""
+        return self.query([("units", n) for n in self.axis_numbers])
+
+    def controller_limits(self) -> list[AxisLimits]:
+        """The controller's own software limits (``nSL?``, ``nSR?``), which it forgets at power-up."""
+        out = []
+        for n in self.axis_numbers:
+            lo, hi = self.query([("left_limit", n), ("right_limit", n)])
+            out.append(AxisLimits(lo, hi))
+        return out
 
     def set_limits(self, limits) -> None:
         super().set_limits(limits)
@@ -322,14 +374,54 @@ class Esp301Stage(PolledStage):
     def _hw_commanded(self) -> np.ndarray:
         return np.array(self.query([("desired", n) for n in self.axis_numbers]), dtype=float)
 
+    def _hw_motors(self, with_moving: bool = True) -> list[HwAxis]:
+        cmds = [("motor_state", n) for n in self.axis_numbers]
+        if with_moving:
+            cmds += [("motion_done", n) for n in self.axis_numbers]
+        res = self.query(cmds)
+        k = len(self.axis_numbers)
+        on = [r == 1 for r in res[:k]]
+        moving = [r == 0 for r in res[k:]] if with_moving else [False] * k
+        return [HwAxis(on[i], moving[i], *self._alarm[i]) for i in range(k)]
+
+    def _hw_start_state(self) -> tuple[np.ndarray, list[HwAxis]]:
+        # one line: positions and motor states (no extra round trip per move)
+        k = len(self.axis_numbers)
+        res = self.query([("actual", n) for n in self.axis_numbers] + [("motor_state", n) for n in self.axis_numbers])
+        return (np.array(res[:k], dtype=float),
+                [HwAxis(res[k + i] == 1, False, *self._alarm[i]) for i in range(k)])
+
     def _hw_stop(self) -> None:
-        self.command([("stop", n, None) for n in self.axis_numbers])
+        k = len(self.axis_numbers)
+        if self._enabled_by_us.all():
+            on = [True] * k  # turned on by us: stop at once (a 13 from a power cycle is drained below)
+        else:
+            try:  # one quick question, so that no nST goes to a motor that is off
+                on = [r == 1 for r in self.query([("motor_state", n) for n in self.axis_numbers], retries=0)]
+            except DeviceError:
+                on = [True] * k  # no answer: stop everything, best effort
+        cmds = [("stop", n, None) for n, o in zip(self.axis_numbers, on) if o]
+        if not cmds:
+            return  # every motor off: nothing moves, and nST would be an error
+        try:
+            self.command(cmds)
+        except NotReadyError:  # a motor went off between the question and the stop: not an error
+            self.read_errors()
 
     def _hw_abort(self) -> None:
         self._write(render("abort"))  # no lock on reads: an abort never waits for a reply
 
     def _hw_enable(self, on: bool) -> None:
         self.command([("motor_on" if on else "motor_off", n, None) for n in self.axis_numbers])
+        if on:
+            self._alarm = [(0, "")] * len(self.names)
+            self._send_settings()  # lost at power-up (PROTOCOLS section 2)
+            state = self.query([("motor_state", n) for n in self.axis_numbers])
+            off = [name for name, s in zip(self.names, state) if s != 1]
+            if off:
+                errors = "; ".join(f"{c} {m}" for c, _, m in self.read_errors())
+                raise DeviceError(f"{DEVICE} on {self.port_name}: axis {', '.join(off)}: motor did not turn on"
+                                  + (f" ({errors})" if errors else " (amplifier fault, or the stage unplugged?)"))
 
     def _hw_set_velocity(self, v: np.ndarray) -> None:
         self.command([("set_velocity", n, float(x)) for n, x in zip(self.axis_numbers, v)])

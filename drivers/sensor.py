@@ -12,7 +12,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from drivers.errors import DeviceError
+from drivers.errors import DeviceError, PortError
 
 N_PIXELS = 256
 
@@ -27,6 +27,10 @@ class SensorTimeout(SensorError, TimeoutError):
 
 class SensorGone(SensorTimeout):
     """The sensor stopped answering: every retry of a request timed out."""
+
+
+class SensorPortError(SensorError, PortError):
+    """The sensor's port cannot be used (one line: device, port, likely cause)."""
 
 
 @dataclass(frozen=True)

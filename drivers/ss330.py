@@ -27,8 +27,11 @@ import numpy as np
 
 from drivers import nsp
 from drivers.nsp import CHANNELS, Cmd, NspCrcError, NspError, NspFrameError, NspNack, Packet
-from drivers.sensor import (Frame, SensorError, SensorGone, SensorSettings, SensorTimeout, check_setting_names,
-                            updated_settings)
+from drivers.errors import os_error_cause
+from drivers.sensor import (Frame, SensorError, SensorGone, SensorPortError, SensorSettings, SensorTimeout,
+                            check_setting_names, updated_settings)
+
+DEVICE = "sensor (SS-330)"
 
 log = logging.getLogger(__name__)
 
@@ -106,9 +109,10 @@ class SS330:
 
             try:
                 self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate,
-                                                  timeout=self._chunk_s, write_timeout=self.timeout_s)
+                                                  timeout=self._chunk_s, write_timeout=self.timeout_s,
+                                                  exclusive=not str(self.port).startswith(("socket://", "rfc2217://")))
             except (OSError, ValueError) as exc:
-                raise SensorError(f"cannot open SS-330 port {self.port}: {exc}") from exc
+                raise SensorPortError(DEVICE, self.port, "cannot open", os_error_cause(exc) or str(exc)) from None
             self._ser_timeout = self._chunk_s
         return self
 
@@ -164,7 +168,9 @@ class SS330:
                     last = exc
                     continue
                 except _PORT_ERRORS as exc:  # serial.SerialException included: the port went away
-                    raise SensorGone(f"SS-330 at {self.port}: port failed during {what}: {exc}") from exc
+                    cause = os_error_cause(exc)
+                    raise SensorGone(f"SS-330 at {self.port}: port failed during {what}: "
+                                     f"{cause or exc}") from exc
                 if not ans.ack:
                     raise NspNack(f"SS-330 at {self.port} refused {what} (NACK)", ans)
                 return ans, attempt

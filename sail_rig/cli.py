@@ -22,6 +22,7 @@ COMMANDS = [
 ]
 
 
+from drivers.errors import DeviceError  # noqa: E402
 from sail_rig.errors import UserError  # noqa: E402  (re-exported for command modules)
 
 
@@ -50,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"sail-rig {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except DeviceError as exc:  # a device that cannot be used: one line (device, port, likely cause)
+        print(f"sail-rig {args.command}: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"sail-rig {args.command}: interrupted", file=sys.stderr)
         return 130

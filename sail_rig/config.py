@@ -1,8 +1,18 @@
 """The rig configuration (TOML): ``[stage]``, ``[sensor]``, optional ``[sim]``.
 
 A file holding only the minimum keys of CONVENTIONS works; everything else
-has a default.  Errors (TOML syntax, unknown keys, wrong types, missing
-ports) raise ``ConfigError`` naming the dotted key and the file's line.
+has a default, except ``driver`` in ``[stage]`` and ``[sensor]``: a file must
+say which devices it names (the simulated rig is chosen only by ``--sim`` or
+an explicit ``driver = "sim"``, never by an empty file).  Errors (TOML
+syntax, unknown keys, wrong types, missing drivers or ports, values that are
+physically impossible) raise ``ConfigError`` naming the dotted key and the
+file's line.
+
+Physical sanity, per axis: ``lo_deg < hi_deg`` within the stage's travel
+(``travel_lo_deg``, ``travel_hi_deg``, default -180..180), ``settle_s >= 0``,
+``0 < velocity_deg_s <= max_velocity_deg_s`` and
+``0 < acceleration_deg_s2 <= max_acceleration_deg_s2`` (the device's
+maximum, default 360 deg/s and 3600 deg/s^2; set them to your stage's).
 
 Full ``[stage]`` example::
 
@@ -10,6 +20,7 @@ Full ``[stage]`` example::
     driver = "esp301"          # "esp301" | "modbus" | "sim" | "mock"
     port = "/dev/ttyUSB0"      # device path or pyserial URL; modbus TCP: "tcp://HOST:PORT"
     baudrate = 19200
+    enable_on_connect = true   # surveys and the window turn the motors on (and say so)
     timeout_s = 0.5            # every read
     retries = 2                # queries only; moves are never retried
     rtscts = true               # ESP301 hardware handshake
@@ -21,10 +32,14 @@ Full ``[stage]`` example::
     home_mode = 0              # ESP301 nOR mode
     [stage.axes.X]             # also Y, Z
     number = 1                 # ESP301 axis number / Modbus station id
-    lo_deg = -180.0
+    lo_deg = -180.0            # software limits, within the travel
     hi_deg = 180.0
+    travel_lo_deg = -180.0     # what the stage can physically turn to
+    travel_hi_deg = 180.0
     velocity_deg_s = 20.0
     acceleration_deg_s2 = 40.0
+    max_velocity_deg_s = 360.0       # the device's maximum
+    max_acceleration_deg_s2 = 3600.0
     settle_s = 0.05
     steps_per_deg = 100.0      # Modbus drives
 """
@@ -65,6 +80,10 @@ class AxisConfig:
     acceleration_deg_s2: float = 40.0
     settle_s: float = 0.05
     steps_per_deg: float = 100.0
+    travel_lo_deg: float = -180.0  # the stage's physical travel: the software limits lie inside it
+    travel_hi_deg: float = 180.0
+    max_velocity_deg_s: float = 360.0  # the device's maximum speed and acceleration
+    max_acceleration_deg_s2: float = 3600.0
 
 
 def _default_axes() -> tuple[AxisConfig, ...]:
@@ -85,6 +104,7 @@ class StageConfig:
     timeout_margin_s: float = 1.0
     position_tolerance_deg: float = 0.05
     home_mode: int = 0
+    enable_on_connect: bool = True  # surveys and the window turn the motors on (PROTOCOLS: off at power-up)
     axes: tuple[AxisConfig, ...] = field(default_factory=_default_axes)
 
 
@@ -212,6 +232,12 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
             raise r.error(key, "unknown section (known: stage, sensor, sim)")
         if not isinstance(data[key], dict):
             raise r.error(key, "expected a table")
+    for sec, known in (("stage", STAGE_DRIVERS), ("sensor", SENSOR_DRIVERS)):
+        if "driver" not in data.get(sec, {}):
+            where = f"[{sec}] " if sec not in data else ""
+            raise r.error(f"{sec}.driver", f"missing: {where}driver = " + " | ".join(f'"{d}"' for d in known)
+                          + " (a rig file names its devices; the simulated rig only with driver = \"sim\" "
+                            "or --sim)")
     stage = _parse_stage(r, data.get("stage", {}))
     sensor = r.build(SensorConfig, data.get("sensor", {}), "sensor")
     if sensor.driver not in SENSOR_DRIVERS:
@@ -222,10 +248,43 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
         if not 0 <= getattr(sensor, k) <= 255:
             raise r.error(f"sensor.{k}", "must be 0..255")
     sim = r.build(SimConfig, data.get("sim", {}), "sim")
-    for k in ("velocity_deg_s", "acceleration_deg_s2"):
-        if getattr(sim, k) is not None and not getattr(sim, k) > 0:
+    for k, mk in (("velocity_deg_s", "max_velocity_deg_s"), ("acceleration_deg_s2", "max_acceleration_deg_s2")):
+        v = getattr(sim, k)
+        if v is not None and not v > 0:
             raise r.error(f"sim.{k}", "must be > 0")
+        if v is not None and stage.driver == "sim":
+            top = min(getattr(a, mk) for a in stage.axes)
+            if v > top:
+                raise r.error(f"sim.{k}", f"{v:g} is above the stage's maximum {top:g} (stage.axes.*.{mk})")
+    if sim.settle_s is not None and sim.settle_s < 0:
+        raise r.error("sim.settle_s", "must be >= 0")
     return RigConfig(stage=stage, sensor=sensor, sim=sim, path=path)
+
+
+def _check_axis(r: _Reader, a: AxisConfig, key: str) -> None:
+    """Physical sanity of one axis; each error names the key (and its line)."""
+    if not a.travel_lo_deg < a.travel_hi_deg:
+        raise r.error(f"{key}.travel_lo_deg", "travel_lo_deg must be below travel_hi_deg")
+    if not a.lo_deg < a.hi_deg:
+        raise r.error(f"{key}.lo_deg", "lo_deg must be below hi_deg")
+    if a.hi_deg > a.travel_hi_deg:
+        raise r.error(f"{key}.hi_deg", f"{a.hi_deg:g} deg is beyond the stage's travel ({a.travel_hi_deg:g} deg; "
+                                       f"set {key}.travel_hi_deg if the stage turns further)")
+    if a.lo_deg < a.travel_lo_deg:
+        raise r.error(f"{key}.lo_deg", f"{a.lo_deg:g} deg is beyond the stage's travel ({a.travel_lo_deg:g} deg; "
+                                       f"set {key}.travel_lo_deg if the stage turns further)")
+    if not a.settle_s >= 0:
+        raise r.error(f"{key}.settle_s", "must be >= 0")
+    for k, mk in (("velocity_deg_s", "max_velocity_deg_s"), ("acceleration_deg_s2", "max_acceleration_deg_s2")):
+        v, top = getattr(a, k), getattr(a, mk)
+        if not top > 0:
+            raise r.error(f"{key}.{mk}", "must be > 0")
+        if not v > 0:
+            raise r.error(f"{key}.{k}", "must be > 0")
+        if v > top:
+            raise r.error(f"{key}.{k}", f"{v:g} is above the device's maximum {top:g} ({key}.{mk})")
+    if not a.steps_per_deg > 0:
+        raise r.error(f"{key}.steps_per_deg", "must be > 0")
 
 
 def _parse_stage(r: _Reader, data: dict) -> StageConfig:
@@ -244,11 +303,7 @@ def _parse_stage(r: _Reader, data: dict) -> StageConfig:
         ax = r.build(AxisConfig, ad, f"stage.axes.{name}", name=name)
         merged = {**base, **{k: getattr(ax, k) for k in ad}}
         axes[i] = AxisConfig(name=name, **merged)
-        if not axes[i].lo_deg < axes[i].hi_deg:
-            raise r.error(f"stage.axes.{name}.lo_deg", "lo_deg must be below hi_deg")
-        for k in ("velocity_deg_s", "acceleration_deg_s2", "steps_per_deg"):
-            if not getattr(axes[i], k) > 0:
-                raise r.error(f"stage.axes.{name}.{k}", "must be > 0")
+        _check_axis(r, axes[i], f"stage.axes.{name}")
     st = r.build(StageConfig, data, "stage", skip=("axes",), axes=tuple(axes))
     if st.driver not in STAGE_DRIVERS:
         raise r.error("stage.driver", f"unknown driver {st.driver!r} (known: {', '.join(STAGE_DRIVERS)})")

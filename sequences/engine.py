@@ -11,7 +11,14 @@ stops or slows the acquisition.
 
 The engine knows devices only through the interfaces of ``drivers``: a
 ``Stage`` (move -> status with ``wait``; stop; abort; actual/commanded
-positions) and a ``SunSensor`` (capture -> Frame).
+positions; motor state) and a ``SunSensor`` (capture -> Frame).
+
+Power: with ``enable_motors`` the run starts by turning on every motor that
+is off (and says so, a "notice" event).  A controller that loses power
+mid-run is noticed by the stage (a motor it turned on is off: ``PositionLost``)
+or here, when an axis reads far from where it was commanded at the moment a
+sample would be recorded: the run fails, resumably, without recording that
+sample (never a sample on unknown positions).
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ from typing import Any, Callable, Iterable, Protocol
 import numpy as np
 from scipy.ndimage import median_filter
 
-from drivers.errors import DeviceError, MoveCancelled
+from drivers.errors import DeviceError, MoveCancelled, PositionLost
 
 from .plans import Capture, Move, Plan, Point, Record, Settle
 
@@ -131,6 +138,8 @@ class EngineSettings:
     suspend_poll_s: float = 2.0  # how often a suspended plan re-checks its condition
     suspend_timeout_s: float = 900.0  # give up (fail, resumable) after this long suspended
     move_timeout_s: float | None = None  # last-resort wait on a move; None: from the move's own estimate
+    enable_motors: bool = True  # turn on every motor that is off when the run starts (and say so)
+    lost_tolerance_deg: float = 0.5  # an axis this far from its target when recording: positions lost
 
 
 @dataclass
@@ -144,6 +153,7 @@ class RunSummary:
     retries: int
     suspensions: int
     message: str = ""
+    error: BaseException | None = field(default=None, repr=False)  # what failed the run, if anything
 
 
 class Engine:
@@ -228,7 +238,10 @@ class Engine:
         self._set_state(State.RUNNING)
         self._emit("run_started", todo=len(todo))
         message = ""
+        self._error: BaseException | None = None
         try:
+            if self.settings.enable_motors and todo:
+                self._enable_motors()
             for point in todo:
                 if self._abort.is_set():
                     break
@@ -248,7 +261,8 @@ class Engine:
         except (DeviceError, SensorNotAnswering, OSError) as exc:
             self._stop_stage()
             state = State.FAILED
-            where = f"at point {self.current_point.index}" if self.current_point else ""
+            self._error = exc
+            where = f"at point {self.current_point.index}" if self.current_point else "before the first point"
             message = f"{type(exc).__name__} {where}: {exc}"
             self._emit("fault", self.current_point, message=message, fatal=True)
         except BaseException as exc:
@@ -265,10 +279,32 @@ class Engine:
         summary = RunSummary(state=state, n_recorded=self.writer.n_samples, n_total=self.plan.n,
                              n_this_run=self.writer.n_samples - n_before, elapsed_s=time.monotonic() - t_wall,
                              modelled_s=self._now() - t_model, retries=self.retries,
-                             suspensions=self.suspensions, message=message)
+                             suspensions=self.suspensions, message=message, error=getattr(self, "_error", None))
         self._emit("run_finished", summary=summary)
         self.events.close()
         return summary
+
+    def _enable_motors(self) -> None:
+        states = getattr(self.stage, "motor_state", None)
+        off = [s.axis for s in states() if not s.enabled or s.alarm_code] if states else []
+        if off:
+            self.stage.enable()
+            self._emit("notice", None, message=f"motors on: axis {', '.join(off)} (the survey turns them on: "
+                                                 "[stage] enable_on_connect)")
+
+    def _check_position(self, point: Point, actual: np.ndarray) -> None:
+        """Never record a sample on unknown positions: an axis far from its target now (after the move
+        was reported done within tolerance) means the controller restarted (a power cycle)."""
+        target = np.asarray(point.target_deg, dtype=float)
+        far = np.flatnonzero(np.abs(actual - target) > self.settings.lost_tolerance_deg)
+        if far.size:
+            names = list(getattr(self.stage, "names", ("X", "Y", "Z")))
+            i = int(far[0])
+            if hasattr(self.stage, "mark_lost"):
+                self.stage.mark_lost()
+            raise PositionLost([names[k] for k in far],
+                               f"axis {names[i]} reads {actual[i]:.4f} deg, commanded {target[i]:.4f} deg, after the "
+                               "move had arrived (the controller restarted?); the sample was not recorded")
 
     def _stop_stage(self) -> None:
         try:
@@ -375,6 +411,7 @@ class Engine:
 
     def _record(self, point: Point, frame, retries: int) -> None:
         actual = np.asarray(self.stage.actual_deg(), dtype=float)
+        self._check_position(point, actual)
         commanded = np.asarray(self.stage.commanded_deg(), dtype=float)
         sv = getattr(frame, "sun_vector", None)
         sample = {

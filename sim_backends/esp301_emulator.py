@@ -4,7 +4,15 @@ Serves on a pty or TCP through ``sim_backends.link``.  Satisfies clients in
 the wild: ``TB?`` after every command, ``TP`` without ``?``, empty ``;``
 commands, blanks, either case.  Fault injection: dropped, garbled or late
 replies (by reply number), a stalled axis, a tripped limit switch, an
-amplifier fault.
+amplifier fault, a power cycle (``power_cycle()``, or mid-way through the
+N-th move with ``power_cycle_at_move``).
+
+Power-up, as the controller does it: every motor off (``nMO?`` 0), positions
+read 0 wherever the table stands (the emulator keeps the offset between the
+table's true angle and its reading), software limits and speeds back to the
+controller's own; a move, home or ``nST`` to an axis whose motor is off is
+error ``100 * axis + 13``.  A home search (``nOR``) finds the table's true
+zero and reads 0 there.
 """
 
 from __future__ import annotations
@@ -66,13 +74,20 @@ class Esp301Emulator:
 
     version = "ESP301 Version 3.0.1 (sail-rig emulator)"
 
+    power_up_limit_deg = 190.0  # the controller's own software limits (a client's are lost at power-up)
+
     def __init__(self, model: MotionModel | None = None, faults: WireFaults | None = None,
-                 keep_log: bool = True):
+                 keep_log: bool = True, power_up: bool = True):
         self.model = model or MotionModel(clock=RealClock(), rng=np.random.default_rng(1))
         n = self.model.n_axes
         self.faults = faults or WireFaults()
-        self.left = [-190.0] * n
-        self.right = [190.0] * n
+        self.left = [-self.power_up_limit_deg] * n
+        self.right = [self.power_up_limit_deg] * n
+        self.zero = np.zeros(n)  # the table's true angle where the controller reads 0
+        self._power_up_speeds = [(ax.params.velocity_deg_s, ax.params.acceleration_deg_s2) for ax in self.model.axes]
+        self.power_cycles = 0
+        self.power_cycle_at_move: int | None = None  # power-cycle half way through the N-th move (1-based)
+        self.moves_received = 0
         self.errors: collections.deque = collections.deque(maxlen=10)
         self._tripped_reported = [None] * n
         self._alarm_reported = [False] * n
@@ -85,6 +100,43 @@ class Esp301Emulator:
         self._hold_until = 0.0
         self._late: queue.Queue = queue.Queue()
         self._sender: threading.Thread | None = None
+        if power_up:
+            self._power_up()
+
+    # ---- power
+    def _power_up(self) -> None:
+        m = self.model
+        with m.lock:
+            m.abort()
+            self.zero = np.asarray(m.actual_deg(), dtype=float).copy()
+            for i, (v, a) in enumerate(self._power_up_speeds):
+                m.set_enabled(i, False)
+                m.reset_alarm(i)
+                m.set_velocity(i, v)
+                m.set_acceleration(i, a)
+        n = m.n_axes
+        self.left = [-self.power_up_limit_deg] * n
+        self.right = [self.power_up_limit_deg] * n
+        self.errors.clear()
+        self._tripped_reported = [None] * n
+        self._t0 = time.monotonic()
+
+    def power_cycle(self) -> None:
+        """The controller loses power and comes back: motors off, positions 0 where the table
+        stands, the client's limits and speeds gone, the error FIFO empty."""
+        with self._lock:
+            self._power_up()
+            self.power_cycles += 1
+
+    def reading_deg(self) -> np.ndarray:
+        """What ``nTP?`` answers for every axis."""
+        return np.asarray(self.model.actual_deg(), dtype=float) - self.zero
+
+    def _count_move(self, i: int) -> None:
+        self.moves_received += 1
+        if self.power_cycle_at_move is not None and self.moves_received == self.power_cycle_at_move:
+            t = self.model.axes[i].t_end - self.model.clock.now()
+            threading.Timer(max(0.0, 0.5 * t), self.power_cycle).start()
 
     # ---- stream device
     def on_disconnect(self) -> None:
@@ -193,9 +245,9 @@ class Esp301Emulator:
         model, ax = self.model, self.model.axes[i]
         if query:
             if mn == "TP":
-                return f"{model.actual_deg()[i]:.4f}"
+                return f"{model.actual_deg()[i] - self.zero[i]:.4f}"
             if mn == "DP":
-                return f"{ax.commanded_deg:.4f}"
+                return f"{ax.commanded_deg - self.zero[i]:.4f}"
             if mn == "MD":
                 return "1" if model.is_done(i) else "0"
             if mn == "MO":
@@ -224,7 +276,7 @@ class Esp301Emulator:
                 return None
         try:
             if mn in ("PA", "PR"):
-                target = val if mn == "PA" else ax.commanded_deg + val
+                target = val if mn == "PA" else ax.commanded_deg - self.zero[i] + val
                 if not ax.enabled:
                     self._axis_error(n, codec.ERR_MOTOR_OFF)
                 elif target > self.right[i]:
@@ -232,14 +284,19 @@ class Esp301Emulator:
                 elif target < self.left[i]:
                     self._axis_error(n, codec.ERR_SW_NEG)
                 else:
-                    model.move_to(i, target)
+                    model.move_to(i, target + self.zero[i])
+                    self._count_move(i)
             elif mn == "OR":
                 if not ax.enabled:
                     self._axis_error(n, codec.ERR_MOTOR_OFF)
                 else:
-                    model.home(i)
+                    model.home(i)  # the home switch: the table's true zero, read as 0 from now on
+                    self.zero[i] = 0.0
             elif mn == "ST":
-                model.stop(i)
+                if not ax.enabled:
+                    self._axis_error(n, codec.ERR_MOTOR_OFF)
+                else:
+                    model.stop(i)
             elif mn == "MO":
                 model.reset_alarm(i)  # motor on clears an amplifier fault
                 model.set_enabled(i, True)
@@ -290,6 +347,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="axis whose limit switch trips half way through a move")
     f.add_argument("--alarm-axis", type=int, action="append", default=[], metavar="AXIS",
                    help="axis whose drive alarms at the start of a move")
+    f.add_argument("--power-cycle-at-move", type=int, default=None, metavar="N",
+                   help="power-cycle the controller half way through the N-th move (motors off, positions 0)")
     m = parser.add_argument_group("motion model")
     m.add_argument("--velocity", type=float, default=AxisParams.velocity_deg_s,
                    help=f"deg/s (default {AxisParams.velocity_deg_s:g})")
@@ -315,7 +374,9 @@ def serve(args, transport: str, host: str, port: int, announce) -> None:
                         drop_p=getattr(args, "drop_p", 0.0), garble_p=getattr(args, "garble_p", 0.0),
                         seed=args.seed)
     dev = Esp301Emulator(model_from_args(args), faults, keep_log=False)
-    server = PtyServer(dev) if transport == "pty" else TcpServer(dev, host, port)
+    dev.power_cycle_at_move = getattr(args, "power_cycle_at_move", None)
+    baud = getattr(args, "baudrate", None) or 19200
+    server = PtyServer(dev, baudrate=baud) if transport == "pty" else TcpServer(dev, host, port)
     with server:
         announce(server.url)
         threading.Event().wait()

@@ -6,6 +6,12 @@ device may answer later from a timer, as a slow instrument does).  The same
 device object can be served on a pty (``PtyServer``: the driver opens
 ``server.url``, a ``/dev/pts/N`` path) or on TCP (``TcpServer``: the driver
 opens ``socket://127.0.0.1:PORT`` through ``serial.serial_for_url``).
+
+``PtyServer(device, baudrate=19200)`` also models the line's baud rate: a pty
+does not pace bytes, but the client's termios speed is visible from the
+master end, so when the client opened the port at another rate the device
+gets what a UART at the wrong rate delivers (junk bytes, never a line end or
+a frame delimiter) and the client gets junk back.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from __future__ import annotations
 import os
 import select
 import socket
+import termios
 import threading
 import tty
 from typing import Callable, Protocol
@@ -61,18 +68,41 @@ class _Server:
         self.stop()
 
 
-class PtyServer(_Server):
-    """Serve a device on the master end of a new pseudo-terminal (raw, 8N1)."""
+def wrong_baud_junk(data: bytes) -> bytes:
+    """What a UART set to another baud rate makes of ``data``: bytes 0xE0..0xEF (framing junk;
+    never CR, LF, a SLIP FEND/FESC or printable ASCII), one per byte received."""
+    return bytes(0xE0 | (b & 0x0F) for b in data)
 
-    def __init__(self, device: StreamDevice):
+
+class PtyServer(_Server):
+    """Serve a device on the master end of a new pseudo-terminal (raw, 8N1).
+
+    ``baudrate``: the device's line speed; a client that opened the pty at another speed
+    talks junk both ways (None: any speed works, as the pty itself does)."""
+
+    def __init__(self, device: StreamDevice, baudrate: int | None = None):
         super().__init__(device)
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
         # Keep the slave open ourselves: reads on the master raise EIO once the
         # last slave descriptor closes (a driver that reconnects would break).
         self.url = os.ttyname(self._slave)
+        self.baudrate = baudrate
+        self._speed = getattr(termios, f"B{baudrate}", None) if baudrate else None
+
+    def baud_mismatch(self) -> bool:
+        """The client's termios speed differs from the device's (a wrong ``baudrate`` in its config)."""
+        if self._speed is None:
+            return False
+        try:
+            attrs = termios.tcgetattr(self._master)
+        except termios.error:
+            return False
+        return attrs[5] != self._speed
 
     def _write(self, data: bytes) -> None:
+        if self.baud_mismatch():
+            data = wrong_baud_junk(data)
         with self._wlock:
             view = memoryview(data)
             while view:
@@ -92,6 +122,8 @@ class PtyServer(_Server):
             except OSError:
                 continue
             if data:
+                if self.baud_mismatch():
+                    data = wrong_baud_junk(data)
                 self.device.on_bytes(data, self._write)
 
     def _close(self) -> None:

@@ -291,7 +291,8 @@ def serve(args, transport: str, host: str, port: int, announce) -> None:
     from sim_backends.link import PtyServer, TcpServer
 
     dev = from_args(args)
-    server = PtyServer(dev) if transport == "pty" else TcpServer(dev, host, port)
+    baud = getattr(args, "baudrate", None) or 115200
+    server = PtyServer(dev, baudrate=baud) if transport == "pty" else TcpServer(dev, host, port)
     server.start()
     if hasattr(signal, "SIGUSR1"):  # "stops answering on command": kill -USR1 / -USR2
         signal.signal(signal.SIGUSR1, lambda *_: dev.stop_answering())

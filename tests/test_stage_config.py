@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers import make_stage
+from sail_rig.rig import make_stage
 from drivers.azmodbus import AzModbusStage
 from drivers.esp301 import Esp301Stage
 from sail_rig.cli import UserError
@@ -83,8 +83,9 @@ def test_sim_section_sets_seed_and_speeds():
     assert isinstance(st, SimStage)
     assert [ax.params.velocity_deg_s for ax in st.model.axes] == [90.0] * 3
     assert st.model.axes[2].params.settle_s == 0.1
-    a = make_stage(cfg).move([1, 2, 3])
-    b = make_stage(cfg).move([1, 2, 3])
+    sa, sb = make_stage(cfg), make_stage(cfg)
+    sa.enable(), sb.enable()
+    a, b = sa.move([1, 2, 3]), sb.move([1, 2, 3])
     a.wait(10), b.wait(10)
     np.testing.assert_array_equal(a.actual_deg, b.actual_deg)  # same seed, same noise
 

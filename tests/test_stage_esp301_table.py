@@ -3,12 +3,17 @@
 import numpy as np
 import pytest
 
-from drivers.errors import AxisError, DeviceTimeout, LimitError, ProtocolError
+from drivers.errors import AxisError, DeviceTimeout, LimitError, NotReadyError, PositionLost, ProtocolError
 from drivers.esp301 import COMMANDS, Esp301Stage, render
 from drivers.stage import AxisLimits
 from stage_fakes import ScriptedPort
 
 OK = "0, 451322, NO ERROR DETECTED\r\n"
+ON3, OFF3 = "1\r\n1\r\n1\r\n", "0\r\n0\r\n0\r\n"
+MO_Q = "1MO?;2MO?;3MO?\r"
+MOTORS_Q = "1MO?;2MO?;3MO?;1MD?;2MD?;3MD?\r"  # motor_state(): on/off and motion done
+# what enable sends after the motors are on: speeds and limits again (the controller forgot them)
+SETTINGS = [(f"{n}VA20.0000;{n}AC40.0000;{n}SL-180.0000;{n}SR180.0000;TB?\r", OK) for n in (1, 2, 3)]
 # after a failed read the driver flushes, asks VE? and drops every line up to its answer
 RESYNC = ("VE?\r", "ESP301 Version 3.0.1\r\n")
 
@@ -23,9 +28,14 @@ TABLE = [
     # (call, [(sent, received), ...], expected result)
     (lambda s: s.actual_deg(), [("1TP?;2TP?;3TP?\r", "1.5000\r\n-2.2500\r\n0.0000\r\n")], [1.5, -2.25, 0.0]),
     (lambda s: s.commanded_deg(), [("1DP?;2DP?;3DP?\r", "1.0\r\n2.0\r\n3.0\r\n")], [1.0, 2.0, 3.0]),
-    (lambda s: s.enable(), [("1MO;2MO;3MO;TB?\r", OK)], None),
+    (lambda s: s.enable(), [("1MO;2MO;3MO;TB?\r", OK), *SETTINGS, (MO_Q, ON3)], None),
     (lambda s: s.disable(), [("1MF;2MF;3MF;TB?\r", OK)], None),
-    (lambda s: s.stop(), [("1ST;2ST;3ST;TB?\r", OK)], None),
+    (lambda s: s.stop(), [(MO_Q, ON3), ("1ST;2ST;3ST;TB?\r", OK)], None),
+    # stop with some motors off: nST only to the axes whose motor is on (nST to one off is an error)
+    (lambda s: s.stop(), [(MO_Q, "1\r\n0\r\n0\r\n"), ("1ST;TB?\r", OK)], None),
+    (lambda s: s.stop(), [(MO_Q, OFF3)], None),  # every motor off: nothing to stop, nothing sent
+    (lambda s: [m.enabled for m in s.motor_state()],
+     [("1MO?;2MO?;3MO?;1MD?;2MD?;3MD?\r", "1\r\n0\r\n1\r\n1\r\n1\r\n0\r\n")], [True, False, True]),
     (lambda s: s.abort(), [("AB\r", "")], None),
     (lambda s: s.set_velocity([5, 6, 7.25]), [("1VA5.0000;2VA6.0000;3VA7.2500;TB?\r", OK)], None),
     (lambda s: s.set_acceleration([10, 20, 30]), [("1AC10.0000;2AC20.0000;3AC30.0000;TB?\r", OK)], None),
@@ -71,15 +81,24 @@ def test_every_mnemonic_is_in_one_table():
 
 
 def test_axis_error_carries_axis_code_message():
-    stage, _ = make([("1MO;2MO;3MO;TB?\r", "213, 5, MOTOR NOT ENABLED\r\n")],
-                    axis_numbers=(1, 2, 3), names=("X", "Y", "Z"))
+    stage, _ = make([("2PR1.0000;TB?\r", "204, 5, POSITIVE HARDWARE LIMIT DETECTED\r\n"),
+                     (MOTORS_Q, ON3 + ON3)], axis_numbers=(1, 2, 3), names=("X", "Y", "Z"))
     with pytest.raises(AxisError) as ei:
-        stage.enable()
-    assert (ei.value.axis, ei.value.code, ei.value.message) == ("Y", 213, "MOTOR NOT ENABLED")
+        stage.command([("move_rel", 2, 1.0)])
+    assert (ei.value.axis, ei.value.code, ei.value.message) == ("Y", 204, "POSITIVE HARDWARE LIMIT DETECTED")
+    # remembered as the axis's alarm until the next enable
+    assert [m.alarm_code for m in stage.motor_state()] == [0, 204, 0]
+
+
+def test_motor_not_enabled_from_the_controller_is_not_ready():
+    stage, _ = make([("1PA1.0000;TB?\r", "113, 5, MOTOR NOT ENABLED\r\n")], axis_numbers=(1,), names=("X",))
+    with pytest.raises(NotReadyError) as ei:
+        stage.command([("move_abs", 1, 1.0)])
+    assert "X" in ei.value.reasons and "113" in str(ei.value)
 
 
 def test_general_error_has_no_axis():
-    stage, _ = make([("1ST;2ST;3ST;TB?\r", "6, 5, COMMAND DOES NOT EXIST\r\n")])
+    stage, _ = make([(MO_Q, ON3), ("1ST;2ST;3ST;TB?\r", "6, 5, COMMAND DOES NOT EXIST\r\n")])
     with pytest.raises(AxisError) as ei:
         stage.stop()
     assert ei.value.axis is None and ei.value.code == 6
@@ -160,8 +179,11 @@ def test_lines_longer_than_80_characters_are_refused_unsent():
     assert port.sent == []
 
 
+START_Q = "1TP?;2TP?;3TP?;1MO?;2MO?;3MO?\r"  # start positions and motor states, one line
+
+
 def test_whole_move_sequence():
-    stage, port = make([("1TP?;2TP?;3TP?\r", "0\r\n0\r\n0\r\n"),
+    stage, port = make([(START_Q, "0\r\n0\r\n0\r\n" + ON3),
                         ("1PA1.0000;2PA2.0000;3PA3.0000;TB?\r", OK),
                         ("1MD?;2MD?;3MD?;TB?\r", "1\r\n1\r\n1\r\n" + OK),
                         ("1TP?;2TP?;3TP?\r", "1.0001\r\n1.9990\r\n3.0000\r\n")])
@@ -172,12 +194,87 @@ def test_whole_move_sequence():
 
 
 def test_error_seen_while_polling_fails_the_move_and_stops_every_axis():
-    stage, port = make([("1TP?;2TP?;3TP?\r", "0\r\n0\r\n0\r\n"),
+    stage, port = make([(START_Q, "0\r\n0\r\n0\r\n" + ON3),
                         ("1PA1.0000;2PA-2.0000;3PA3.0000;TB?\r", OK),
                         ("1MD?;2MD?;3MD?;TB?\r", "0\r\n1\r\n0\r\n205, 7, NEGATIVE HARDWARE LIMIT DETECTED\r\n"),
-                        ("1ST;2ST;3ST;TB?\r", OK)])
+                        (MO_Q, ON3), ("1ST;2ST;3ST;TB?\r", OK)])
     st = stage.move([1, -2, 3])
     with pytest.raises(AxisError) as ei:
         st.wait(5)
     assert (ei.value.axis, ei.value.code) == ("Y", 205)
+    assert port.done()
+
+
+# ------------------------------------------------------------------ power states (PROTOCOLS section 2)
+def test_power_up_move_is_refused_before_the_wire():
+    # a controller just powered up: motors off.  Only the state query goes out, never nPA.
+    stage, port = make([(START_Q, "0\r\n0\r\n0\r\n" + OFF3)] * 2)
+    with pytest.raises(NotReadyError) as ei:
+        stage.move([1, 2, 3])
+    assert set(ei.value.reasons) == {"X", "Y", "Z"} and "motor off" in str(ei.value)
+    assert "enable" in str(ei.value)  # says what to do
+    assert not any(b"PA" in s for s in port.sent)
+    with pytest.raises(NotReadyError):
+        stage.home()
+    assert port.done() and not any(b"OR" in s for s in port.sent)
+
+
+def test_power_up_sequence_enable_then_move():
+    stage, port = make([("1MO;2MO;3MO;TB?\r", OK), *SETTINGS, (MO_Q, ON3),
+                        (START_Q, "0\r\n0\r\n0\r\n" + ON3),
+                        ("1PA1.0000;2PA2.0000;3PA3.0000;TB?\r", OK),
+                        ("1MD?;2MD?;3MD?;TB?\r", "1\r\n1\r\n1\r\n" + OK),
+                        ("1TP?;2TP?;3TP?\r", "1.0\r\n2.0\r\n3.0\r\n"), (MOTORS_Q, ON3 + ON3)])
+    stage.enable()
+    stage.move([1, 2, 3]).wait(5)
+    states = stage.motor_state()
+    assert port.done()
+    assert all(m.enabled and not m.referenced and not m.position_lost for m in states)
+
+
+def test_enable_that_leaves_a_motor_off_fails_naming_it():
+    stage, port = make([("1MO;2MO;3MO;TB?\r", OK), *SETTINGS, (MO_Q, "1\r\n0\r\n1\r\n"),
+                        ("TB?\r", "202, 9, AMPLIFIER FAULT DETECTED\r\n"), ("TB?\r", OK)])
+    with pytest.raises(Exception, match="axis Y: motor did not turn on.*AMPLIFIER"):
+        stage.enable()
+
+
+def test_power_cycle_between_moves_is_position_lost_and_nothing_is_sent():
+    stage, port = make([("1MO;2MO;3MO;TB?\r", OK), *SETTINGS, (MO_Q, ON3),
+                        (START_Q, "0\r\n0\r\n0\r\n" + OFF3), (MOTORS_Q, OFF3 + ON3)])
+    stage.enable()
+    stage.mark_referenced()
+    with pytest.raises(PositionLost) as ei:
+        stage.move([1, 2, 3])
+    assert ei.value.axes == ["X", "Y", "Z"] and "home" in str(ei.value)
+    assert not any(b"PA" in s for s in port.sent)
+    assert all(m.position_lost and not m.referenced and not m.enabled for m in stage.motor_state())
+    assert port.done()
+
+
+def test_power_cycle_during_a_move_fails_it_as_position_lost_without_a_stop():
+    # mid-move the controller restarts: motion "done", positions 0, motors off.  The stop that
+    # follows every failure sends no nST (every motor is off).
+    stage, port = make([("1MO;2MO;3MO;TB?\r", OK), *SETTINGS, (MO_Q, ON3),
+                        (START_Q, "0\r\n0\r\n0\r\n" + ON3),
+                        ("1PA10.0000;2PA0.0000;3PA0.0000;TB?\r", OK),
+                        ("1MD?;2MD?;3MD?;TB?\r", "1\r\n1\r\n1\r\n" + OK),
+                        ("1TP?;2TP?;3TP?\r", "0.0\r\n0.0\r\n0.0\r\n"),
+                        (MO_Q, OFF3), (MO_Q, OFF3)])
+    stage.enable()
+    st = stage.move([10, 0, 0])
+    with pytest.raises(PositionLost, match="went off during the move"):
+        st.wait(5)
+    assert port.done() and not any(b"ST" in s for s in port.sent)
+
+
+def test_home_references_the_axes():
+    stage, port = make([("1MO;2MO;3MO;TB?\r", OK), *SETTINGS, (MO_Q, ON3),
+                        (START_Q, "5\r\n5\r\n5\r\n" + ON3), ("1OR0;2OR0;3OR0;TB?\r", OK),
+                        ("1MD?;2MD?;3MD?;TB?\r", "1\r\n1\r\n1\r\n" + OK),
+                        ("1TP?;2TP?;3TP?\r", "0.0\r\n0.0\r\n0.0\r\n"),
+                        (MOTORS_Q, ON3 + ON3)])
+    stage.enable()
+    stage.home().wait(5)
+    assert all(m.referenced and m.enabled for m in stage.motor_state())
     assert port.done()

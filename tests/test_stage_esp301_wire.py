@@ -27,6 +27,7 @@ def fast_model():
 
 
 def connect(url, timeout_s=0.15, margin=0.3):
+    """The driver, motors on (the emulator powers up with them off)."""
     st = Esp301Stage(url, timeout_s=timeout_s, retries=2, velocity_deg_s=[100] * 3,
                      acceleration_deg_s2=[400] * 3, settle_s=0.02,
                      limits=[AxisLimits(-170, 170)] * 3,
@@ -61,15 +62,40 @@ def test_emulator_answers_clients_in_the_wild():
     ("XX?", 6),         # unknown command
     ("PA1", 37),        # axis number missing
     ("9PA1", 9),        # axis out of range
-    ("1SR5;1PA6", 106), # past the controller's right software limit
-    ("1SL-5;1PA-6", 107),
-    ("2MF;2PA1", 213),  # motor off
+    ("1MO;1SR5;1PA6", 106), # past the controller's right software limit
+    ("1MO;1SL-5;1PA-6", 107),
+    ("2MO;2MF;2PA1", 213),  # motor off
+    ("2PA1", 213),      # power-up: every motor off
+    ("3OR0", 313),      # a home search too
+    ("1ST", 113),       # and a stop (PROTOCOLS section 2)
 ])
 def test_emulator_errors(line, code):
     emu = Esp301Emulator(MotionModel(clock=SimClock()))
     assert emu.handle_line(line) == []
     assert emu.handle_line("TE?") == [str(code)]
     assert emu.handle_line("TE?") == ["0"]
+
+
+def test_emulator_powers_up_as_the_controller_does():
+    model = MotionModel([AxisParams(velocity_deg_s=50, repeatability_deg=0) for _ in range(3)], clock=SimClock())
+    model.move_to(0, 30.0)  # the table stands at 30 deg when the controller powers up
+    model.clock.sleep(10)
+    emu = Esp301Emulator(model)
+    assert emu.handle_line("1MO?;2MO?;3MO?") == ["0", "0", "0"]
+    assert emu.handle_line("1TP;1DP?") == ["0.0000", "0.0000"]  # reads 0 wherever it stands
+    assert emu.handle_line("1SL?;1SR?") == ["-190.0000", "190.0000"]  # the controller's own limits
+    assert emu.handle_line("1PA5;TB?")[0].startswith("113,")
+    # motors on, a client's limits and speeds, a move: all lost again by a power cycle
+    assert emu.handle_line("1MO;1SR20;1VA10;1PA5;TE?") == ["0"]
+    model.clock.sleep(10)
+    assert emu.handle_line("1TP") == ["5.0000"] and model.actual_deg()[0] == pytest.approx(35.0)
+    emu.power_cycle()
+    assert emu.handle_line("1MO?;1TP;1SR?;1VA?;TE?") == ["0", "0.0000", "190.0000", "50.0000", "0"]
+    assert model.actual_deg()[0] == pytest.approx(35.0)  # the table did not move
+    # a home search finds the true zero, which reads 0 from then on
+    emu.handle_line("1MO;1OR0")
+    model.clock.sleep(10)
+    assert model.actual_deg()[0] == pytest.approx(0.0) and emu.handle_line("1TP") == ["0.0000"]
 
 
 def test_error_fifo_is_ten_deep():

@@ -13,7 +13,7 @@ import pytest
 
 from drivers import azmodbus as az
 from drivers.azmodbus import AzModbusStage
-from drivers.errors import AxisError, DeviceTimeout, LimitError, MotionTimeout, MoveCancelled
+from drivers.errors import AxisError, DeviceTimeout, LimitError, MotionTimeout, MoveCancelled, NotReadyError
 from drivers.stage import AxisLimits, MotionSettings
 from sim_backends.modbus_emulator import AzEmulator
 from sim_backends.motion import AxisParams, FaultKind, MotionModel, RealClock
@@ -66,7 +66,14 @@ class ScriptedClient:
         return _RR()
 
 
-POS0 = [(("r", s, 0xCC, 2), [0, 0]) for s in (1, 2, 3)]  # initial commanded position read
+POS0 = ([(("r", s, 0xCC, 2), [0, 0]) for s in (1, 2, 3)]  # initial commanded position read
+        + [(("r", s, 0x7D, 1), [0]) for s in (1, 2, 3)])  # and the FREE level each drive holds
+READY = az.OUT_READY
+
+
+def status(word, alarm=0):
+    """The reply to a read of 0x7E..0x81: status pair, present alarm pair."""
+    return [0, word] + az.to_words(alarm)
 
 
 def make(script, **kw):
@@ -98,7 +105,21 @@ TABLE = [
     (lambda s: s.stop(),
      [(("w", k, 0x7D, [v]), None) for k in (1, 2, 3) for v in (az.IN_STOP, 0)], None),
     (lambda s: s.disable(), [(("w", k, 0x7D, [az.IN_FREE]), None) for k in (1, 2, 3)], None),
-    (lambda s: s.enable(), [(("w", k, 0x7D, [0]), None) for k in (1, 2, 3)], None),
+    # power-up: not excited.  enable: a falling edge of FREE per drive, then READY is checked
+    (lambda s: s.enable(),
+     [r for k in (1, 2, 3) for r in ((("r", k, 0x7E, 4), status(0)), (("w", k, 0x7D, [az.IN_FREE]), None),
+                                     (("w", k, 0x7D, [0]), None))]
+     + [(("r", k, 0x7E, 4), status(READY)) for k in (1, 2, 3)], None),
+    # a drive already excited is left alone (its shaft is never let go); one in alarm is reset first
+    (lambda s: s.enable(),
+     [(("r", 1, 0x7E, 4), status(READY)),
+      (("r", 2, 0x7E, 4), status(az.OUT_ALM_A, 0x10)), (("w", 2, 0x180, [1]), None), (("w", 2, 0x180, [0]), None),
+      (("w", 2, 0x7D, [az.IN_FREE]), None), (("w", 2, 0x7D, [0]), None),
+      (("r", 3, 0x7E, 4), status(READY))]
+     + [(("r", k, 0x7E, 4), status(READY)) for k in (1, 2, 3)], None),
+    (lambda s: [m.enabled for m in s.motor_state()],
+     [(("r", 1, 0x7E, 4), status(READY)), (("r", 2, 0x7E, 4), status(0)),
+      (("r", 3, 0x7E, 4), status(az.OUT_ALM_A, 0x66))], [True, False, False]),
     (lambda s: s._hw_home(), [(("w", k, 0x7D, [v]), None) for k in (1, 2, 3) for v in (az.IN_ZHOME, 0)], None),
     (lambda s: s.read_alarms(),
      [(("r", 1, 0x80, 2), [0, 0]), (("r", 2, 0x80, 2), [0, 0x66]), (("r", 3, 0x80, 2), [0, 0x10])],
@@ -143,10 +164,29 @@ def test_read_retried_write_never():
     st, client = make([(("r", 1, 0xCC, 2), ModbusIOException("timeout")), (("r", 1, 0xCC, 2), [0, 100]),
                        (("r", 2, 0xCC, 2), [0, 0]), (("r", 3, 0xCC, 2), [0, 0])])
     np.testing.assert_allclose(st.actual_deg(), [1, 0, 0])
-    st, client = make([(("w", 1, 0x7D, [0]), ModbusIOException("timeout"))])
+    st, client = make([(("w", 1, 0x7D, [az.IN_FREE]), ModbusIOException("timeout"))])
     with pytest.raises(DeviceTimeout):
-        st.enable()
+        st.disable()
     assert sum(1 for r in client.sent if r[0] == "w") == 1
+
+
+def test_free_is_a_level_kept_through_every_pulse():
+    # after disable, a STOP pulse must not clear FREE (that would excite the drive again)
+    st, client = make([(("w", k, 0x7D, [az.IN_FREE]), None) for k in (1, 2, 3)]
+                      + [(("w", k, 0x7D, [v]), None) for k in (1, 2, 3) for v in (az.IN_STOP | az.IN_FREE, az.IN_FREE)])
+    st.disable()
+    st.stop()
+    assert not client.script
+
+
+def test_move_to_a_drive_not_ready_is_refused_before_any_write():
+    st, client = make([(("r", 1, 0x7E, 4), status(READY)), (("r", 2, 0x7E, 4), status(0)),
+                       (("r", 3, 0x7E, 4), status(az.OUT_ALM_A, 0x66))]
+                      + [(("r", k, 0xCC, 2), [0, 0]) for k in (1, 2, 3)])
+    with pytest.raises(NotReadyError) as ei:
+        st.move([1, 1, 1])
+    assert ei.value.reasons == {"Y": "motor off", "Z": "alarm 0x66 (hardware overtravel)"}
+    assert not client.script and not any(r[0] == "w" for r in client.sent)
 
 
 def test_limit_refused_before_any_request():

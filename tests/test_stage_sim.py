@@ -12,7 +12,8 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as hs
 
-from drivers.errors import AxisError, LimitError, MotionTimeout, MoveCancelled, WaitTimeout
+from drivers.errors import (AxisError, LimitError, MotionTimeout, MoveCancelled, NotReadyError, PositionLost,
+                            WaitTimeout)
 from drivers.esp301 import Esp301Stage
 from drivers.stage import AxisLimits, MotionSettings, MoveStatus, Stage, trapezoid_time
 from sail_rig.config import StageConfig
@@ -111,6 +112,7 @@ def test_sim_clock_is_thread_safe():
 def test_sim_stage_survey_is_instant_but_modelled_time_is_real():
     st = SimStage.from_config(StageConfig(driver="sim"))
     assert isinstance(st, Stage)
+    st.enable()
     rng = np.random.default_rng(5)
     targets = rng.uniform(-70, 70, size=(400, 3))
     t0 = time.perf_counter()
@@ -126,6 +128,7 @@ def test_sim_stage_survey_is_instant_but_modelled_time_is_real():
 
 def test_sim_stage_stall_stops_every_axis():
     st = SimStage.from_config(StageConfig(driver="sim"))
+    st.enable()
     st.model.arm_fault(2, FaultKind.STALL)
     s = st.move([50, 50, 1])
     with pytest.raises(MotionTimeout) as ei:
@@ -136,6 +139,7 @@ def test_sim_stage_stall_stops_every_axis():
 
 def test_sim_stage_limit_trip_stops_others():
     st = SimStage.from_config(StageConfig(driver="sim"))
+    st.enable()
     st.model.arm_fault(0, FaultKind.LIMIT)
     s = st.move([2, 100, 0])
     with pytest.raises(AxisError) as ei:
@@ -164,20 +168,31 @@ def test_move_status_api():
     assert late == [st]
 
 
-def test_mock_stage_checks_limits_and_is_instant():
+def test_mock_stage_checks_limits_and_motors_and_is_instant():
     m = MockStage.from_config(StageConfig(driver="mock"))
     assert isinstance(m, Stage)
+    with pytest.raises(NotReadyError):  # powers up with the motors off, like the controllers
+        m.move([1, 2, 3])
+    m.enable()
     s = m.move([1, 2, 3])
     assert s.success and list(m.actual_deg()) == [1, 2, 3]
     with pytest.raises(LimitError):
         m.move([0, 0, 181])
-    assert len(m.log) == 1 and m.log[0][0] == "move"
+    assert [e[0] for e in m.log] == ["enable", "move"]
+    m.power_cycle()
+    with pytest.raises(PositionLost):
+        m.move([0, 0, 0])
+    assert all(s.position_lost and not s.enabled for s in m.motor_state())
+    m.enable()
+    m.home()
+    assert all(s.referenced and not s.position_lost for s in m.motor_state())
 
 
 def test_one_move_at_a_time():
     from sim_backends.motion import RealClock
 
     st = SimStage(MotionModel(clock=RealClock()))  # real time: the move is still running below
+    st.enable()
     st.model.arm_fault(0, FaultKind.STALL)
     s = st.move([10, 0, 0])
     with pytest.raises(Exception, match="in progress"):
@@ -204,6 +219,7 @@ def test_no_out_of_limit_command_reaches_the_wire(lims, fracs, driver):
         st = Esp301Stage(port, timeout_s=0.01, limits=[AxisLimits(-400, 400)] * 3, configure=False,
                          settings=MotionSettings(poll_interval_s=0.001))
         st.set_limits(limits)
+        st.enable()
         sent = port.emu.received
     else:
         from test_stage_modbus import ScriptedClient
@@ -211,7 +227,9 @@ def test_no_out_of_limit_command_reaches_the_wire(lims, fracs, driver):
         class Recorder(ScriptedClient):
             def _next(self, req):
                 self.sent.append(req)
-                return [0, 0] if req[0] == "r" else None
+                if req[0] == "r" and req[2] == 0x7E:  # status and alarm: READY, no alarm
+                    return [0, 1 << 5, 0, 0][:req[3]]
+                return [0] * req[3] if req[0] == "r" else None
 
         client = Recorder([])
         from drivers.azmodbus import AzModbusStage
@@ -260,11 +278,14 @@ def run_cli(*args):
 def test_cli_stage_sim():
     r = run_cli("--sim", "status")
     assert r.returncode == 0 and "actual_deg" in r.stdout
-    r = run_cli("--sim", "move", "10", "-5", "3")
-    assert r.returncode == 0
-    got = [float(x) for x in r.stdout.split()[1:4]]
+    r = run_cli("--sim", "move", "10", "-5", "3")  # motors off at power-up: refused, says what to do
+    assert r.returncode == 1 and "motor off" in r.stderr and "--enable" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("--sim", "move", "10", "-5", "3", "--enable")
+    assert r.returncode == 0 and "motors on (--enable)" in r.stdout
+    line = next(l for l in r.stdout.splitlines() if l.startswith("actual_deg"))
+    got = [float(x) for x in line.split()[1:4]]
     np.testing.assert_allclose(got, [10, -5, 3], atol=0.01)
-    r = run_cli("--sim", "move", "0", "0", "999")
+    r = run_cli("--sim", "move", "0", "0", "999", "--enable")
     assert r.returncode == 2 and "axis Z" in r.stderr and "999" in r.stderr
 
 
@@ -273,12 +294,21 @@ def test_cli_stage_against_emulator(tmp_path):
     from sim_backends.link import TcpServer
     from sim_backends.motion import RealClock
 
-    emu = Esp301Emulator(MotionModel([AxisParams(velocity_deg_s=100, acceleration_deg_s2=400) for _ in range(3)],
+    emu = Esp301Emulator(MotionModel([AxisParams(velocity_deg_s=150, acceleration_deg_s2=400) for _ in range(3)],
                                      clock=RealClock()))
     with TcpServer(emu) as srv:
         cfg = tmp_path / "rig.toml"
         cfg.write_text(f'[stage]\ndriver = "esp301"\nport = "{srv.url}"\nbaudrate = 19200\n'
-                       '[stage.axes.X]\nvelocity_deg_s = 100\nacceleration_deg_s2 = 400\n')
+                       '[stage.axes.X]\nvelocity_deg_s = 100\nacceleration_deg_s2 = 400\n'
+                       '[sensor]\ndriver = "ss330"\nport = "/dev/null"\n')
+        r = run_cli("--config", str(cfg), "status")
+        assert r.returncode == 0 and "OFF" in r.stdout  # the emulator powered up with its motors off
+        r = run_cli("--config", str(cfg), "move", "5", "0", "0")
+        assert r.returncode == 1 and f"stage --config {cfg} enable" in r.stderr
+        assert not any("PA" in line for line in emu.received)  # refused before the wire
+        r = run_cli("--config", str(cfg), "enable")
+        assert r.returncode == 0 and "X on, Y on, Z on" in r.stdout, r.stderr
+        assert emu.model.axes[0].params.velocity_deg_s == 100  # speeds sent again after enabling
         r = run_cli("--config", str(cfg), "move", "5", "0", "0")
         assert r.returncode == 0, r.stderr
         np.testing.assert_allclose(emu.model.actual_deg(), [5, 0, 0], atol=0.01)

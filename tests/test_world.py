@@ -13,6 +13,7 @@ from sim_backends.world import TrueUnit, World
 def test_sensor_sees_the_stage_actual_angles_through_eq51():
     world = World(seed=4)
     stage, sensor = world.stage(), world.sensor()
+    stage.enable()  # a controller powers up with its motors off
     targets = [(0.0, -20.0, 30.0), (0.0, -45.0, -120.0), (0.0, -65.0, 170.0), (0.0, 0.0, 0.0)]
     images, truth = [], []
     for t in targets:
@@ -76,7 +77,9 @@ def test_lamp_off_gives_a_dark_frame_and_outage_ends():
 @pytest.mark.parametrize("zeta_deg", [80.0, 100.0])
 def test_sun_outside_the_field_is_handled(zeta_deg):
     world = World(seed=3)
-    world.stage(limits=None).move((0.0, -zeta_deg, 0.0)).wait(30)
+    stage = world.stage(limits=None)
+    stage.enable()
+    stage.move((0.0, -zeta_deg, 0.0)).wait(30)
     frame = world.sensor().capture()
     assert frame.image.shape == (256,)
     if zeta_deg > 90:

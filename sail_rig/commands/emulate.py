@@ -31,6 +31,9 @@ def add_arguments(parser):
         g = p.add_mutually_exclusive_group()
         g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (default)")
         g.add_argument("--tcp", metavar="HOST:PORT", help="serve on TCP, e.g. 127.0.0.1:5020")
+        p.add_argument("--baudrate", type=int, default=None,
+                       help="line speed with --pty: a client opening the pty at another speed gets junk, as on a "
+                            "real line (default: the device's, 19200 for ESP301 and AZ, 115200 for SS-330)")
         mod.add_arguments(p)
         p.set_defaults(_emulator=mod)
 

@@ -1,4 +1,4 @@
-"""``sail-rig stage``: jog the rotary table by hand (status, move, home, stop)."""
+"""``sail-rig stage``: operate the rotary table by hand (status, enable, disable, move, home, stop)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 import sys
 
 NAME = "stage"
-HELP = "Operate the rotary table: status, move, home, stop."
+HELP = "Operate the rotary table: status, enable, disable, move, home, stop."
 
 
 def add_arguments(parser):
@@ -14,60 +14,106 @@ def add_arguments(parser):
     src.add_argument("--config", metavar="RIG.toml", help="rig configuration file")
     src.add_argument("--sim", action="store_true", help="an in-process simulated table")
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
-    p = sub.add_parser("status", help="actual and commanded angles, limits, speeds")
+    p = sub.add_parser("status", help="angles, limits, speeds, motor state and whether the axes are referenced")
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    sub.add_parser("enable", help="turn the motors on (and send the software limits and speeds again)")
+    sub.add_parser("disable", help="turn the motors off (the axes are then free; their reference lapses)")
     p = sub.add_parser("move", help="move to joint angles (deg), or by them with --relative")
     p.add_argument("angles", nargs=3, type=float, metavar=("THETA1", "THETA2", "THETA3"))
     p.add_argument("--relative", action="store_true", help="angles are offsets from the commanded position")
+    p.add_argument("--enable", action="store_true", help="turn the motors on first if they are off")
     p.add_argument("--timeout", type=float, default=None, help="give up waiting after S seconds")
-    p = sub.add_parser("home", help="home every axis")
+    p = sub.add_parser("home", help="home every axis (a home search: the axes are referenced afterwards)")
+    p.add_argument("--enable", action="store_true", help="turn the motors on first if they are off")
     p.add_argument("--timeout", type=float, default=None)
-    sub.add_parser("stop", help="decelerate every axis to rest")
+    sub.add_parser("stop", help="decelerate every axis to rest (motors that are off are left alone)")
 
 
-def _open(args):
-    from drivers import make_stage
+def _config(args):
     from sail_rig.config import load_config, sim_config
 
-    cfg = sim_config() if args.sim else load_config(args.config)
-    return make_stage(cfg)
+    return sim_config() if args.sim else load_config(args.config)
 
 
 def _fmt(v) -> str:
     return "  ".join(f"{x:10.4f}" for x in v)
 
 
-def run(args) -> int:
-    from drivers.errors import DeviceError, LimitError
-    from sail_rig.cli import UserError
+def _row(label: str, values) -> str:
+    return f"{label:<12}" + "  ".join(f"{v:>10}" for v in values)
 
-    try:
-        stage = _open(args)
-    except DeviceError as exc:
-        raise UserError(str(exc)) from None
+
+def motor_rows(states) -> list[str]:
+    """The motor-state lines of ``status`` (also used by ``sail-rig check``)."""
+    return [_row("motor", ["on" if s.enabled else "OFF" for s in states]),
+            _row("referenced", ["LOST" if s.position_lost else ("yes" if s.referenced else "no") for s in states]),
+            _row("moving", ["yes" if s.moving else "no" for s in states]),
+            _row("alarm", [f"{s.alarm_code:#x}" if s.alarm_code else "-" for s in states])]
+
+
+def _enable_hint(args) -> str:
+    if args.sim:
+        return "add --enable (the simulated table is a new one in every command)"
+    return f"`sail-rig stage --config {args.config} enable` first, or add --enable"
+
+
+def run(args) -> int:
+    from drivers.errors import DeviceError, LimitError, NotReadyError, PositionLost
+    from sail_rig.cli import UserError
+    from sail_rig.rig import close_stage, open_stage, remember_stage
+
+    config = _config(args)
+    stage, notes = open_stage(config)
     try:
         if args.action == "status":
             act, cmd = stage.actual_deg(), stage.commanded_deg()
             lim = stage.limits()
+            states = stage.motor_state()
             if args.json:
-                print(json.dumps({"axes": list(stage.names), "actual_deg": act.tolist(),
-                                  "commanded_deg": cmd.tolist(),
+                print(json.dumps({"axes": list(stage.names), "identity": stage.identify(),
+                                  "actual_deg": act.tolist(), "commanded_deg": cmd.tolist(),
                                   "limits_deg": [[l.lo_deg, l.hi_deg] for l in lim],
                                   "velocity_deg_s": stage.velocity_deg_s().tolist(),
-                                  "acceleration_deg_s2": stage.acceleration_deg_s2().tolist()}))
+                                  "acceleration_deg_s2": stage.acceleration_deg_s2().tolist(),
+                                  "motors": [{"axis": s.axis, "enabled": s.enabled, "referenced": s.referenced,
+                                              "moving": s.moving, "alarm_code": s.alarm_code,
+                                              "alarm_text": s.alarm_text, "position_lost": s.position_lost}
+                                             for s in states],
+                                  "notes": notes}))
             else:
-                print("axis        " + "  ".join(f"{n:>10}" for n in stage.names))
+                print(f"stage: {stage.identify()}")
+                print(_row("axis", stage.names))
                 print("actual_deg  " + _fmt(act))
                 print("command_deg " + _fmt(cmd))
                 print("lo_deg      " + _fmt([l.lo_deg for l in lim]))
                 print("hi_deg      " + _fmt([l.hi_deg for l in lim]))
                 print("vel_deg_s   " + _fmt(stage.velocity_deg_s()))
+                for line in motor_rows(states):
+                    print(line)
+                for s in states:
+                    if s.alarm_code and s.alarm_text:
+                        print(f"alarm {s.axis}: {s.alarm_code:#x} {s.alarm_text}")
+                for n in notes:
+                    print(f"note: {n}")
+                if not all(s.referenced for s in states):
+                    print("note: axes not referenced count from where the table stood at power-up; "
+                          "`home` references them")
             return 0
         if args.action == "stop":
             stage.stop()
             print("stopped")
             return 0
-        stage.enable()
+        if args.action in ("enable", "disable"):
+            (stage.enable if args.action == "enable" else stage.disable)()
+            remember_stage(stage, config.stage)
+            on = [s.enabled for s in stage.motor_state()]
+            print(f"motors {'on' if args.action == 'enable' else 'off'}: "
+                  + ", ".join(f"{n} {'on' if o else 'OFF'}" for n, o in zip(stage.names, on))
+                  + (" (software limits and speeds sent again)" if args.action == "enable" else ""))
+            return 0
+        if getattr(args, "enable", False) and not all(s.enabled for s in stage.motor_state()):
+            stage.enable()
+            print("motors on (--enable)")
         if args.action == "move":
             target = list(args.angles)
             if args.relative:
@@ -81,9 +127,18 @@ def run(args) -> int:
             stage.stop()
             raise
         print("actual_deg  " + _fmt(stage.actual_deg()))
+        if args.action == "home":
+            print("homed: every axis referenced")
         return 0
     except LimitError as exc:
         raise UserError(str(exc)) from None
+    except NotReadyError as exc:
+        what = "; ".join(f"axis {a}: {r}" for a, r in exc.reasons.items())
+        print(f"sail-rig stage: {what}: nothing moved; {_enable_hint(args)}", file=sys.stderr)
+        return 1
+    except PositionLost as exc:
+        print(f"sail-rig stage: {exc}", file=sys.stderr)
+        return 1
     except DeviceError as exc:
         print(f"sail-rig stage: {type(exc).__name__}: {exc}", file=sys.stderr)
         try:
@@ -92,4 +147,4 @@ def run(args) -> int:
             pass
         return 1
     finally:
-        stage.close()
+        close_stage(stage, config.stage)

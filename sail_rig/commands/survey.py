@@ -63,6 +63,8 @@ class Progress:
             self.n_start = ev.n_done
         elif ev.kind == "retry":
             self.retries += 1
+        elif ev.kind == "notice":
+            self._line(ev.data.get("message", ""))
         elif ev.kind in ("suspended", "unsuspended", "fault"):
             msg = ev.data.get("reason") or ev.data.get("message") or ""
             self._line(f"{ev.kind} at point {ev.point}: {msg}" if msg else f"{ev.kind} at point {ev.point}")

@@ -1,0 +1,114 @@
+"""What this computer remembers about the table's reference between sail-rig processes.
+
+An ESP301 cannot be asked whether its axes were homed since it powered up
+(PROTOCOLS section 2), and every sail-rig command is a process of its own.
+So, for each real stage (driver and port), a small JSON file records how the
+last process left it: which motors were on, which axes were referenced
+(homed, or taken as referenced by the operator), where they stood, and
+whether this computer saw the controller lose its positions.  When the next
+process opens the stage:
+
+- an axis counts as referenced only if it was referenced, its motor was on
+  when the last process left and is on now, and it stands where it was left
+  (a controller that was power-cycled has its motors off: the claim lapses;
+  turning the motors off by hand lapses it too, since a power cycle while
+  they are off could not be told from the wire);
+- an axis whose motor was left on and is found off lost its position (a
+  power cycle while no sail-rig ran): ``position_lost`` until homed.
+
+The files live in ``$SAIL_RIG_STATE_DIR`` (default
+``$XDG_STATE_HOME/sail-rig``, i.e. ``~/.local/state/sail-rig``).  Simulated
+stages have no memory here: a new simulated world stands at its reference.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("sail_rig.reference")
+REAL_DRIVERS = ("esp301", "modbus")
+
+
+def state_dir() -> Path:
+    d = os.environ.get("SAIL_RIG_STATE_DIR")
+    if d:
+        return Path(d)
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return Path(base) / "sail-rig"
+
+
+def ledger_path(stage_config) -> Path | None:
+    """The memory file of a real stage, or None (simulated stages have none)."""
+    if stage_config.driver not in REAL_DRIVERS or not stage_config.port:
+        return None
+    key = hashlib.sha1(f"{stage_config.driver}|{stage_config.port}".encode()).hexdigest()[:16]
+    return state_dir() / f"stage-{key}.json"
+
+
+def _load(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def remember(stage, stage_config) -> None:
+    """Write how this process leaves the stage (best effort: a link that fails writes nothing)."""
+    path = ledger_path(stage_config)
+    if path is None:
+        return
+    try:
+        states = stage.motor_state()
+        actual = [float(v) for v in stage.actual_deg()]
+    except Exception as exc:  # the link failed: the memory cannot be trusted any more
+        log.info("stage memory %s not updated: %s", path, exc)
+        try:
+            path.unlink()
+        except OSError:
+            pass
+        return
+    entry = {"driver": stage_config.driver, "port": stage_config.port, "time": time.time(),
+             "axes": [s.axis for s in states], "enabled": [s.enabled for s in states],
+             "referenced": [s.referenced for s in states], "lost": [s.position_lost for s in states],
+             "actual_deg": actual}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(entry))
+        os.replace(tmp, path)
+    except OSError as exc:
+        log.warning("cannot write the stage memory %s: %s", path, exc)
+
+
+def recall(stage, stage_config) -> list[str]:
+    """Apply the memory to a stage just opened; returns notes for the operator."""
+    path = ledger_path(stage_config)
+    entry = _load(path) if path is not None else None
+    if not entry or entry.get("axes") != list(stage.names):
+        return []
+    states = stage.motor_state()
+    actual = np.asarray(stage.actual_deg(), dtype=float)
+    tol = max(float(getattr(stage_config, "position_tolerance_deg", 0.05)), 0.01)
+    keep, lost = [], []
+    for i, s in enumerate(states):
+        was_on, ref = bool(entry["enabled"][i]), bool(entry["referenced"][i])
+        if (was_on and not s.enabled) or (entry["lost"][i] and not s.referenced):
+            lost.append(s.axis)
+        elif ref and was_on and s.enabled and abs(actual[i] - float(entry["actual_deg"][i])) <= tol:
+            keep.append(s.axis)
+    notes = []
+    if keep:
+        stage.mark_referenced(keep)
+        notes.append(f"axes {', '.join(keep)} referenced (homed earlier; motors on since, positions as left)")
+    if lost and hasattr(stage, "mark_lost"):
+        stage.mark_lost(lost)
+        notes.append(f"axes {', '.join(lost)}: positions lost since the last session (motors found off that "
+                     "were left on: a power cycle?); home them")
+    return notes
