@@ -148,3 +148,68 @@ def test_cli_reports_config_error_without_traceback(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "stage.baudrate" in r.stderr and "line 4" in r.stderr and "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------ no silent simulated rig
+@pytest.mark.parametrize("text,key,line", [
+    ("", "stage.driver", None),  # an empty file names the first key it lacks
+    ("# nothing but a comment\n", "stage.driver", None),
+    ('[stage]\nport = "/dev/ttyUSB0"\n[sensor]\ndriver = "ss330"\nport = "/dev/ttyUSB1"\n', "stage.driver", 1),
+    ('[stage]\ndriver = "esp301"\nport = "/dev/ttyUSB0"\n[sensor]\nport = "/dev/ttyUSB1"\n', "sensor.driver", 4),
+    ('[stage]\ndriver = "esp301"\nport = "/dev/ttyUSB0"\n', "sensor.driver", None),
+])
+def test_a_rig_file_must_name_its_drivers(text, key, line):
+    with pytest.raises(ConfigError) as ei:
+        parse_config(text, "rig.toml")
+    assert (ei.value.key, ei.value.line) == (key, line), str(ei.value)
+    assert key in str(ei.value) and "missing" in str(ei.value) and '"sim"' in str(ei.value)
+
+
+def test_the_simulated_rig_only_when_named():
+    cfg = parse_config('[stage]\ndriver = "sim"\n[sensor]\ndriver = "sim"\n')
+    assert (cfg.stage.driver, cfg.sensor.driver) == ("sim", "sim")
+
+
+def test_cli_empty_config_is_an_error_naming_the_key(tmp_path):
+    p = tmp_path / "rig.toml"
+    p.write_text("")
+    out = tmp_path / "run.h5"
+    r = subprocess.run([sys.executable, "-m", "sail_rig", "survey", "--config", str(p), "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "stage.driver" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()  # nothing recorded, no plausible simulated run
+
+
+# ------------------------------------------------------------------ physical sanity
+AXIS = '[stage]\ndriver = "sim"\n[stage.axes.Y]\n{body}\n[sensor]\ndriver = "sim"\n'
+
+
+@pytest.mark.parametrize("body,key,line,words", [
+    ("hi_deg = 200.0", "stage.axes.Y.hi_deg", 4, "travel"),
+    ("lo_deg = -181.0", "stage.axes.Y.lo_deg", 4, "travel"),
+    ("travel_hi_deg = 90.0", "stage.axes.Y.hi_deg", 3, "travel"),  # the default limit 180 is now beyond it
+    ("settle_s = -0.1", "stage.axes.Y.settle_s", 4, ">= 0"),
+    ("velocity_deg_s = 0.0", "stage.axes.Y.velocity_deg_s", 4, "> 0"),
+    ("velocity_deg_s = 500.0", "stage.axes.Y.velocity_deg_s", 4, "maximum 360"),
+    ("acceleration_deg_s2 = -5.0", "stage.axes.Y.acceleration_deg_s2", 4, "> 0"),
+    ("acceleration_deg_s2 = 5000.0", "stage.axes.Y.acceleration_deg_s2", 4, "maximum 3600"),
+    ("max_velocity_deg_s = 10.0", "stage.axes.Y.velocity_deg_s", 3, "maximum 10"),
+])
+def test_physical_sanity_names_key_and_line(body, key, line, words):
+    with pytest.raises(ConfigError) as ei:
+        parse_config(AXIS.format(body=body), "rig.toml")
+    assert (ei.value.key, ei.value.line) == (key, line), str(ei.value)
+    assert words in str(ei.value)
+
+
+def test_sanity_accepts_a_wider_stage_and_a_faster_one():
+    cfg = parse_config(AXIS.format(body="travel_lo_deg = -360.0\ntravel_hi_deg = 360.0\nhi_deg = 300.0\n"
+                                        "max_velocity_deg_s = 720.0\nvelocity_deg_s = 600.0"))
+    y = cfg.stage.axes[1]
+    assert (y.hi_deg, y.velocity_deg_s) == (300.0, 600.0)
+
+
+def test_sim_speeds_are_checked_against_the_maximum():
+    with pytest.raises(ConfigError) as ei:
+        parse_config('[stage]\ndriver = "sim"\n[sensor]\ndriver = "sim"\n[sim]\nvelocity_deg_s = 1000\n', "r.toml")
+    assert ei.value.key == "sim.velocity_deg_s" and ei.value.line == 6

@@ -51,6 +51,16 @@ def run(args) -> int:
         rig = open_session_rig(cfg, options)
     except DeviceError as exc:
         raise UserError(f"cannot open the rig: {exc}") from None
+    for note in rig.notes:
+        print(f"sail-rig gui: {note}", flush=True)
+    if cfg.stage.enable_on_connect:  # the window starts with the motors on, and says so
+        try:
+            done = rig.enable_motors("[stage] enable_on_connect")
+        except DeviceError as exc:
+            rig.close()
+            raise UserError(f"cannot turn the motors on: {exc}") from None
+        if done:
+            print(f"sail-rig gui: {done}", flush=True)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     from sail_rig.gui.main_window import MainWindow, tune_interpreter
 
