@@ -9,10 +9,13 @@ Layout (the CONVENTIONS minimum, then what sail-rig adds)::
     /samples/ring         (n,) int32
     /samples/time         (n,) float64    POSIX seconds at capture
     /samples/point        (n,) int32      plan point of the sample; written last, -1 = incomplete
+    /samples/index        (n,) int32      the row number (the NeXus view's sample axis)
     /samples/...          further per-sample fields (commanded joints, telemetry, retries)
     /rings/zeta_lo_deg, /rings/zeta_hi_deg (K,) float64, /rings/count (K,) int32
     /plan/...             the plan's points (targets, rings, planned directions)
     /truth/...            simulated runs only: the simulator's truth per sample, and its parameters
+    /entry/...            the NeXus view (root @default): soft links to the above, no copies
+                          (see sail_rig.nexus)
 
 Every sample is written and flushed before the next move, in SWMR mode so that
 another process can read the file while it grows.  A writer killed mid-sample
@@ -34,6 +37,7 @@ from typing import Any, Mapping
 import h5py
 import numpy as np
 
+from sail_rig import nexus
 from sail_rig.errors import UserError
 
 FORMAT = "sail-rig-run"
@@ -81,6 +85,7 @@ SAMPLE_FIELDS: dict[str, SampleField] = {
     "sensor_sun_vector": SampleField((3,), "f8", np.nan),
     "has_sensor_sun_vector": SampleField((), "u1", 0),
     "retries": SampleField((), "i4", 0),
+    "index": SampleField((), "i4", -1),  # the row number, written by append (the NeXus sample axis)
     "point": SampleField((), "i4", -1),
 }
 
@@ -146,6 +151,7 @@ class RunWriter:
                 for name, fld in TRUTH_FIELDS.items():
                     t.create_dataset(name, shape=(0,) + fld.shape, maxshape=(None,) + fld.shape, dtype=fld.dtype,
                                      chunks=(64,) + fld.shape, fillvalue=fld.fill)
+            nexus.write_view(f)  # links and attributes: only possible before SWMR starts
             f.close()
         except BaseException:
             f.close()
@@ -194,7 +200,7 @@ class RunWriter:
         """
         if "point" not in sample:
             raise ValueError("a sample needs its plan point")
-        unknown = set(sample) - set(SAMPLE_FIELDS)
+        unknown = set(sample) - (set(SAMPLE_FIELDS) - {"index"})
         if unknown:
             raise ValueError(f"unknown sample fields {sorted(unknown)}")
         image = np.asarray(sample.get("image"))
@@ -208,6 +214,8 @@ class RunWriter:
         for name, value in sample.items():
             if name != "point" and value is not None:
                 self._samples[name][i] = value
+        if "index" in self._samples:
+            self._samples["index"][i] = i
         if self._truth is not None and truth:
             for name, value in truth.items():
                 self._truth[name][i] = value
