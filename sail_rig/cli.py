@@ -15,6 +15,7 @@ COMMANDS = [
     "sail_rig.commands.emulate",
     "sail_rig.commands.calibrate",
     "sail_rig.commands.evaluate",
+    "sail_rig.commands.export",
     "sail_rig.commands.gui",
     "sail_rig.commands.report",
     "sail_rig.commands.survey",

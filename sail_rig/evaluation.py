@@ -52,6 +52,7 @@ class MethodResult:
     weights: np.ndarray
     reason: np.ndarray = field(default_factory=lambda: np.array([]))
     sun_vectors: np.ndarray | None = None  # (n, 3) estimated s0, NaN where not valid
+    peaks: np.ndarray | None = None  # (n, 4) peak positions m_x1, m_x2, m_y1, m_y2 (pixels), NaN where not valid
 
     @property
     def stats(self):
@@ -74,17 +75,25 @@ def error_vectors(s_est, s_ref) -> np.ndarray:
     return np.stack([np.sum(s_est * e1, axis=-1), np.sum(s_est * e2, axis=-1)], axis=-1)
 
 
+def estimate_sun_vectors(images, sensor, method: str, prior_peaks=None):
+    """Peaks by ``method`` (``sail_rig.estimation``, i.e. ``sail_rig.ppe``) and the sun vectors of
+    Eqs. 4-8 with ``sensor``: (Peaks, s0 (n, 3) NaN where not valid, valid (n,))."""
+    pk = estimate_peaks(images, sensor, method, prior_peaks=prior_peaks)
+    s_est, ok = solve_sun_vector(sensor, np.where(pk.valid[:, None], pk.peaks, 0.0))
+    ok = np.asarray(ok, dtype=bool) & pk.valid
+    return pk, np.where(ok[:, None], s_est, np.nan), ok
+
+
 def method_errors(images, s_ref, cal: Calibration, method: str, weights) -> MethodResult:
     """Estimate peaks by ``method``, sun vectors with the calibrated sensor, errors to s_ref."""
     prior = forward_peaks(cal.sensor, s_ref) if method == TEMPLATE else None
-    pk = estimate_peaks(images, cal.sensor, method, prior_peaks=prior)
-    s_est, ok = solve_sun_vector(cal.sensor, np.where(pk.valid[:, None], pk.peaks, 0.0))
-    ok &= pk.valid
-    err = np.where(ok, angle_between(np.where(ok[:, None], s_est, s_ref), s_ref), np.nan) * DEG
-    vec = np.where(ok[:, None], error_vectors(np.where(ok[:, None], s_est, s_ref), s_ref), np.nan) * DEG
+    pk, s_est, ok = estimate_sun_vectors(images, cal.sensor, method, prior_peaks=prior)
+    s_safe = np.where(ok[:, None], s_est, s_ref)
+    err = np.where(ok, angle_between(s_safe, s_ref), np.nan) * DEG
+    vec = np.where(ok[:, None], error_vectors(s_safe, s_ref), np.nan) * DEG
     return MethodResult(method=method, errors_deg=err, vectors_deg=vec, valid=ok,
-                        weights=np.asarray(weights, dtype=float), reason=pk.reason,
-                        sun_vectors=np.where(ok[:, None], s_est, np.nan))
+                        weights=np.asarray(weights, dtype=float), reason=pk.reason, sun_vectors=s_est,
+                        peaks=pk.peaks)
 
 
 def image_fidelity(images, s_ref, cal: Calibration) -> np.ndarray:
@@ -102,6 +111,44 @@ def image_fidelity(images, s_ref, cal: Calibration) -> np.ndarray:
         sim = sim - sim.min(axis=-1, keepdims=True)
         sim = sim / sim.max(axis=-1, keepdims=True)
     return np.sqrt(np.mean((real - sim) ** 2, axis=-1))
+
+
+def image_noise(images) -> np.ndarray:
+    """Per-image noise rms, in the image's own units (counts, or fractions of the peak for float
+    images): the robust spread (MAD) of neighbouring-pixel differences over sqrt(2).  Most pixels
+    are background, so this is the background's noise; the shot noise in the peaks is not in it."""
+    a = np.asarray(images, dtype=float)
+    d = np.diff(a, axis=-1)
+    mad = np.median(np.abs(d - np.median(d, axis=-1, keepdims=True)), axis=-1)
+    return 1.4826 * mad / np.sqrt(2.0)
+
+
+def fidelity_noise_floor(images, s_ref, cal: Calibration, rng=None) -> np.ndarray:
+    """The image fidelity a perfect model would get on this run (per sample, fraction of the peak).
+
+    For each sample: the noise-free paper-model image of the calibrated sensor, scaled to the
+    logged image's background and peak height, with Gaussian noise of the logged image's own
+    level (``image_noise``), rounded and clipped like the logged counts when they are integer;
+    then ``image_fidelity`` on it, i.e. prepared exactly as the logged images are.  On raw
+    images the minimum subtraction alone lifts the floor well above the noise rms (about 2.9%
+    for 1% noise).  A lower bound: the peaks' shot noise is not in the noise estimate.
+    """
+    images = np.asarray(images)
+    rng = np.random.default_rng(0) if rng is None else rng
+    clean = render(cal.sensor, s_ref)
+    top = clean.max(axis=-1, keepdims=True)
+    clean = np.divide(clean, top, out=np.zeros_like(clean), where=top > 0)
+    sigma = image_noise(images)[:, None]
+    noise = sigma * rng.standard_normal(clean.shape)
+    if np.issubdtype(images.dtype, np.integer):
+        a = images.astype(float)
+        base = np.median(a, axis=-1, keepdims=True)
+        height = a.max(axis=-1, keepdims=True) - base
+        info = np.iinfo(images.dtype)
+        sim = np.clip(np.round(base + height * clean + noise), info.min, info.max).astype(images.dtype)
+    else:
+        sim = (clean + noise).astype(images.dtype)
+    return image_fidelity(sim, s_ref, cal)
 
 
 def cumulative_error(errors_deg, weights, valid, ring, n_rings: int) -> tuple[np.ndarray, np.ndarray]:
@@ -130,9 +177,14 @@ class Evaluation:
     fidelity: np.ndarray  # (n,) rms image difference, fraction of the peak
     truth: dict = field(default_factory=dict)  # method -> MethodResult vs the simulator's truth
     unavailable: dict = field(default_factory=dict)  # method -> why
+    fidelity_floor: np.ndarray | None = None  # (n,) the same for a perfect model with the run's noise
 
     def fidelity_stats(self):
         return weighted_stats(self.fidelity, self.weights)
+
+    def fidelity_floor_stats(self):
+        floor = self.fidelity_floor if self.fidelity_floor is not None else np.full(self.n, np.nan)
+        return weighted_stats(floor, self.weights)
 
     def cumulative(self, which: str = "real") -> dict:
         table = {"real": self.real, "synthetic": self.synthetic, "truth": self.truth}[which]
@@ -166,20 +218,21 @@ class Evaluation:
                 d["paper"] = {"synthetic_mean_error_deg": ps, "synthetic_performance_index": pis,
                               "real_mean_error_deg": pr, "real_performance_index": pir}
             methods[m] = d
-        f = self.fidelity_stats()
+        f, fl = self.fidelity_stats(), self.fidelity_floor_stats()
         return {"n": self.n, "methods": methods,
                 "fidelity": {"weighted_mean_percent": 100 * f.mean, "rms_percent": 100 * f.rms,
-                             "max_percent": 100 * f.max, "paper_weighted_mean_percent": PAPER_FIDELITY_PERCENT},
+                             "max_percent": 100 * f.max, "noise_floor_weighted_mean_percent": 100 * fl.mean,
+                             "paper_weighted_mean_percent": PAPER_FIDELITY_PERCENT},
                 "cumulative": {"zeta_hi_deg": self.zeta_hi_deg.tolist(), "real": self.cumulative("real"),
                                "synthetic": self.cumulative("synthetic")}}
 
-    def table(self) -> str:
-        """Table 3 side by side with the paper's."""
-        f = self.fidelity_stats()
-        lines = [f"Table 3 ({self.n} samples; mean = solid-angle weighted, Eq. 50; deg)",
-                 f"  {'method':24s} {'synthetic':>28s}   {'run images':>28s}   {'paper syn':>9s} {'paper real':>10s}",
+    def table(self, legend: bool = True) -> str:
+        """Table 3 side by side with the paper's (and, with ``legend``, what each column means)."""
+        f, fl = self.fidelity_stats(), self.fidelity_floor_stats()
+        lines = [f"Table 3 ({self.n} samples; errors in deg; mean = solid-angle weighted, Eq. 50)",
+                 f"  {'method':24s} {'synthetic images':^28s}   {'run images':^28s}   {'paper (Table 3)':^20s}",
                  f"  {'':24s} {'mean':>8s} {'rms':>8s} {'max':>6s} {'n':>4s}   {'mean':>8s} {'rms':>8s} "
-                 f"{'max':>6s} {'n':>4s}"]
+                 f"{'max':>6s} {'n':>4s}   {'syn mean':>9s} {'real mean':>10s}"]
 
         def cells(r):
             if r is None:
@@ -189,18 +242,33 @@ class Evaluation:
 
         for m in tuple(PPE_METHODS) + tuple(k for k in self.real if k not in PPE_METHODS):
             paper = PAPER_TABLE3.get(m)
-            ptxt = f"{paper[0]:9.3f} {paper[2]:10.3f}" if paper else f"{'':9s} {'':10s}"
+            ptxt = f"{paper[0]:9.3f} {paper[2]:10.3f}" if paper else f"{'-':>9s} {'-':>10s}"
             if m not in self.real:
                 lines.append(f"  {METHOD_LABELS.get(m, m):24s} (unavailable: {self.unavailable.get(m, 'not run')})"
                              f" {ptxt}")
                 continue
             lines.append(f"  {METHOD_LABELS.get(m, m):24s} {cells(self.synthetic.get(m))}   {cells(self.real[m])}   {ptxt}")
-        lines.append(f"  image fidelity (Fig. 7): weighted mean rms difference {100 * f.mean:.2f}% "
-                     f"(max {100 * f.max:.2f}%; paper {PAPER_FIDELITY_PERCENT}%)")
+        lines.append(f"  image fidelity (Fig. 7): weighted mean rms difference {100 * f.mean:.2f}% of the peak "
+                     f"(max {100 * f.max:.2f}%); noise floor {100 * fl.mean:.2f}%; paper {PAPER_FIDELITY_PERCENT}%")
         if self.truth:
-            lines.append("  against the simulator's truth (run images): "
-                         + ", ".join(f"{m} rms {r.stats.rms:.4f}" for m, r in self.truth.items()))
+            lines.append("  against the simulator's truth (run images), rms deg: "
+                         + ", ".join(f"{m} {r.stats.rms:.4f}" for m, r in self.truth.items()))
+        if legend:
+            lines += ["", *("  " + t for t in TABLE3_LEGEND)]
         return "\n".join(lines)
+
+
+# What each column of Table 3 means (printed under the table, and on the report page).
+TABLE3_LEGEND = (
+    "synthetic images: paper-model images rendered for the same sun directions with the calibrated "
+    "sensor and noise sigma_g (what each method does on ideal images)",
+    "run images: the run's own logged images",
+    "reference direction: Eq. 51 with the calibrated lab parameters and the logged joint angles",
+    "mean: solid-angle-weighted mean error (Eq. 50); rms: weighted rms; max: largest error; "
+    "n: valid samples (a method that finds no usable peaks has none)",
+    "paper syn mean / real mean: the paper's Table 3 means on its synthetic and its real images",
+    "noise floor: the fidelity a perfect model would get with this run's noise, prepared the same way",
+)
 
 
 def evaluate(joints_deg, images, cal: Calibration, ring, weights, zeta_hi_deg, methods=None,
@@ -231,11 +299,12 @@ def evaluate(joints_deg, images, cal: Calibration, ring, weights, zeta_hi_deg, m
             s_est = np.where(r.valid[:, None], r.sun_vectors, st)
             err = np.where(r.valid, angle_between(s_est, st), np.nan) * DEG
             vec = np.where(r.valid[:, None], error_vectors(s_est, st), np.nan) * DEG
-            truth[m] = MethodResult(m, err, vec, r.valid, weights, r.reason, r.sun_vectors)
+            truth[m] = MethodResult(m, err, vec, r.valid, weights, r.reason, r.sun_vectors, r.peaks)
     return Evaluation(n=int(joints_deg.shape[0]), zeta_deg=zeta * DEG, az_deg=az * DEG, ring=ring,
                       weights=weights, zeta_hi_deg=np.asarray(zeta_hi_deg, dtype=float), real=real,
                       synthetic=syn, fidelity=image_fidelity(images, s_ref, cal), truth=truth,
-                      unavailable=unavailable)
+                      unavailable=unavailable,
+                      fidelity_floor=fidelity_noise_floor(images, s_ref, cal, np.random.default_rng(seed + 1)))
 
 
 def evaluate_run(run, cal: Calibration, methods=None, seed: int = 0, synthetic: bool = True) -> Evaluation:
