@@ -52,6 +52,17 @@ HALF_WIDTH = np.array([3e-4, 3e-4, 3e-4, 0.03, 0.03, 0.035, 0.035, 0.03, 0.03, 0
 STRONG_CORRELATION = 0.99
 FD_STEP = 1e-3  # central-difference step, scaled units
 DEG = 180.0 / math.pi
+
+# How each parameter is shown to a person (terminal, report, window): unit and factor from SI.
+# One table for every place, so psi is in mrad everywhere (JSON stays SI).
+DISPLAY_UNITS = {"h": ("mm", 1e3), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("mrad", 1e3),
+                 "phi": ("mrad", 1e3), "eta1": ("deg", DEG), "eta2": ("deg", DEG)}
+LAMP_DISTANCE_UNIT = ("1e-3 lamp distance", 1e3)  # r1_x, r1_y, r2_x, r2_y, r2_z
+
+
+def display_unit(name: str) -> tuple[str, float]:
+    """(unit, factor from SI) in which parameter ``name`` is shown."""
+    return DISPLAY_UNITS.get(name, LAMP_DISTANCE_UNIT)
 CAL_FORMAT = "sail-rig-calibration"
 CAL_FORMAT_VERSION = 1
 
@@ -458,16 +469,15 @@ class Calibration:
 
     def summary(self) -> str:
         """Human-readable table: parameters, standard errors, fit quality, strong pairs."""
-        units = {"h": ("mm", 1e3), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("mrad", 1e3),
-                 "phi": ("mrad", 1e3), "eta1": ("deg", DEG), "eta2": ("deg", DEG)}
         lines = [f"Calibration of {self.source or 'run'} ({self.method} peaks"
                  + (f", samples to {self.zeta_max_deg:g} deg" if self.zeta_max_deg else "") + ")",
                  f"  {'param':8s} {'value':>14s} {'std err':>12s}  unit"]
         for k, v in self.params.items():
-            unit, f = units.get(k, ("1e-3", 1e3))
+            unit, f = display_unit(k)
             se = self.stderr.get(k, 0.0)
             se_s = "fixed" if k in self.fixed else f"{se * f:.3g}"
             lines.append(f"  {k:8s} {v * f:14.6f} {se_s:>12s}  {unit}")
+        lines.append("  (std err: one standard error of the fit, from its Jacobian at the optimum)")
         lines.append(f"  residual angle: rms {self.rms_error_deg:.4f} deg, max {self.max_error_deg:.4f} deg, "
                      f"weighted mean {self.mean_error_deg:.4f} deg")
         rej = ", ".join(f"{v} {k}" for k, v in self.rejected.items()) or "none"

@@ -46,7 +46,8 @@ def run(args) -> int:
         ("evaluation", ["evaluate", str(eval_run), "--cal", str(cal)]),
     ]
     if not args.no_report:
-        steps.append(("report", ["report", str(eval_run), "--cal", str(cal), "--out", str(out / "report")]))
+        steps.append(("report", ["report", str(eval_run), "--cal", str(cal), "--out", str(out / "report"),
+                                 "--pdf", "--no-table"]))
     t0 = time.monotonic()
     for title, argv in steps:
         print(f"\n=== {title}: sail-rig {' '.join(argv)}", flush=True)

@@ -1,26 +1,32 @@
-"""``sail-rig report RUN.h5 --cal CAL --out DIR``: figures (PNG) and one HTML page."""
+"""``sail-rig report RUN.h5 --cal CAL --out DIR [--pdf [FILE]]``: a self-contained report folder."""
 
 from __future__ import annotations
 
 NAME = "report"
-HELP = "Write the evaluation figures (Figs. 7, 10, 11, residual vectors) and an HTML page."
+HELP = ("Write the evaluation report: a self-contained folder (index.html, PNG figures of Figs. 7, 10, 11 and "
+        "the residual vectors) and, with --pdf, the same content as one PDF.")
 
 
 def add_arguments(parser):
     parser.add_argument("run", metavar="RUN.h5", help="run file to evaluate")
     parser.add_argument("--cal", required=True, metavar="CAL", help="calibration file")
-    parser.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files and index.html")
+    parser.add_argument("--out", required=True, metavar="DIR", help="directory for index.html and the figures")
+    parser.add_argument("--pdf", nargs="?", const=True, default=None, metavar="FILE",
+                        help="also write the report as one PDF (default DIR/report.pdf)")
     parser.add_argument("--force", action="store_true", help="write into a directory that already has a report")
     parser.add_argument("--methods", default=None, metavar="M[,M]", help="methods to run (default: all)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed of the simulated images")
+    parser.add_argument("--no-table", action="store_true",
+                        help="print the header and warnings but not Table 3 (when evaluate printed it already)")
 
 
 def run(args) -> int:
     import os
 
     from sail_rig.cli import UserError
+    from sail_rig.estimation import PPE_METHODS, TEMPLATE
     from sail_rig.evaluation import evaluate_run
-    from sail_rig.report import write_report
+    from sail_rig.report import report_header, terminal_summary, write_report
 
     from ._common import load_calibration, load_run
 
@@ -28,11 +34,30 @@ def run(args) -> int:
         raise UserError(f"{args.out} already holds a report; not overwriting it (use --force)")
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise UserError(f"{args.out} exists and is not a directory")
+    if isinstance(args.pdf, str):
+        if not args.pdf.lower().endswith(".pdf"):
+            raise UserError(f"--pdf {args.pdf}: the file name must end in .pdf")
+        if os.path.exists(args.pdf) and not args.force:
+            raise UserError(f"{args.pdf} exists; not overwriting it (use --force)")
+    methods = None
+    if args.methods:
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        bad = [m for m in methods if m not in PPE_METHODS + (TEMPLATE,)]
+        if bad:
+            raise UserError(f"--methods: unknown method(s) {', '.join(bad)}")
     cal = load_calibration(args.cal)
     run_data = load_run(args.run)
-    methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
     ev = evaluate_run(run_data, cal, methods=methods, seed=args.seed)
-    files = write_report(ev, cal, args.out, run_name=args.run, cal_name=args.cal)
-    print(ev.table())
-    print(f"report: {os.path.join(args.out, 'index.html')} ({len(files)} files)")
+    header = report_header(ev, cal, run_data, args.run, args.cal, seed=args.seed)
+    try:
+        files = write_report(ev, cal, args.out, run_name=args.run, cal_name=args.cal, run=run_data, pdf=args.pdf,
+                             seed=args.seed, header=header)
+    except OSError as exc:
+        raise UserError(f"cannot write the report: {exc}") from None
+    if args.no_table:
+        print("Report\n" + header.text())
+    else:
+        print(terminal_summary(ev, header))
+    pdf = [f for f in files if f.endswith(".pdf")]
+    print(f"report: {os.path.join(args.out, 'index.html')} ({len(files)} files)" + (f"; PDF {pdf[0]}" if pdf else ""))
     return 0

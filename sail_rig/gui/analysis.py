@@ -219,15 +219,19 @@ def save_calibration(cal, path) -> None:
     _calibration.save(cal, path, force=True)
 
 
+# The display units of every other place (sail_rig.calibration.DISPLAY_UNITS): psi in mrad everywhere.
 PARAM_UNITS = {"h": ("mm", 1e3), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("mrad", 1e3),
                "phi": ("mrad", 1e3), "eta1": ("deg", 180 / np.pi), "eta2": ("deg", 180 / np.pi)}
+if _calibration is not None:
+    PARAM_UNITS = dict(_calibration.DISPLAY_UNITS)
+LAMP_UNIT = ("1e-3 lamp distance", 1e3)
 
 
 def param_rows(cal) -> list[tuple[str, float, float, str]]:
     """(name, value, standard error, unit) in display units."""
     rows = []
     for k, v in cal.params.items():
-        unit, f = PARAM_UNITS.get(k, ("1e-3", 1e3))
+        unit, f = PARAM_UNITS.get(k, LAMP_UNIT)
         rows.append((k, v * f, float(cal.stderr.get(k, 0.0)) * f, unit))
     return rows
 

@@ -97,7 +97,7 @@ class ResultsPanel(QtWidgets.QWidget):
         rp = self.residual_plot.getPlotItem()
         rp.setTitle("Calibration residuals")
         rp.setLabel("bottom", "boresight angle zeta (deg)")
-        rp.setLabel("left", "residual (arcsec)")
+        rp.setLabel("left", "residual (deg)")
         rp.showGrid(x=True, y=True, alpha=0.25)
         self.residual_scatter = pg.ScatterPlotItem(size=6, pen=pg.mkPen(None), brush=pg.mkBrush("#1f77b4"))
         rp.addItem(self.residual_scatter)
@@ -260,7 +260,7 @@ class ResultsPanel(QtWidgets.QWidget):
                     item.setTextAlignment(QtCore.Qt.AlignmentFlag.AlignRight | QtCore.Qt.AlignmentFlag.AlignVCenter)
                 self.table.setItem(r, c, item)
         self.table.resizeColumnsToContents()
-        self.cal_label.setText(f"rms error {cal.rms_error_deg * 3600:.2f} arcsec, {cal.n_used} used, "
+        self.cal_label.setText(f"rms error {cal.rms_error_deg:.4f} deg, {cal.n_used} used, "
                                f"{cal.n_rejected} rejected" + ("" if cal.converged else "; not converged (hover)"))
         self.cal_label.setToolTip(cal.message or "")
         self.estimator.calibration = cal
@@ -269,7 +269,7 @@ class ResultsPanel(QtWidgets.QWidget):
         self.outcome = outcome
         self.show_calibration(outcome.calibration)
         ok = np.isfinite(outcome.residual_deg)
-        self.residual_scatter.setData(outcome.zeta_deg[ok], outcome.residual_deg[ok] * 3600.0)
+        self.residual_scatter.setData(outcome.zeta_deg[ok], outcome.residual_deg[ok])
         self.residual_plot.getPlotItem().enableAutoRange()
         if self.run is not None:
             self.show_sample(self.index, force=True)
