@@ -113,14 +113,29 @@ def image_fidelity(images, s_ref, cal: Calibration) -> np.ndarray:
     return np.sqrt(np.mean((real - sim) ** 2, axis=-1))
 
 
-def image_noise(images) -> np.ndarray:
+def image_noise(images, light_fraction: float = 0.1, margin_px: int = 3) -> np.ndarray:
     """Per-image noise rms, in the image's own units (counts, or fractions of the peak for float
-    images): the robust spread (MAD) of neighbouring-pixel differences over sqrt(2).  Most pixels
-    are background, so this is the background's noise; the shot noise in the peaks is not in it."""
-    a = np.asarray(images, dtype=float)
+    images): the robust spread (MAD) of neighbouring-pixel differences over sqrt(2), on the
+    background only (pixels below ``light_fraction`` of the height above the median, and at least
+    ``margin_px`` from any brighter one), so that the peaks' slopes do not count as noise.  The
+    shot noise in the peaks is not in it."""
+    a = np.atleast_2d(np.asarray(images, dtype=float))
+    base = np.median(a, axis=-1, keepdims=True)
+    height = a.max(axis=-1, keepdims=True) - base
+    lit = a > base + light_fraction * height
+    k = 2 * margin_px + 1
+    pad = np.pad(lit, ((0, 0), (margin_px, margin_px)))
+    near = np.zeros_like(lit)
+    for j in range(k):
+        near |= pad[:, j:j + lit.shape[1]]
+    dark = ~near
     d = np.diff(a, axis=-1)
-    mad = np.median(np.abs(d - np.median(d, axis=-1, keepdims=True)), axis=-1)
-    return 1.4826 * mad / np.sqrt(2.0)
+    pair = dark[:, 1:] & dark[:, :-1]
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        di = d[i][pair[i]] if pair[i].sum() >= 20 else d[i]
+        out[i] = 1.4826 * np.median(np.abs(di - np.median(di))) / np.sqrt(2.0)
+    return out
 
 
 def fidelity_noise_floor(images, s_ref, cal: Calibration, rng=None) -> np.ndarray:
@@ -136,11 +151,11 @@ def fidelity_noise_floor(images, s_ref, cal: Calibration, rng=None) -> np.ndarra
     images = np.asarray(images)
     rng = np.random.default_rng(0) if rng is None else rng
     clean = render(cal.sensor, s_ref)
-    top = clean.max(axis=-1, keepdims=True)
-    clean = np.divide(clean, top, out=np.zeros_like(clean), where=top > 0)
     sigma = image_noise(images)[:, None]
     noise = sigma * rng.standard_normal(clean.shape)
     if np.issubdtype(images.dtype, np.integer):
+        top = clean.max(axis=-1, keepdims=True)
+        clean = np.divide(clean, top, out=np.zeros_like(clean), where=top > 0)
         a = images.astype(float)
         base = np.median(a, axis=-1, keepdims=True)
         height = a.max(axis=-1, keepdims=True) - base
