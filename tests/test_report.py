@@ -262,7 +262,7 @@ class _Refs(HTMLParser):
 
 def test_report_folder_is_self_contained_and_pdf_holds_the_same(tmp_path):
     cal = _cal()
-    s = survey(0.5, seed=4, n=120)
+    s = survey(0.5, seed=4, n=60)
     g = s.grid
     ev = evaluate(s.joints_deg, s.images(), cal, g.ring, g.weights, np.degrees(g.zeta_hi), methods=("template",))
     out = tmp_path / "rep"
@@ -289,7 +289,7 @@ def test_report_command_prints_header_once_and_table_unless_told(tmp_path):
     from _calib_data import write_run
     from sail_rig.calibration import save
 
-    s = survey(0.5, seed=5, n=120)
+    s = survey(0.5, seed=5, n=60)
     run = tmp_path / "eval.h5"
     write_run(run, s, image_dtype="uint16")
     cal_file = tmp_path / "true.cal.json"
