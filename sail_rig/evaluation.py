@@ -267,7 +267,7 @@ class Evaluation:
                      f"(max {100 * f.max:.2f}%); noise floor {100 * fl.mean:.2f}%; paper {PAPER_FIDELITY_PERCENT}%")
         if self.truth:
             lines.append("  against the simulator's truth (run images), rms deg: "
-                         + ", ".join(f"{m} {r.stats.rms:.4f}" for m, r in self.truth.items()))
+                         + ", ".join(f"{METHOD_LABELS.get(m, m)} {r.stats.rms:.4f}" for m, r in self.truth.items()))
         if legend:
             lines += ["", *("  " + t for t in TABLE3_LEGEND)]
         return "\n".join(lines)

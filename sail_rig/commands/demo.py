@@ -2,8 +2,10 @@
 
 A calibration survey (400 points), an evaluation survey at other points
 (half-step azimuths), the calibration of Eq. 51's 12 parameters, the Table 3
-evaluation and the report: the same commands an operator types, one after
-the other, into one output folder.
+evaluation, a CSV export of the evaluation survey and the report (HTML and
+PDF): the same commands an operator types, one after the other, into one
+output folder.  Each table is printed once (the report prints its header,
+not Table 3 again).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from pathlib import Path
 from sail_rig.cli import UserError
 
 NAME = "demo"
-HELP = "Simulated rig end to end: survey, evaluation survey, calibrate, evaluate, report."
+HELP = "Simulated rig end to end: survey, evaluation survey, calibrate, evaluate, export, report."
 
 
 def add_arguments(parser):
@@ -44,6 +46,7 @@ def run(args) -> int:
                                "--out", str(eval_run)]),
         ("calibration", ["calibrate", str(cal_run), "--out", str(cal)]),
         ("evaluation", ["evaluate", str(eval_run), "--cal", str(cal)]),
+        ("export", ["export", str(eval_run), "--cal", str(cal), "--csv", str(out / "evaluation_samples.csv")]),
     ]
     if not args.no_report:
         steps.append(("report", ["report", str(eval_run), "--cal", str(cal), "--out", str(out / "report"),
