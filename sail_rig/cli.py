@@ -17,6 +17,7 @@ COMMANDS = [
     "sail_rig.commands.evaluate",
     "sail_rig.commands.gui",
     "sail_rig.commands.report",
+    "sail_rig.commands.repair",
     "sail_rig.commands.survey",
     "sail_rig.commands.stage",
 ]

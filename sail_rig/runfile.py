@@ -15,16 +15,21 @@ Layout (the CONVENTIONS minimum, then what sail-rig adds)::
     /truth/...            simulated runs only: the simulator's truth per sample, and its parameters
 
 Every sample is written and flushed before the next move, in SWMR mode so that
-another process can read the file while it grows.  A writer killed mid-sample
-leaves at most one last row with ``point == -1``; readers ignore it and
-``RunWriter.reopen`` drops it.  A file left open by a killed writer is marked
-"open for write" by HDF5; ``recover`` copies it through a SWMR reader into a
-clean file in place.
+another process can read the file while it grows.  One process writes a file at
+a time: ``RunWriter`` holds the file's writer lock (``sail_rig.runlock``, the
+sidecar ``RUN.h5.lock``) from before it creates or reopens the file until it
+closes it, and a second writer is refused with a line naming the first.
+A writer killed mid-sample leaves at most one last row with ``point == -1``;
+readers ignore it and ``RunWriter.reopen`` drops it.  A file left open by a
+killed writer is marked "open for write" by HDF5, which other tools refuse;
+``repair`` (``sail_rig.runrepair``) rewrites it clean in place, and so do
+``RunWriter.reopen`` and the first ``read_run`` after the crash.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from dataclasses import dataclass, field
@@ -34,7 +39,9 @@ from typing import Any, Mapping
 import h5py
 import numpy as np
 
-from sail_rig.errors import UserError
+from sail_rig.errors import RunFileError, RunFileLocked  # noqa: F401  (re-exported)
+from sail_rig.runlock import WriterLock, current_holder, stale_lock
+from sail_rig.runrepair import hdf5_lock_error
 
 FORMAT = "sail-rig-run"
 FORMAT_VERSION = 1
@@ -51,12 +58,7 @@ REQUIRED = {
 }
 
 
-class RunFileError(UserError):
-    """A run file that cannot be used: says which file and what is wrong with it."""
-
-    def __init__(self, path, message: str):
-        super().__init__(f"{path}: {message}")
-        self.path = str(path)
+log = logging.getLogger("sail_rig.runfile")
 
 
 @dataclass(frozen=True)
@@ -97,9 +99,10 @@ def _json(obj) -> str:
 class RunWriter:
     """Appends samples to a run file, flushing each one (use as a context manager)."""
 
-    def __init__(self, h5: h5py.File, path: Path):
+    def __init__(self, h5: h5py.File, path: Path, lock: WriterLock | None = None):
         self._f = h5
         self.path = path
+        self._lock = lock  # released by close()
         self._samples = h5["samples"]
         self._truth = h5["truth"] if "truth" in h5 else None
         self._n = int(self._samples["point"].shape[0])
@@ -109,15 +112,34 @@ class RunWriter:
     def create(cls, path, *, rings: Mapping[str, Any], plan: Mapping[str, Any] | None = None,
                plan_points: Mapping[str, Any] | None = None, attrs: Mapping[str, Any] | None = None,
                truth: Mapping[str, Any] | None = None, image_dtype="u2",
-               overwrite: bool = False) -> "RunWriter":
+               overwrite: bool = False, lock: WriterLock | None = None) -> "RunWriter":
         """A new run file. ``rings``: zeta_lo_deg, zeta_hi_deg, count; ``plan``: JSON-able
         parameters; ``plan_points``: per-point arrays of the plan; ``truth``: JSON-able
-        simulator parameters (makes the /truth group)."""
+        simulator parameters (makes the /truth group).
+
+        Takes the file's writer lock first (or uses ``lock``, which the writer then owns):
+        a file another process writes is refused (RunFileLocked), also with ``overwrite``.
+        """
         path = Path(path)
-        if path.exists() and not overwrite:
-            raise RunFileError(path, "exists already (use --resume to continue it, or choose another name)")
+        lock = lock if lock is not None else WriterLock.acquire(path, "create")
+        try:
+            if path.is_dir():
+                raise RunFileError(path, "is a directory; give a file name for the run file")
+            if path.exists() and not overwrite:
+                raise RunFileError(path, "exists already (use --resume to continue it, or choose another name)")
+            cls._write_new(path, rings, plan, plan_points, attrs, truth, image_dtype)
+            return cls._open_for_append(path, lock)
+        except BaseException:
+            lock.release()
+            raise
+
+    @staticmethod
+    def _write_new(path: Path, rings, plan, plan_points, attrs, truth, image_dtype) -> None:
         tmp = path.with_name(path.name + ".creating")
-        f = h5py.File(tmp, "w", libver="latest")
+        try:
+            f = h5py.File(tmp, "w", libver="latest")
+        except OSError as exc:
+            raise RunFileError(path, f"cannot be created: {getattr(exc, 'strerror', None) or exc}") from None
         try:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
@@ -147,36 +169,56 @@ class RunWriter:
                     t.create_dataset(name, shape=(0,) + fld.shape, maxshape=(None,) + fld.shape, dtype=fld.dtype,
                                      chunks=(64,) + fld.shape, fillvalue=fld.fill)
             f.close()
+            _fsync(tmp)
         except BaseException:
             f.close()
             tmp.unlink(missing_ok=True)
             raise
         os.replace(tmp, path)
-        return cls._open_for_append(path)
+        _fsync(path.parent)
 
     @classmethod
-    def _open_for_append(cls, path: Path) -> "RunWriter":
-        f = h5py.File(path, "a", libver="latest")
-        f.swmr_mode = True
-        return cls(f, path)
+    def _open_for_append(cls, path: Path, lock: WriterLock) -> "RunWriter":
+        try:
+            f = h5py.File(path, "a", libver="latest")
+        except OSError as exc:
+            if hdf5_lock_error(exc):
+                raise RunFileError(path, "is open in another program that holds HDF5's file lock "
+                                   "(an HDF5 viewer, a script); close it there first") from None
+            raise RunFileError(path, f"cannot be opened for writing: {exc}") from None
+        try:
+            f.swmr_mode = True  # at once: from here a crash leaves a file a SWMR reader can copy
+        except BaseException:
+            f.close()
+            raise
+        return cls(f, path, lock)
 
     @classmethod
-    def reopen(cls, path) -> "RunWriter":
-        """Open an existing run to continue it: recover a crashed file, drop an incomplete row."""
+    def reopen(cls, path, lock: WriterLock | None = None) -> "RunWriter":
+        """Open an existing run to continue it: take its writer lock (refused while another
+        process writes it), repair a crashed file, drop an incomplete last row."""
+        from sail_rig.runrepair import repair, trim_to_complete
+
         path = Path(path)
-        recover(path)
-        with h5py.File(path, "a", libver="latest") as f:
-            if f.attrs.get("format") != FORMAT:
-                raise RunFileError(path, "is not a sail-rig run file that can be resumed")
-            s = f["samples"]
-            rows = _common_rows(f)
-            point = s["point"][:rows]
-            done = int(np.argmax(point < 0)) if np.any(point < 0) else rows
-            per_sample = list(s.values()) + (list(f["truth"].values()) if "truth" in f else [])
-            for ds in per_sample:
-                if ds.shape[0] != done:
-                    ds.resize(done, axis=0)
-        return cls._open_for_append(path)
+        lock = lock if lock is not None else WriterLock.acquire(path, "resume")
+        try:
+            repair(path, lock=lock)
+            with h5py.File(path, "r") as f:
+                check_format(path, f)
+                if "samples" not in f or "point" not in f["samples"]:
+                    raise RunFileError(path, "was not written by sail-rig's survey: it cannot be resumed")
+            w = cls._open_for_append(path, lock)
+        except BaseException:
+            lock.release()
+            raise
+        try:
+            trim_to_complete(w._f)  # in SWMR mode: a crash here leaves a file repair can copy
+            w._f.flush()
+            w._n = int(w._samples["point"].shape[0])
+        except BaseException:
+            w.close()
+            raise
+        return w
 
     # Writing ---------------------------------------------------------------
     @property
@@ -222,9 +264,14 @@ class RunWriter:
         return i
 
     def close(self) -> None:
-        if self._f.id.valid:
-            self._f.flush()
-            self._f.close()
+        """Close the file (clean: it opens everywhere) and release the writer lock."""
+        try:
+            if self._f.id.valid:
+                self._f.flush()
+                self._f.close()
+        finally:
+            if self._lock is not None:
+                self._lock.release()
 
     def __enter__(self):
         return self
@@ -241,28 +288,49 @@ def _common_rows(f: h5py.File) -> int:
     return min(lengths) if lengths else 0
 
 
-def recover(path) -> bool:
-    """Make a file left open by a killed writer openable again (True if it was needed).
-
-    HDF5 marks a file open for (SWMR) write in its superblock; after a crash the
-    mark stays.  A SWMR reader still opens it: copy everything through one into a
-    new file and put that in its place.
-    """
-    path = Path(path)
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
     try:
-        with h5py.File(path, "r"):
-            return False
-    except OSError as exc:
-        if "already open for write" not in str(exc):
-            raise RunFileError(path, f"cannot be opened: {exc}") from exc
-    tmp = path.with_name(path.name + ".recovering")
-    with h5py.File(path, "r", swmr=True) as src, h5py.File(tmp, "w", libver="latest") as dst:
-        for k, v in src.attrs.items():
-            dst.attrs[k] = v
-        for name in src:
-            src.copy(src[name], dst, name=name)
-    os.replace(tmp, path)
-    return True
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def recover(path, lock: WriterLock | None = None) -> bool:
+    """Make a file left open by a killed writer openable everywhere (True if it was needed).
+
+    See ``sail_rig.runrepair.repair``: refused (RunFileLocked) while a live writer has it.
+    """
+    from sail_rig.runrepair import repair
+
+    return repair(path, lock=lock).repaired
+
+
+def check_format(path, f: h5py.File) -> int:
+    """The file's ``format_version`` if its ``format`` is sail-rig's and the version one this
+    code reads; RunFileError saying what was found otherwise."""
+    fmt = f.attrs.get("format")
+    if isinstance(fmt, bytes):
+        fmt = fmt.decode("utf-8", "replace")
+    if fmt is None:
+        raise RunFileError(path, f"has no 'format' attribute: not a sail-rig run file "
+                           f"(expected format = {FORMAT!r}, format_version = {FORMAT_VERSION})")
+    if fmt != FORMAT:
+        raise RunFileError(path, f"has format {fmt!r}, not a sail-rig run file (expected {FORMAT!r})")
+    ver = f.attrs.get("format_version")
+    try:
+        v = int(np.asarray(ver).item())
+        if v != np.asarray(ver).item():
+            raise ValueError
+    except (TypeError, ValueError):
+        raise RunFileError(path, f"has format_version {ver!r}, expected an integer (this sail-rig reads "
+                           f"version {FORMAT_VERSION})") from None
+    if v > FORMAT_VERSION:
+        raise RunFileError(path, f"has format_version {v}, newer than this sail-rig reads ({FORMAT_VERSION}): "
+                           "update sail-rig")
+    if v < 1:
+        raise RunFileError(path, f"has format_version {v}, expected {FORMAT_VERSION}")
+    return v
 
 
 # Reading -------------------------------------------------------------------
@@ -317,12 +385,27 @@ class RunData:
 
 
 def _open_for_read(path: Path) -> h5py.File:
+    if path.is_dir():
+        raise RunFileError(path, "is a directory, not a run file")
     try:
         return h5py.File(path, "r")
     except FileNotFoundError:
         raise RunFileError(path, "no such file") from None
     except OSError as exc:
-        if "already open for write" in str(exc) or "file locking" in str(exc).lower():
+        if "already open for write" in str(exc) and stale_lock(path):
+            # A sail-rig writer died without closing (its lock file is there, nobody holds
+            # it): the first read repairs the file, so that every other tool opens it too.
+            from sail_rig.runrepair import repair
+
+            try:
+                report = repair(path)
+                log.warning("%s", report.line())
+                return h5py.File(path, "r")
+            except RunFileLocked:
+                pass  # a writer has just started on it: read it as it grows
+            except (RunFileError, OSError) as exc2:  # e.g. a read-only copy: read it as it is
+                log.warning("%s: not repaired (%s); reading it through a SWMR reader", path, exc2)
+        if "already open for write" in str(exc) or hdf5_lock_error(exc):
             try:
                 return h5py.File(path, "r", swmr=True)  # being written by a survey, or crashed
             except OSError as exc2:
@@ -330,10 +413,17 @@ def _open_for_read(path: Path) -> h5py.File:
         raise RunFileError(path, f"is not an HDF5 file or is damaged: {exc}") from exc
 
 
+def writer_of(path) -> str | None:
+    """A description of the live process writing ``path`` (pid, host, command, since), or None."""
+    h = current_holder(path)
+    return h.describe() if h is not None else None
+
+
 def read_run(path) -> RunData:
     """Read a run file (the CONVENTIONS minimum suffices); complete samples only."""
     path = Path(path)
     with _open_for_read(path) as f:
+        check_format(path, f)
         for name, (ndim, width) in REQUIRED.items():
             if name not in f:
                 raise RunFileError(path, f"has no dataset /{name}")

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
+import numpy as np
+
 from sail_rig.config import AxisConfig, RigConfig, SensorConfig, SimConfig, StageConfig
 from sail_rig.rig import Rig, open_rig
 from sail_rig.runfile import RunFileError, RunWriter, read_run
@@ -48,7 +50,11 @@ def config_from_dict(d: dict) -> RigConfig:
                      path=d.get("path"))
 
 
-def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None = None) -> Rig:
+def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None = None,
+                     not_before: float | None = None) -> Rig:
+    """The rig a session runs on.  ``not_before``: POSIX time of the last sample already
+    recorded (resume): a simulated rig's modelled clock starts after it, so that a run
+    file's /samples/time never goes backwards."""
     unit = None
     if config.sensor.driver == "sim":
         from sim_backends.world import TrueUnit
@@ -66,8 +72,27 @@ def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None 
         seed = 7 if options.seed is None else options.seed
         stage_faults = WireFaults(drop_p=p, garble_p=p, seed=seed)
         sensor_faults = Faults(drop_p=p, crc_error_p=p, seed=seed + 1)
-    return open_rig(config, wire=options.wire, realtime=options.realtime, unit=unit, seed=options.seed,
-                    measurement_s=options.measurement_s, stage_faults=stage_faults, sensor_faults=sensor_faults)
+    rig = open_rig(config, wire=options.wire, realtime=options.realtime, unit=unit, seed=options.seed,
+                   measurement_s=options.measurement_s, stage_faults=stage_faults, sensor_faults=sensor_faults)
+    if not_before is not None:
+        continue_clock_after(rig, not_before)
+    return rig
+
+
+def continue_clock_after(rig: Rig, t_last: float, gap_s: float = 1e-3) -> None:
+    """Move a simulated rig's modelled clock past ``t_last`` (POSIX s), if it is not already.
+
+    Modelled time runs ahead of the wall clock (a move takes modelled seconds and no
+    real ones): a survey killed and resumed would otherwise restart its clock at the
+    wall time, behind the samples it recorded.  A real clock is left alone.
+    """
+    world = rig.world
+    clock = getattr(world, "clock", None) if world is not None else None
+    if clock is None or not hasattr(clock, "advance") or not np.isfinite(t_last):
+        return
+    behind = float(t_last) + gap_s - clock.now()
+    if behind > 0:
+        clock.advance(behind)
 
 
 def estimated_duration_s(plan: Plan, config: RigConfig, capture_s: float = 0.2) -> float:
@@ -78,7 +103,10 @@ def estimated_duration_s(plan: Plan, config: RigConfig, capture_s: float = 0.2) 
     return motion_time(plan.points, v, acc) + capture_s * plan.n
 
 
-def create_run(path, rig: Rig, plan: Plan, options: RigOptions, note: str = "", overwrite: bool = False) -> RunWriter:
+def create_run(path, rig: Rig, plan: Plan, options: RigOptions, note: str = "", overwrite: bool = False,
+               lock=None) -> RunWriter:
+    """A new run file for ``plan`` on ``rig``, holding its writer lock (refused with a line naming
+    the other process while one writes ``path``; ``lock``: one the caller took already)."""
     try:
         sensor_id = rig.sensor.identify()
     except Exception as exc:  # identification is metadata: never worth losing a run over
@@ -88,7 +116,7 @@ def create_run(path, rig: Rig, plan: Plan, options: RigOptions, note: str = "", 
              "sensor_id": sensor_id, "simulated": bool(rig.simulated), "plan_name": plan.name}
     return RunWriter.create(path, rings=plan.rings, plan=plan.parameters, plan_points=plan.plan_points(),
                             attrs=attrs, truth=rig.world.describe() if rig.simulated else None,
-                            overwrite=overwrite)
+                            overwrite=overwrite, lock=lock)
 
 
 @dataclass
@@ -98,6 +126,7 @@ class Resumed:
     plan: Plan
     truth: dict | None
     n_recorded: int
+    last_time: float | None = None  # POSIX s of the latest sample recorded (modelled clock continues after it)
 
 
 def read_resume_info(path) -> Resumed:
@@ -114,7 +143,8 @@ def read_resume_info(path) -> Resumed:
     except (ValueError, TypeError) as exc:
         raise RunFileError(path, f"its plan cannot be rebuilt: {exc}") from None
     truth = run.truth.parameters if run.truth is not None else None
-    return Resumed(config, options, plan, truth, run.n)
+    t = run.time[np.isfinite(run.time)]
+    return Resumed(config, options, plan, truth, run.n, float(t.max()) if t.size else None)
 
 
 @dataclass

@@ -121,47 +121,76 @@ def _fmt(seconds: float) -> str:
     return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
 
 
-def run(args) -> int:
+def _new_run(args):
+    """(rig, plan, options, path, lock) of a new run: options checked, the file's writer lock held."""
     from sail_rig.config import load_config, sim_config
-    from sail_rig.session import (RigOptions, Session, create_run, estimated_duration_s, make_engine,
-                                  open_session_rig, read_resume_info)
     from sail_rig.rig import axis_speeds
-    from sail_rig.runfile import RunWriter
-    from sequences.engine import State
+    from sail_rig.runlock import WriterLock
+    from sail_rig.session import RigOptions, open_session_rig
     from sequences.plans import ring_survey
 
-    if args.resume:
-        path = Path(args.resume)
-        info = read_resume_info(path)
-        config, options, plan, truth = info.config, info.options, info.plan, info.truth
-        if info.n_recorded >= plan.n:
-            print(f"{path}: all {plan.n} points are recorded already; nothing to do")
-            return 0
-        rig = open_session_rig(config, options, truth)
-        writer = RunWriter.reopen(path)
-        print(f"resuming {path}: {writer.n_samples} of {plan.n} points recorded")
-    else:
-        if not args.out:
-            raise UserError("--out RUN.h5 is required (the run file to write)")
-        path = Path(args.out)
-        if path.exists() and not args.overwrite:
-            raise UserError(f"{path} exists already: continue it with --resume {path}, or give --overwrite")
-        config = sim_config() if args.sim else load_config(args.config)
-        if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
-            raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
-        if args.fault_rate and not args.wire:
-            raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
-        if not 0 <= args.fault_rate < 0.5:
-            raise UserError(f"--fault-rate must be in [0, 0.5), got {args.fault_rate}")
-        options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
-                             fault_rate=args.fault_rate)
-        v, acc = axis_speeds(config)
-        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
-                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
-                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
-                           name="evaluation_survey" if args.evaluation else "ring_survey")
-        rig = open_session_rig(config, options)
-        writer = None
+    if not args.out:
+        raise UserError("--out RUN.h5 is required (the run file to write)")
+    path = Path(args.out)
+    if path.exists() and not args.overwrite:
+        raise UserError(f"{path} exists already: continue it with --resume {path}, or give --overwrite")
+    config = sim_config() if args.sim else load_config(args.config)
+    if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
+        raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
+    if args.fault_rate and not args.wire:
+        raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
+    if not 0 <= args.fault_rate < 0.5:
+        raise UserError(f"--fault-rate must be in [0, 0.5), got {args.fault_rate}")
+    options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
+                         fault_rate=args.fault_rate)
+    v, acc = axis_speeds(config)
+    plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
+                       az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
+                       order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
+                       name="evaluation_survey" if args.evaluation else "ring_survey")
+    lock = WriterLock.acquire(path, "survey")  # refused while another process writes the file
+    try:
+        return open_session_rig(config, options), plan, options, path, lock
+    except BaseException:
+        lock.release()
+        raise
+
+
+def run(args) -> int:
+    from sail_rig.runfile import RunWriter, recover
+    from sail_rig.runlock import WriterLock
+    from sail_rig.session import (Session, create_run, estimated_duration_s, make_engine, open_session_rig,
+                                  read_resume_info)
+    from sequences.engine import State
+
+    lock = None
+    rig = None
+    writer = None
+    try:
+        if args.resume:
+            path = Path(args.resume)
+            # The writer lock first: a file another process writes is refused before the rig is touched.
+            lock = WriterLock.acquire(path, "survey")
+            info = read_resume_info(path)
+            config, options, plan, truth = info.config, info.options, info.plan, info.truth
+            if info.n_recorded >= plan.n:
+                recover(path, lock=lock)  # a run killed after its last point: leave it clean
+                print(f"{path}: all {plan.n} points are recorded already; nothing to do")
+                lock.release()
+                return 0
+            rig = open_session_rig(config, options, truth, not_before=info.last_time)
+            writer = RunWriter.reopen(path, lock=lock)
+            print(f"resuming {path}: {writer.n_samples} of {plan.n} points recorded")
+        else:
+            rig, plan, options, path, lock = _new_run(args)
+    except BaseException:
+        if writer is not None:
+            writer.close()
+        elif lock is not None:
+            lock.release()
+        if rig is not None:
+            rig.close()
+        raise
     try:
         bad = plan.preflight(rig.stage.limits(), [a.name for a in rig.config.stage.axes])
         if bad:
@@ -170,10 +199,12 @@ def run(args) -> int:
             raise UserError(f"pre-flight check: {len(bad)} target(s) outside the software limits, "
                             f"nothing moved:\n  {lines}{more}")
         if writer is None:
-            writer = create_run(path, rig, plan, options, note=args.note, overwrite=args.overwrite)
+            writer = create_run(path, rig, plan, options, note=args.note, overwrite=args.overwrite, lock=lock)
     except BaseException:
         if writer is not None:
             writer.close()
+        else:
+            lock.release()
         rig.close()
         raise
 
