@@ -1,11 +1,15 @@
-"""Reliability, long form: kill -9 a survey at random moments, then --resume (issue 6).
+"""Reliability, long form: kill -9 a survey mid-run, repair, resume (issues 6 and 12).
 
-Each trial kills a 400-point survey on the simulated rig twice at random
-moments, checks the file opens after each kill, resumes it to the end and
-checks that it holds exactly 400 distinct points and that every recorded
-image equals the one captured.
+Each trial starts a 400-point survey on the simulated rig and kills it (``kill -9``)
+twice, each time at a point count drawn from the file's own progress; checks that
+every kill landed mid-survey (1 to N-1 complete points in the killed file), that a
+plain ``h5py.File(path, "r")`` refuses the killed file and, after ``sail-rig repair``,
+the project's first read or ``--resume`` (one of the three at random), sees every
+complete row; resumes it to the end; and checks that the file holds exactly N
+distinct points, that ``/samples/time`` never decreases, and that every recorded
+image equals the one captured.  A trial that fails is reported, never retried.
 
-    python benchmarks/kill_resume.py [--trials 20] [--n 400]
+    python benchmarks/kill_resume.py [--trials 20] [--n 400] [--kills 2]
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import argparse
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -31,18 +36,32 @@ def main():
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     ok = 0
+    kills: list[int] = []
+    ways: Counter = Counter()
+    durations = []
     t0 = time.monotonic()
     for k in range(args.trials):
+        t1 = time.monotonic()
         with tempfile.TemporaryDirectory() as d:
             try:
-                r = kill_and_resume(Path(d), args.n, rng, kills=args.kills, window_s=(0.8, 4.0))
+                r = kill_and_resume(Path(d), args.n, rng, kills=args.kills)
             except AssertionError as exc:
-                print(f"trial {k + 1}: FAILED: {exc}")
+                print(f"trial {k + 1}: FAILED: {exc}", flush=True)
                 continue
+        durations.append(time.monotonic() - t1)
         ok += 1
-        print(f"trial {k + 1}: {r['rows']} distinct points, {r['checked']} images checked against the captures, "
-              f"the file existed and opened after {r['opens_after_kill']} of {args.kills} kills (the others came before it was created)")
-    print(f"{ok} of {args.trials} trials passed in {time.monotonic() - t0:.0f} s")
+        kills += r["at_kill"]
+        ways.update(r["ways"])
+        print(f"trial {k + 1}: killed at {', '.join(str(x) for x in r['at_kill'])} of {args.n} complete points "
+              f"(opened by {', '.join(r['ways'])}); {r['rows']} distinct points, time monotonic, "
+              f"{r['checked']} images checked against the captures", flush=True)
+    print(f"{ok} of {args.trials} trials passed in {time.monotonic() - t0:.0f} s "
+          f"(median trial {np.median(durations) if durations else float('nan'):.1f} s)")
+    if kills:
+        print(f"{len(kills)} kills, all mid-survey: complete points at the kill min {min(kills)}, "
+              f"median {int(np.median(kills))}, max {max(kills)} of {args.n}; "
+              f"plain h5py opened every killed file after: "
+              + ", ".join(f"{w} {c}x" for w, c in sorted(ways.items())))
     return 0 if ok == args.trials else 1
 
 

@@ -1,4 +1,6 @@
+import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -9,7 +11,9 @@ import h5py
 import numpy as np
 import pytest
 
-from sail_rig.runfile import RunFileError, RunWriter, read_run, recover, write_minimal_run
+from sail_rig.runfile import RunFileError, RunFileLocked, RunWriter, read_run, recover, write_minimal_run
+from sail_rig.runlock import WriterLock, current_holder, lock_path
+from sail_rig.runrepair import lookup3, repair
 from sail_rig.survey import ring_grid
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,30 +105,218 @@ WRITER = textwrap.dedent("""
 """)
 
 
+def _start_writer(path, script=WRITER):
+    proc = subprocess.Popen([sys.executable, "-c", script.format(root=str(ROOT), path=str(path))],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "started"
+    return proc
+
+
+def _kill(proc):
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
 def test_readable_while_written_and_after_kill_9(tmp_path):
     path = tmp_path / "live.h5"
-    proc = subprocess.Popen([sys.executable, "-c", WRITER.format(root=str(ROOT), path=str(path))],
-                            stdout=subprocess.PIPE, text=True)
+    proc = _start_writer(path)
     try:
-        assert proc.stdout.readline().strip() == "started"
         seen = []
-        for _ in range(3):  # another process reads the growing file
+        for _ in range(3):  # another process reads the growing file (and never "repairs" it)
             seen.append(read_run(path).n)
             time.sleep(0.05)
-        assert seen[0] >= 6 and seen[-1] >= seen[0]
+        assert seen[0] >= 6 and seen[-1] > seen[0]
+        assert proc.poll() is None
     finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    run = read_run(path)  # a killed writer's file still reads
+        _kill(proc)
+    # Killed: HDF5's open-for-write mark stays, and a plain reader (any other tool) refuses the file.
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")
+    assert lock_path(path).exists() and current_holder(path) is None  # a stale lock file is no lock
+    run = read_run(path)  # the project's first read repairs it
     n = run.n
     assert n >= seen[-1]
     for i, img in zip(run.extra["point"], run.image):
         np.testing.assert_array_equal(img, np.random.default_rng(i).integers(0, 4096, 256))
-    assert recover(path) is True and recover(path) is False
+    with h5py.File(path, "r") as f:  # ... and now every tool opens it, with every complete row
+        assert f["samples/point"].shape == (n,)
+        np.testing.assert_array_equal(f["samples/point"][:], np.arange(n))
+    assert not lock_path(path).exists()
+    assert recover(path) is False
     w = RunWriter.reopen(path)
     assert w.n_samples == n
     np.testing.assert_array_equal(w.recorded_points(), np.arange(n))
     w.close()
+
+
+def test_second_writer_is_refused_naming_the_first(tmp_path):
+    grid = ring_grid()
+    path = tmp_path / "live.h5"
+    proc = _start_writer(path)
+    try:
+        for attempt in (lambda: RunWriter.create(path, rings=rings_of(grid), overwrite=True),
+                        lambda: RunWriter.reopen(path), lambda: recover(path),
+                        lambda: WriterLock.acquire(path, wait_s=0.0)):
+            with pytest.raises(RunFileLocked) as exc:
+                attempt()
+            msg = str(exc.value)
+            assert f"pid {proc.pid} on {socket.gethostname()}" in msg and "since" in msg and "\n" not in msg
+            assert exc.value.holder.pid == proc.pid and "-c" in exc.value.holder.command
+        assert read_run(path).n > 0  # readers are not refused
+        assert proc.poll() is None
+    finally:
+        _kill(proc)
+    n = read_run(path).n
+    w = RunWriter.reopen(path)  # the lock died with its process: the file can be continued
+    assert w.n_samples == n
+    w.append(sample(n, grid))
+    w.close()
+    assert read_run(path).n == n + 1
+
+
+def test_writer_lock_in_one_process(tmp_path):
+    path = tmp_path / "x.h5"
+    lock_path(path).write_text("junk left by something else")  # a file without a held lock is no lock
+    lock = WriterLock.acquire(path, "test")
+    h = current_holder(path)
+    assert h.pid == os.getpid() and h.purpose == "test"
+    with pytest.raises(RunFileLocked, match=f"pid {os.getpid()}"):
+        WriterLock.acquire(path, wait_s=0.05)  # a second writer in the same process too
+    lock.release()
+    lock.release()
+    assert not lock_path(path).exists() and current_holder(path) is None
+    with WriterLock.acquire(path):
+        pass
+    with pytest.raises(RunFileError, match="folder .*nodir does not exist"):
+        WriterLock.acquire(tmp_path / "nodir" / "x.h5")
+
+
+EXTRAS = textwrap.dedent("""
+    import sys, time, h5py, numpy as np
+    sys.path.insert(0, {root!r})
+    from sail_rig.runfile import RunWriter
+    from sail_rig.survey import ring_grid
+    g = ring_grid()
+    rings = {{"zeta_lo_deg": np.degrees(g.zeta_lo), "zeta_hi_deg": np.degrees(g.zeta_hi), "count": g.count}}
+    w = RunWriter.create({path!r}, rings=rings, truth={{"h": 1.0}}, attrs={{"operator": "ada"}})
+    f = w._f
+    # What another developer's code might add: groups, attributes, links to the samples.
+    f.require_group("entry/data").attrs["NX_class"] = "NXdata"
+    f["entry/data"]["image"] = f["samples/image"]            # a hard link
+    f["entry/data"]["time"] = h5py.SoftLink("/samples/time")
+    f["entry"].attrs["NX_class"] = "NXentry"
+    f.create_dataset("extra/table", data=np.arange(7.0)).attrs["unit"] = "s"
+    for i in range(5):
+        w.append({{"point": i, "image": np.full(256, i), "ring": g.ring[i], "time": 10.0 + i,
+                   "joints_deg": [0, 0, i]}}, truth={{"sun_vector": [0, 0, -1], "joints_deg": [0, 0, i]}})
+    for ds in list(w._samples.values()) + list(w._truth.values()):  # a sixth row begun, not finished
+        ds.resize(6, axis=0)
+    w._samples["image"][5] = 99
+    f.flush()
+    print("started", flush=True)
+    time.sleep(60)
+""")
+
+
+def test_repair_keeps_every_group_attribute_and_complete_row(tmp_path, capsys):
+    from sail_rig.cli import main
+
+    path = tmp_path / "run.h5"
+    _kill(_start_writer(path, EXTRAS))
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")
+    assert main(["repair", str(path)]) == 0
+    out = capsys.readouterr().out.strip()
+    assert out.endswith("5 complete samples kept, 1 incomplete row dropped; it opens in any HDF5 tool now")
+    with h5py.File(path, "r") as f:
+        assert f.attrs["operator"] == "ada" and f.attrs["format"] == "sail-rig-run"
+        assert f["samples/point"].shape == (5,) and f["truth/sun_vector"].shape == (5, 3)
+        np.testing.assert_array_equal(f["samples/image"][:, 0], np.arange(5))
+        assert f["entry"].attrs["NX_class"] == "NXentry" and f["entry/data"].attrs["NX_class"] == "NXdata"
+        assert f["entry/data/image"].id == f["samples/image"].id  # still one dataset, two names
+        assert f.get("entry/data/time", getlink=True).path == "/samples/time"
+        np.testing.assert_array_equal(f["extra/table"][:], np.arange(7.0))
+        assert f["extra/table"].attrs["unit"] == "s"
+        assert f["samples/image"].maxshape == (None, 256)  # still appendable
+    assert main(["repair", str(path)]) == 0
+    assert "closed cleanly, nothing to repair (5 complete samples)" in capsys.readouterr().out
+    assert not list(tmp_path.glob("*.recovering*")) and not lock_path(path).exists()
+
+
+PLAIN_WRITE = textwrap.dedent("""
+    import sys, time, h5py
+    sys.path.insert(0, {root!r})
+    from sail_rig.runlock import WriterLock
+    lock = WriterLock.acquire({path!r})
+    f = h5py.File({path!r}, "a", libver="latest")  # a writer killed before it switched to SWMR mode
+    print("started", flush=True)
+    time.sleep(60)
+""")
+
+
+def test_repair_of_a_file_killed_before_swmr_mode(tmp_path):
+    grid = ring_grid()
+    path = tmp_path / "run.h5"
+    with RunWriter.create(path, rings=rings_of(grid)) as w:
+        for i in range(4):
+            w.append(sample(i, grid))
+    _kill(_start_writer(path, PLAIN_WRITE))
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")
+    with pytest.raises(OSError):
+        h5py.File(path, "r", swmr=True)  # not a SWMR writer's mark: a SWMR reader refuses it too
+    report = repair(path)
+    assert report.repaired and report.rows == 4 and "write mark cleared" in report.how
+    with h5py.File(path, "r") as f:
+        np.testing.assert_array_equal(f["samples/point"][:], np.arange(4))
+
+
+def test_repair_leaves_a_file_another_program_may_be_writing(tmp_path):
+    grid = ring_grid()
+    path = tmp_path / "run.h5"
+    RunWriter.create(path, rings=rings_of(grid)).close()
+    _kill(_start_writer(path, PLAIN_WRITE.replace("lock = WriterLock", "# lock = WriterLock")))  # no lock file
+    with pytest.raises(RunFileError, match="modified 0 s ago by a program that holds no sail-rig lock"):
+        repair(path)
+    old = time.time() - 60
+    os.utime(path, (old, old))
+    assert repair(path).repaired
+
+
+def test_lookup3_matches_hdf5_superblock_checksum(tmp_path):
+    path = tmp_path / "x.h5"
+    with h5py.File(path, "w", libver="latest") as f:
+        f["x"] = 1
+    head = path.read_bytes()[:48]
+    assert head[8] == 3
+    n = 12 + 4 * head[9]
+    assert int.from_bytes(head[n:n + 4], "little") == lookup3(head[:n])
+    assert lookup3(b"") == 0xDEADBEEF and lookup3(b"Four score and seven years ago") == 0x17770551
+
+
+def test_format_is_checked(tmp_path):
+    grid = ring_grid(40, 70, 5)
+    path = tmp_path / "f.h5"
+    write_minimal_run(path, np.zeros((40, 3)), np.ones((40, 256)), grid.ring, np.arange(40.0),
+                      np.degrees(grid.zeta_lo), np.degrees(grid.zeta_hi), grid.count)
+    for value, message in (("other-format", r"has format 'other-format', not a sail-rig run file"),
+                           (None, r"has no 'format' attribute")):
+        with h5py.File(path, "a") as f:
+            if value is None:
+                del f.attrs["format"]
+            else:
+                f.attrs["format"] = value
+        with pytest.raises(RunFileError, match=message):
+            read_run(path)
+    with h5py.File(path, "a") as f:
+        f.attrs["format"] = "sail-rig-run"
+        f.attrs["format_version"] = 2
+    with pytest.raises(RunFileError, match=r"format_version 2, newer than this sail-rig reads \(1\)"):
+        read_run(path)
+    with h5py.File(path, "a") as f:
+        f.attrs["format_version"] = "one"
+    with pytest.raises(RunFileError, match=r"format_version 'one', expected an integer"):
+        read_run(path)
 
 
 def test_reopen_drops_incomplete_last_row(tmp_path):

@@ -40,8 +40,70 @@ def test_preflight_refuses_targets_outside_limits(tmp_path, capsys):
 
 @pytest.mark.parametrize("trial", range(3))
 def test_kill_9_then_resume(tmp_path, trial):
+    # Kills timed from the file's progress and asserted mid-survey; time monotonic over the resumes.
     result = kill_and_resume(tmp_path, n=120, rng=np.random.default_rng(100 + trial), kills=2)
     assert result["rows"] == 120 and result["checked"] > 0
+    assert len(result["at_kill"]) == 2 and all(1 <= k <= 119 for k in result["at_kill"])
+
+
+def test_resumed_simulated_survey_continues_its_clock(tmp_path, capsys):
+    # Modelled time runs far ahead of the wall clock: a resume must not restart it at the wall time.
+    path = tmp_path / "run.h5"
+    assert main(["survey", "--sim", "--n", "40", "--rings", "4", "--out", str(path), "--quiet"]) == 0
+    import h5py
+
+    with h5py.File(path, "a") as f:  # as if killed after 15 points
+        for ds in list(f["samples"].values()) + list(f["truth"].values()):
+            ds.resize(15, axis=0)
+        t_last = float(f["samples/time"][14])
+    assert main(["survey", "--resume", str(path), "--quiet"]) == 0
+    t = read_run(path).time
+    assert t.size == 40 and t[15] > t_last and np.all(np.diff(t) >= 0)
+
+
+def test_two_writers_the_second_is_refused_naming_the_first(tmp_path, capsys):
+    """A live survey's file: --resume, --overwrite and repair are refused in one line naming it;
+    readers are not; after the writer is killed the file is the next writer's."""
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    import h5py
+
+    root = Path(__file__).resolve().parents[1]
+    path = tmp_path / "run.h5"
+    env = dict(os.environ, PYTHONPATH=str(root))
+    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "survey", "--sim", "--realtime", "--n", "60",
+                             "--out", str(path), "--quiet"], cwd=root, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        from survey_reliability import complete_points
+
+        deadline = time.monotonic() + 60
+        while complete_points(path) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None and complete_points(path) >= 2
+        n_before = read_run(path).n  # a reader is welcome
+        for argv in (["survey", "--resume", str(path)],
+                     ["survey", "--sim", "--n", "30", "--out", str(path), "--overwrite"],
+                     ["repair", str(path)]):
+            assert main(argv) == 2, argv
+            err = capsys.readouterr().err.strip()
+            assert "\n" not in err and f"pid {proc.pid} on {socket.gethostname()}" in err, err
+            assert "survey --sim --realtime --n 60" in err and "since" in err and "refused" in err
+        assert proc.poll() is None  # the first writer goes on, its points intact
+        assert read_run(path).n >= n_before
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert main(["repair", str(path)]) == 0  # the lock died with its process
+    assert "repaired" in capsys.readouterr().out
+    with h5py.File(path, "r") as f:
+        assert f["samples/point"].shape[0] >= n_before
 
 
 def test_ctrl_c_stops_the_table_closes_the_file_and_prints_the_resume_command(tmp_path):
