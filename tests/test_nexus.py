@@ -1,6 +1,9 @@
 """The NeXus view of a run file: what silx and nexusformat find in it, live and after a crash."""
 
+import contextlib
+import io
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -13,6 +16,7 @@ import numpy as np
 import pytest
 
 from sail_rig import nexus
+from sail_rig.cli import main
 from sail_rig.config import sim_config
 from sail_rig.runfile import RunWriter, read_run
 from sail_rig.session import RigOptions, create_run, make_engine, open_session_rig
@@ -132,7 +136,7 @@ def _check_view(path, n):
         root.nxfile.close()
 
 
-def test_links_follow_the_growing_file_and_survive_kill_9(tmp_path):
+def test_links_follow_the_growing_file_and_survive_kill_9_and_repair(tmp_path):
     path = tmp_path / "live.h5"
     proc = subprocess.Popen([sys.executable, "-c", WRITER.format(root=str(ROOT), path=str(path))],
                             stdout=subprocess.PIPE, text=True)
@@ -152,12 +156,19 @@ def test_links_follow_the_growing_file_and_survive_kill_9(tmp_path):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    n = read_run(path).n
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")  # what silx, nexpy or HDFView meet before the repair
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["repair", str(path)]) == 0
+    n = int(re.search(r"repaired .*: (\d+) complete samples kept", out.getvalue()).group(1))
     assert n >= seen[-1]
-    w = RunWriter.reopen(path)  # clears the open-for-write state (copy) and drops an incomplete row
-    assert w.n_samples == n
-    w.close()
-    _check_view(path, n)
+    _check_view(path, n)  # links, attributes, axes: all there after repair's copy
+    with RunWriter.reopen(path) as w:  # and the view grows on when the survey resumes
+        assert w.n_samples == n
+        w.append({"point": 0, "image": np.random.default_rng(n).integers(0, 4096, 256), "ring": 0, "time": 1e3,
+                  "joints_deg": [0, 0, 0]})
+    _check_view(path, n + 1)
 
 
 def test_resumed_rows_continue_the_sample_axis(tmp_path):

@@ -200,11 +200,11 @@ EXTRAS = textwrap.dedent("""
     rings = {{"zeta_lo_deg": np.degrees(g.zeta_lo), "zeta_hi_deg": np.degrees(g.zeta_hi), "count": g.count}}
     w = RunWriter.create({path!r}, rings=rings, truth={{"h": 1.0}}, attrs={{"operator": "ada"}})
     f = w._f
-    # What another developer's code might add: groups, attributes, links to the samples.
-    f.require_group("entry/data").attrs["NX_class"] = "NXdata"
-    f["entry/data"]["image"] = f["samples/image"]            # a hard link
-    f["entry/data"]["time"] = h5py.SoftLink("/samples/time")
-    f["entry"].attrs["NX_class"] = "NXentry"
+    # Besides the NeXus view (soft links, written by create): what other code might add,
+    # groups, attributes, hard and soft links to the samples.
+    f.require_group("extra").attrs["kind"] = "added"
+    f["extra"]["image"] = f["samples/image"]                # a hard link
+    f["extra"]["time"] = h5py.SoftLink("/samples/time")
     f.create_dataset("extra/table", data=np.arange(7.0)).attrs["unit"] = "s"
     for i in range(5):
         w.append({{"point": i, "image": np.full(256, i), "ring": g.ring[i], "time": 10.0 + i,
@@ -233,8 +233,10 @@ def test_repair_keeps_every_group_attribute_and_complete_row(tmp_path, capsys):
         assert f["samples/point"].shape == (5,) and f["truth/sun_vector"].shape == (5, 3)
         np.testing.assert_array_equal(f["samples/image"][:, 0], np.arange(5))
         assert f["entry"].attrs["NX_class"] == "NXentry" and f["entry/data"].attrs["NX_class"] == "NXdata"
-        assert f["entry/data/image"].id == f["samples/image"].id  # still one dataset, two names
-        assert f.get("entry/data/time", getlink=True).path == "/samples/time"
+        assert f.get("entry/data/image", getlink=True).path == "/samples/image"  # the NeXus view's links
+        assert f["entry/data/image"].shape == (5, 256) and f.attrs["default"] == "entry"
+        assert f["extra/image"].id == f["samples/image"].id  # still one dataset, two names
+        assert f.get("extra/time", getlink=True).path == "/samples/time" and f["extra"].attrs["kind"] == "added"
         np.testing.assert_array_equal(f["extra/table"][:], np.arange(7.0))
         assert f["extra/table"].attrs["unit"] == "s"
         assert f["samples/image"].maxshape == (None, 256)  # still appendable
