@@ -51,8 +51,7 @@ def run(args) -> int:
         rig = open_session_rig(cfg, options)
     except DeviceError as exc:
         raise UserError(f"cannot open the rig: {exc}") from None
-    for note in rig.notes:
-        print(f"sail-rig gui: {note}", flush=True)
+    said = list(rig.notes)
     if cfg.stage.enable_on_connect:  # the window starts with the motors on, and says so
         try:
             done = rig.enable_motors("[stage] enable_on_connect")
@@ -60,7 +59,7 @@ def run(args) -> int:
             rig.close()
             raise UserError(f"cannot turn the motors on: {exc}") from None
         if done:
-            print(f"sail-rig gui: {done}", flush=True)
+            said.append(done)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     from sail_rig.gui.main_window import MainWindow, tune_interpreter
 
@@ -83,6 +82,9 @@ def run(args) -> int:
     window.show()
     print(f"sail-rig gui: {rig.description}. Esc stops the stage, F12 or Ctrl+Shift+A aborts; "
           "Ctrl-C here closes the window.", flush=True)
+    for text in said:
+        print(f"sail-rig gui: {text}", flush=True)
+        window.hub.message("info", text)
     try:
         code = int(app.exec() or 0)
     finally:
