@@ -41,7 +41,7 @@ import numpy as np
 
 from sail_rig.errors import RunFileError, RunFileLocked  # noqa: F401  (re-exported)
 from sail_rig.runlock import WriterLock, current_holder, stale_lock
-from sail_rig.runrepair import hdf5_lock_error
+from sail_rig.runrepair import hdf5_lock_error, open_h5
 
 FORMAT = "sail-rig-run"
 FORMAT_VERSION = 1
@@ -180,7 +180,7 @@ class RunWriter:
     @classmethod
     def _open_for_append(cls, path: Path, lock: WriterLock) -> "RunWriter":
         try:
-            f = h5py.File(path, "a", libver="latest")
+            f = open_h5(path, "a", libver="latest")  # waits out a reader's instant on HDF5's lock
         except OSError as exc:
             if hdf5_lock_error(exc):
                 raise RunFileError(path, "is open in another program that holds HDF5's file lock "
@@ -203,7 +203,7 @@ class RunWriter:
         lock = lock if lock is not None else WriterLock.acquire(path, "resume")
         try:
             repair(path, lock=lock)
-            with h5py.File(path, "r") as f:
+            with open_h5(path, "r") as f:
                 check_format(path, f)
                 if "samples" not in f or "point" not in f["samples"]:
                     raise RunFileError(path, "was not written by sail-rig's survey: it cannot be resumed")
@@ -388,7 +388,7 @@ def _open_for_read(path: Path) -> h5py.File:
     if path.is_dir():
         raise RunFileError(path, "is a directory, not a run file")
     try:
-        return h5py.File(path, "r")
+        return open_h5(path, "r", wait_s=1.0)
     except FileNotFoundError:
         raise RunFileError(path, "no such file") from None
     except OSError as exc:
@@ -400,14 +400,14 @@ def _open_for_read(path: Path) -> h5py.File:
             try:
                 report = repair(path)
                 log.warning("%s", report.line())
-                return h5py.File(path, "r")
+                return open_h5(path, "r")
             except RunFileLocked:
                 pass  # a writer has just started on it: read it as it grows
             except (RunFileError, OSError) as exc2:  # e.g. a read-only copy: read it as it is
                 log.warning("%s: not repaired (%s); reading it through a SWMR reader", path, exc2)
         if "already open for write" in str(exc) or hdf5_lock_error(exc):
             try:
-                return h5py.File(path, "r", swmr=True)  # being written by a survey, or crashed
+                return open_h5(path, "r", wait_s=1.0, swmr=True)  # being written by a survey, or crashed
             except OSError as exc2:
                 raise RunFileError(path, f"cannot be opened: {exc2}") from exc2
         raise RunFileError(path, f"is not an HDF5 file or is damaged: {exc}") from exc

@@ -47,6 +47,20 @@ def hdf5_lock_error(exc: BaseException) -> bool:
     return "unable to lock file" in text or "file locking" in text
 
 
+def open_h5(path, mode: str = "r", wait_s: float = 2.0, **kw) -> h5py.File:
+    """``h5py.File(path, mode, **kw)``, retried for up to ``wait_s`` while HDF5's own file lock is
+    taken: a reader opening the file (a SWMR poll, the window's follow mode) holds it for an
+    instant, a writer switching to SWMR mode too.  Other errors are raised at once."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return h5py.File(path, mode, **kw)
+        except OSError as exc:
+            if not hdf5_lock_error(exc) or time.monotonic() >= deadline:
+                raise
+        time.sleep(0.02)
+
+
 @dataclass(frozen=True)
 class RepairReport:
     path: str
@@ -97,7 +111,7 @@ def trim_to_complete(f: h5py.File) -> tuple[int, int]:
 def _open_state(path: Path) -> str:
     """"clean", "open-for-write" (a writer's mark) or raises RunFileError."""
     try:
-        with h5py.File(path, "r"):
+        with open_h5(path, "r"):
             return "clean"
     except FileNotFoundError:
         raise RunFileError(path, "no such file") from None
@@ -217,7 +231,7 @@ def repair(path, lock: WriterLock | None = None) -> RepairReport:
     try:
         state = _open_state(path)
         if state == "clean":
-            with h5py.File(path, "r") as f:
+            with open_h5(path, "r") as f:
                 rows, _ = complete_rows(f)
             return RepairReport(str(path), False, rows)
         age = time.time() - path.stat().st_mtime
@@ -230,7 +244,7 @@ def repair(path, lock: WriterLock | None = None) -> RepairReport:
         how = "copied through a SWMR reader"
         try:
             try:
-                src = h5py.File(path, "r", swmr=True)
+                src = open_h5(path, "r", swmr=True)
             except OSError:
                 # Marked open for plain (non-SWMR) write: clear the mark in a byte copy.
                 shutil.copyfile(path, raw)

@@ -147,6 +147,26 @@ def read_resume_info(path) -> Resumed:
     return Resumed(config, options, plan, truth, run.n, float(t.max()) if t.size else None)
 
 
+def _same(a, b) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
+        return a == b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return bool(np.isclose(float(a), float(b), rtol=1e-12, atol=0.0))
+    return a == b
+
+
+def resume_conflicts(info: Resumed, requested: dict) -> dict:
+    """Of the values ``requested`` for a resume, those that differ from what the run file holds:
+    name -> (requested, stored).  Names as stored: the plan's parameters ("n", "zeta_max_deg",
+    "n_rings", "az_offset", "settle_s", "order"), "plan" (its name) and the rig options
+    ("wire", "realtime", "seed", "fault_rate", "paper_model").  A resume continues the run
+    as it was planned and rigged: a differing value is for the caller to refuse."""
+    stored = dict(info.plan.parameters)
+    stored["plan"] = info.plan.name
+    stored.update(info.options.as_dict())
+    return {k: (v, stored.get(k)) for k, v in requested.items() if not _same(v, stored.get(k))}
+
+
 @dataclass
 class Session:
     rig: Rig

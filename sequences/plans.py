@@ -124,6 +124,32 @@ class Plan:
 
 
 # ----------------------------------------------------------------------------- plans
+def _check_plan(*, n, zeta_max_deg, n_rings, az_offset, settle_s, theta1_deg, velocity_deg_s,
+                acceleration_deg_s2) -> None:
+    """ValueError naming the first parameter a ring survey cannot be planned with."""
+    def finite(name, v):
+        if not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
+            raise ValueError(f"{name} must be a finite number, got {v!r}")
+
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    if not isinstance(n_rings, (int, np.integer)) or n_rings < 2:
+        raise ValueError(f"a ring survey needs an integer number of rings of at least 2, got {n_rings!r}")
+    if n_rings > n:
+        raise ValueError(f"{n_rings} rings need at least {n_rings} points, got {n}")
+    for name, v in (("zeta_max_deg", zeta_max_deg), ("az_offset", az_offset), ("settle_s", settle_s),
+                    ("theta1_deg", theta1_deg)):
+        finite(name, v)
+    if not 0 < zeta_max_deg < 90:
+        raise ValueError(f"zeta_max_deg must be above 0 and below 90, got {zeta_max_deg}")
+    if settle_s < 0:
+        raise ValueError(f"settle_s must not be negative, got {settle_s}")
+    for name, v in (("velocity_deg_s", velocity_deg_s), ("acceleration_deg_s2", acceleration_deg_s2)):
+        a = np.asarray(v, dtype=float)
+        if a.shape != (3,) or not np.all(np.isfinite(a) & (a > 0)):
+            raise ValueError(f"{name} must be three positive finite numbers (one per axis), got {np.ravel(a).tolist()}")
+
+
 def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_offset: float = 0.0,
                 settle_s: float = 0.2, theta1_deg: float = 0.0, lab: LabParams | None = None,
                 order: str = "serpentine", velocity_deg_s=(10.0, 10.0, 20.0), acceleration_deg_s2=(20.0, 20.0, 40.0),
@@ -134,6 +160,8 @@ def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_
     mounting unless a calibration is given): theta1 held, theta2 tilting to the
     ring, theta3 sweeping each ring.  ``order``: "serpentine" (default) or "grid".
     """
+    _check_plan(n=n, zeta_max_deg=zeta_max_deg, n_rings=n_rings, az_offset=az_offset, settle_s=settle_s,
+                theta1_deg=theta1_deg, velocity_deg_s=velocity_deg_s, acceleration_deg_s2=acceleration_deg_s2)
     grid = ring_grid(n, zeta_max_deg, n_rings, az_offset)
     joints = np.degrees(joints_for_sun(grid.sun_vectors, lab or LabParams(), theta1=np.radians(theta1_deg)))
     pts = [Point(index=i, ring=int(grid.ring[i]), target_deg=tuple(float(x) for x in joints[i]),

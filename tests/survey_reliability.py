@@ -12,6 +12,8 @@ plain reader must see every complete row.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import signal
 import subprocess
@@ -22,6 +24,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from sail_rig.cli import main
 from sail_rig.commands.survey import image_digest
 from sail_rig.runfile import read_run
 
@@ -120,10 +123,11 @@ def kill_and_resume(tmp: Path, n: int, rng: np.random.Generator, kills: int = 1)
         points, images = _complete_rows_swmr(path)
         way = REPAIR_WAYS[int(rng.integers(len(REPAIR_WAYS)))]
         ways.append(way)
-        if way == "repair":
-            done = subprocess.run(_cmd("repair", str(path)), cwd=ROOT, env=_env(), capture_output=True,
-                                  text=True, timeout=60)
-            assert done.returncode == 0 and "repaired" in done.stdout, done.stderr + done.stdout
+        if way == "repair":  # the command, in this process (a process start costs more than the repair)
+            out, err = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                rc = main(["repair", str(path)])
+            assert rc == 0 and "repaired" in out.getvalue(), err.getvalue() + out.getvalue()
         elif way == "first read":
             assert read_run(path).n == points.size
         if way != "resume":  # "resume": the next survey process repairs the file itself

@@ -3,10 +3,13 @@
 from sail_rig.cli import build_parser
 
 
-def test_gui_command_registered():
+def test_gui_command_registered(tmp_path, monkeypatch):
     p = build_parser()
     args = p.parse_args(["gui", "--sim"])
     assert args.command == "gui" and args.sim and args.config is None
+    monkeypatch.chdir(tmp_path)  # the paths are checked as they are parsed: they must exist
+    (tmp_path / "rig.toml").write_text("")
+    (tmp_path / "c.json").write_text("{}")
     args = p.parse_args(["gui", "--config", "rig.toml", "--cal", "c.json"])
     assert args.config == "rig.toml" and args.cal == "c.json" and not args.sim
 

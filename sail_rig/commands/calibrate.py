@@ -14,23 +14,30 @@ def add_arguments(parser):
     from sail_rig.calibration import PARAM_NAMES
     from sail_rig.estimation import PPE_METHODS, TEMPLATE
 
-    parser.add_argument("run", metavar="RUN.h5", help="survey run file")
+    from ._common import add_overwrite, input_file, integer, number, output_file
+
+    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="survey run file")
     parser.add_argument("--json", action="store_true", help="print the result as JSON (CONVENTIONS)")
-    parser.add_argument("--out", metavar="CAL", help="write the calibration file (JSON) here")
-    parser.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    parser.add_argument("--out", metavar="CAL", type=output_file, help="write the calibration file (JSON) here")
+    add_overwrite(parser, "replace an existing --out file")
     parser.add_argument("--method", choices=PPE_METHODS + (TEMPLATE,), default=None,
                         help="peak-position method (default nlsq; 'template' is a model fit seeded "
                              "from the joint angles, the default when sail_rig.ppe is absent)")
-    parser.add_argument("--zeta-max", type=float, metavar="DEG", default=None,
+    parser.add_argument("--zeta-max", type=number(0, 90, lo_open=True, unit="deg"), metavar="DEG", default=None,
                         help="use only samples within this boresight angle (Fig. 11c: 45)")
     parser.add_argument("--fix", action="append", default=[], metavar="NAME[,NAME]",
                         help=f"hold parameters at their prior values ({', '.join(PARAM_NAMES)})")
-    parser.add_argument("--prior", metavar="CAL", help="start from (and hold fixed values of) this calibration")
-    parser.add_argument("--global-evals", type=int, default=300, help="evaluations of the global stage")
-    parser.add_argument("--local-evals", type=int, default=400, help="evaluation limit of each local polish")
+    parser.add_argument("--prior", metavar="CAL", type=input_file,
+                        help="start from (and hold fixed values of) this calibration")
+    parser.add_argument("--global-evals", type=integer(0, 1_000_000), default=300,
+                        help="evaluations of the global stage")
+    parser.add_argument("--local-evals", type=integer(1, 1_000_000), default=400,
+                        help="evaluation limit of each local polish")
 
 
 def run(args) -> int:
+    import numpy as np
+
     from sail_rig.calibration import PARAM_NAMES, CalibrationError, calibrate, save
     from sail_rig.estimation import TEMPLATE, ppe_available
     from sail_rig.kinematics import LabParams
@@ -38,13 +45,11 @@ def run(args) -> int:
 
     from ._common import dumps, load_calibration, load_run, refuse_overwrite
 
-    refuse_overwrite(args.out, args.force, "calibration")
+    refuse_overwrite(args.out, args.overwrite, "calibration")
     fixed = [n.strip() for item in args.fix for n in item.split(",") if n.strip()]
     unknown = [n for n in fixed if n not in PARAM_NAMES]
     if unknown:
         raise UserError(f"--fix: unknown parameter(s) {', '.join(unknown)} (choose from {', '.join(PARAM_NAMES)})")
-    if args.zeta_max is not None and not 0 < args.zeta_max <= 90:
-        raise UserError(f"--zeta-max must be in (0, 90] deg, got {args.zeta_max}")
     method = args.method or ("nlsq" if ppe_available() else TEMPLATE)
     if args.method is None and method == TEMPLATE:
         print("sail-rig calibrate: sail_rig.ppe not available, peaks by the template fit", file=sys.stderr)
@@ -59,12 +64,16 @@ def run(args) -> int:
                         global_evals=args.global_evals, local_evals=args.local_evals, name=args.run)
     except CalibrationError as exc:
         raise UserError(str(exc)) from None
+    except (np.linalg.LinAlgError, FloatingPointError) as exc:  # never a traceback for bad numbers
+        prior = f" from the prior {args.prior}" if args.prior else ""
+        raise UserError(f"{args.run}: the fit{prior} failed numerically ({exc}); nothing written. "
+                        "Check the prior and the run's joint angles and images.") from None
     if not cal.converged:
         raise UserError(f"{args.run}: the fit did not converge ({cal.message}); nothing written. "
                         "Try --local-evals larger, --fix for poorly determined parameters, or check the run.")
     if args.out:
         try:
-            save(cal, args.out, force=args.force)
+            save(cal, args.out, force=args.overwrite)
         except (FileExistsError, OSError) as exc:
             raise UserError(str(exc)) from None
     if args.json:

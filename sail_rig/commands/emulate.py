@@ -9,9 +9,12 @@ prints the first line.
 
 from __future__ import annotations
 
+import errno
 import importlib
 import signal
 import sys
+
+from sail_rig.errors import UserError
 
 NAME = "emulate"
 HELP = "Serve a wire-level simulated device (ESP301, AZ Modbus drives, SS-330)."
@@ -24,13 +27,17 @@ EMULATORS: dict[str, str] = {
 
 
 def add_arguments(parser):
+    from ._common import host_port
+
     sub = parser.add_subparsers(dest="device", metavar="DEVICE", required=True)
     for name, modname in EMULATORS.items():
         mod = importlib.import_module(modname)
         p = sub.add_parser(name, help=mod.__doc__.splitlines()[0] if mod.__doc__ else name)
         g = p.add_mutually_exclusive_group()
         g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (default)")
-        g.add_argument("--tcp", metavar="HOST:PORT", help="serve on TCP, e.g. 127.0.0.1:5020")
+        g.add_argument("--tcp", metavar="HOST:PORT", type=host_port,
+                       help="serve on TCP, e.g. 127.0.0.1:5020 (port 0: any free port; a host other than "
+                            "loopback makes the emulator reachable from other machines)")
         mod.add_arguments(p)
         p.set_defaults(_emulator=mod)
 
@@ -45,16 +52,24 @@ def _announce(url: str) -> None:
 
 
 def run(args) -> int:
-    from sim_backends.link import parse_hostport
+    from ._common import check_can_listen, is_loopback
 
-    signal.signal(signal.SIGTERM, _terminate)
     host, port = ("127.0.0.1", 0)
     transport = "pty"
     if args.tcp:
         transport = "tcp"
-        host, port = parse_hostport(args.tcp)
+        host, port = args.tcp  # checked by _common.host_port
+        check_can_listen(host, port)  # one line (port in use, no such address) before anything starts
+        if not is_loopback(host):
+            print(f"sail-rig emulate: warning: listening on {host}:{port}, reachable from other machines "
+                  "(the emulator has no authentication); use 127.0.0.1 to keep it local", file=sys.stderr)
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         args._emulator.serve(args, transport, host, port, _announce)
     except KeyboardInterrupt:
         print("emulator stopped", file=sys.stderr)
+    except OSError as exc:
+        if exc.errno in (errno.EADDRINUSE, errno.EACCES, errno.EADDRNOTAVAIL):  # lost a race since the check
+            raise UserError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+        raise
     return 0

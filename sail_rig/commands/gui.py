@@ -7,14 +7,18 @@ HELP = "The operator's window: live image, stage, survey, results."
 
 
 def add_arguments(parser):
+    from ._common import input_dir, input_file
+
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--sim", action="store_true", help="the simulated rig (in process, real time)")
-    src.add_argument("--config", metavar="RIG.toml", help="rig configuration file")
+    src.add_argument("--config", metavar="RIG.toml", type=input_file, help="rig configuration file")
     parser.add_argument("--wire", choices=("pty", "tcp"), default=None,
                         help="with --sim: run the simulated devices on their wire-level emulators")
-    parser.add_argument("--cal", metavar="CAL.json", default=None, help="a calibration to use from the start")
-    parser.add_argument("--run", metavar="RUN.h5", default=None, help="open this run file in the Results tab")
-    parser.add_argument("--dir", default=".", help="default directory of new run files")
+    parser.add_argument("--cal", metavar="CAL.json", default=None, type=input_file,
+                        help="a calibration to use from the start")
+    parser.add_argument("--run", metavar="RUN.h5", default=None, type=input_file,
+                        help="open this run file in the Results tab")
+    parser.add_argument("--dir", default=".", type=input_dir, help="default directory of new run files")
 
 
 def install_sigint(app, window):

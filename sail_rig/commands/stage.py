@@ -10,18 +10,24 @@ HELP = "Operate the rotary table: status, move, home, stop."
 
 
 def add_arguments(parser):
+    from ._common import finite, input_file, number
+
+    timeout = number(0, 86400, lo_open=True, unit="s")
     src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument("--config", metavar="RIG.toml", help="rig configuration file")
+    src.add_argument("--config", metavar="RIG.toml", type=input_file, help="rig configuration file")
     src.add_argument("--sim", action="store_true", help="an in-process simulated table")
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     p = sub.add_parser("status", help="actual and commanded angles, limits, speeds")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p = sub.add_parser("move", help="move to joint angles (deg), or by them with --relative")
-    p.add_argument("angles", nargs=3, type=float, metavar=("THETA1", "THETA2", "THETA3"))
+    # Three positionals, not nargs=3 with a tuple metavar: argparse (3.11) cannot print that in
+    # --help or in its "required" message.
+    for i in (1, 2, 3):
+        p.add_argument(f"theta{i}", type=finite, metavar=f"THETA{i}", help=f"joint {i} angle, deg")
     p.add_argument("--relative", action="store_true", help="angles are offsets from the commanded position")
-    p.add_argument("--timeout", type=float, default=None, help="give up waiting after S seconds")
+    p.add_argument("--timeout", type=timeout, default=None, metavar="S", help="give up waiting after S seconds")
     p = sub.add_parser("home", help="home every axis")
-    p.add_argument("--timeout", type=float, default=None)
+    p.add_argument("--timeout", type=timeout, default=None, metavar="S", help="give up waiting after S seconds")
     sub.add_parser("stop", help="decelerate every axis to rest")
 
 
@@ -69,7 +75,7 @@ def run(args) -> int:
             return 0
         stage.enable()
         if args.action == "move":
-            target = list(args.angles)
+            target = [args.theta1, args.theta2, args.theta3]
             if args.relative:
                 target = (stage.commanded_deg() + target).tolist()
             status = stage.move(target)

@@ -18,25 +18,29 @@ HELP = "Run the 400-point ring survey (or continue one with --resume) and log it
 
 
 def add_arguments(p):
+    from ._common import input_file, integer, number, output_file, seed, text_value
+
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--sim", action="store_true", help="the simulated rig")
-    src.add_argument("--config", metavar="RIG.toml", help="the rig configuration")
-    src.add_argument("--resume", metavar="RUN.h5", help="continue an interrupted survey")
-    p.add_argument("--out", metavar="RUN.h5", help="run file to write")
-    p.add_argument("--n", type=int, default=400, help="number of points (default 400)")
-    p.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="largest boresight angle")
-    p.add_argument("--rings", type=int, default=13, help="number of rings")
-    p.add_argument("--az-offset", type=float, default=0.0, metavar="STEPS",
+    src.add_argument("--config", metavar="RIG.toml", type=input_file, help="the rig configuration")
+    src.add_argument("--resume", metavar="RUN.h5", type=input_file, help="continue an interrupted survey")
+    p.add_argument("--out", metavar="RUN.h5", type=output_file, help="run file to write")
+    p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points (default 400)")
+    p.add_argument("--zeta-max", type=number(0, 90, lo_open=True, hi_open=True, unit="deg",
+                                             why="the sun must be in front of the sensor"),
+                   default=70.0, metavar="DEG", help="largest boresight angle")
+    p.add_argument("--rings", type=integer(2, MAX_RINGS), default=13, help="number of rings")
+    p.add_argument("--az-offset", type=number(-1, 1, unit="steps"), default=0.0, metavar="STEPS",
                    help="azimuth offset in steps of each ring (0.5: the evaluation survey)")
     p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
     p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine", help="visiting order")
-    p.add_argument("--settle", type=float, default=0.05, metavar="S",
+    p.add_argument("--settle", type=number(0, MAX_SETTLE_S, unit="s"), default=0.05, metavar="S",
                    help="extra settle time after each move is reported done (default 0.05 s)")
-    p.add_argument("--note", default="", help="operator's note stored in the run file")
+    p.add_argument("--note", default="", type=text_value, help="operator's note stored in the run file")
     p.add_argument("--wire", choices=("pty", "tcp"), help="simulated rig: real drivers against wire-level emulators")
     p.add_argument("--realtime", action="store_true", help="simulated rig: real time instead of modelled time")
-    p.add_argument("--seed", type=int, help="simulated rig: random seed")
-    p.add_argument("--fault-rate", type=float, default=0.0, metavar="P",
+    p.add_argument("--seed", type=seed, help="simulated rig: random seed")
+    p.add_argument("--fault-rate", type=number(0, 0.5, hi_open=True), default=0.0, metavar="P",
                    help="with --wire: drop or corrupt this fraction of the emulators' replies (e.g. 0.01)")
     p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
@@ -44,13 +48,51 @@ def add_arguments(p):
     p.add_argument("--capture-log", metavar="FILE", help=argparse.SUPPRESS)  # reliability tests: point, sha1
 
 
+MAX_POINTS = 100_000
+MAX_RINGS = 1000
+MAX_SETTLE_S = 600.0
+# Options --resume checks against the run file: option dest -> name stored in the file (the plan's
+# parameters or the rig options).  The run continues as planned; a different value is refused.
+RESUME_CHECKED = {"n": "n", "zeta_max": "zeta_max_deg", "rings": "n_rings", "az_offset": "az_offset",
+                  "settle": "settle_s", "order": "order", "evaluation": "plan", "wire": "wire",
+                  "realtime": "realtime", "seed": "seed", "fault_rate": "fault_rate", "paper_model": "paper_model"}
+NOT_WITH_RESUME = ("out", "overwrite", "note")
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def check_resume_options(args, path, info) -> None:
+    """Refuse options typed with --resume that cannot apply or differ from the run file's."""
+    from sail_rig.session import resume_conflicts
+
+    from ._common import given
+
+    typed = given(args)
+    wrong = [_flag(d) for d in NOT_WITH_RESUME if d in typed]
+    if wrong:
+        raise UserError(f"{' and '.join(wrong)} cannot be given with --resume: it continues {path} "
+                        "as it was started")
+    requested = {RESUME_CHECKED[d]: getattr(args, d) for d in RESUME_CHECKED if d in typed}
+    if "plan" in requested:
+        requested["plan"] = "evaluation_survey" if args.evaluation else "ring_survey"
+    differ = resume_conflicts(info, requested)
+    if differ:
+        back = {v: k for k, v in RESUME_CHECKED.items()}
+        parts = [f"{_flag(back[k])} {mine!r} (the file has {theirs!r})" if back[k] != "evaluation"
+                 else f"--evaluation (the file's plan is {theirs})" for k, (mine, theirs) in differ.items()]
+        raise UserError(f"{path}: {'; '.join(parts)}: --resume continues a run as it was planned; "
+                        "drop the option, or start a new run with --out")
+
+
 class Progress:
     """Progress bar observer (runs on the engine's event thread)."""
 
-    def __init__(self, stream=sys.stderr, quiet: bool = False):
-        self.stream = stream
+    def __init__(self, stream=None, quiet: bool = False):
+        self.stream = stream if stream is not None else sys.stderr  # the stderr of now, not of import time
         self.quiet = quiet
-        self.tty = stream.isatty()
+        self.tty = self.stream.isatty()
         self.t0 = time.monotonic()
         self.first_done = None
         self.n_start = 0
@@ -135,19 +177,22 @@ def _new_run(args):
     if path.exists() and not args.overwrite:
         raise UserError(f"{path} exists already: continue it with --resume {path}, or give --overwrite")
     config = sim_config() if args.sim else load_config(args.config)
+    if args.rings > args.n:
+        raise UserError(f"--rings {args.rings} is more than --n {args.n} points: every ring needs at least one")
     if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
         raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
     if args.fault_rate and not args.wire:
         raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
-    if not 0 <= args.fault_rate < 0.5:
-        raise UserError(f"--fault-rate must be in [0, 0.5), got {args.fault_rate}")
     options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
                          fault_rate=args.fault_rate)
     v, acc = axis_speeds(config)
-    plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
-                       az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
-                       order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
-                       name="evaluation_survey" if args.evaluation else "ring_survey")
+    try:
+        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
+                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
+                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
+                           name="evaluation_survey" if args.evaluation else "ring_survey")
+    except ValueError as exc:  # a combination the plan cannot make (each value was checked above)
+        raise UserError(f"cannot plan this survey: {exc}") from None
     lock = WriterLock.acquire(path, "survey")  # refused while another process writes the file
     try:
         return open_session_rig(config, options), plan, options, path, lock
@@ -172,6 +217,7 @@ def run(args) -> int:
             # The writer lock first: a file another process writes is refused before the rig is touched.
             lock = WriterLock.acquire(path, "survey")
             info = read_resume_info(path)
+            check_resume_options(args, path, info)
             config, options, plan, truth = info.config, info.options, info.plan, info.truth
             if info.n_recorded >= plan.n:
                 recover(path, lock=lock)  # a run killed after its last point: leave it clean
