@@ -197,6 +197,7 @@ class FitResult:
     converged: bool
     message: str
     gn_step_sigma: float  # largest Gauss-Newton step left, in standard errors
+    reasons: np.ndarray | None = None  # (n,) why each sample of the data was not used ("" if used)
 
 
 def _objective_scale(rms_guess: float) -> float:
@@ -386,6 +387,7 @@ class Calibration:
     peaks: np.ndarray | None = field(default=None, repr=False, compare=False)
     used: np.ndarray | None = field(default=None, repr=False, compare=False)
     residual_angles: np.ndarray | None = field(default=None, repr=False, compare=False)
+    rejected_reason: np.ndarray | None = field(default=None, repr=False, compare=False)  # (n,), "" if used
 
     @property
     def vector(self) -> np.ndarray:
@@ -433,12 +435,23 @@ class Calibration:
         missing = [k for k in PARAM_NAMES if k not in params]
         if missing:
             raise CalibrationError(f"{name}: \"params\" lacks {', '.join(missing)}")
+        bad = {}
+        for k in PARAM_NAMES:
+            try:
+                v = float(params[k])
+            except (TypeError, ValueError):
+                v = None
+            if v is None or not math.isfinite(v):
+                bad[k] = params[k]
+        if bad:
+            raise CalibrationError(f"{name}: not a usable calibration: parameter(s) "
+                                   + ", ".join(f"{k} = {v!r}" for k, v in bad.items()) + " not finite numbers")
         try:
             x = np.array([float(params[k]) for k in PARAM_NAMES])
             base = SensorParams(**(d.get("sensor_fixed") or {}))
             sensor, lab = split_vector(x, base)
         except (TypeError, ValueError) as exc:
-            raise CalibrationError(f"{name}: bad parameter value ({exc})") from None
+            raise CalibrationError(f"{name}: not a usable calibration: {exc}") from None
         corr = d.get("correlation")
         corr = (np.array([[np.nan if c is None else c for c in row] for row in corr], dtype=float)
                 if corr is not None else np.full((N_PARAMS, N_PARAMS), np.nan))
@@ -491,6 +504,13 @@ class Calibration:
         return "\n".join(lines)
 
 
+def check_usable(cal: Calibration, name: str = "calibration") -> None:
+    """CalibrationError naming every non-finite parameter of ``cal`` (its 12 and the optics)."""
+    bad = [k for k, v in zip(PARAM_NAMES, cal.vector) if not np.isfinite(v)]
+    if bad:
+        raise CalibrationError(f"{name}: not a usable calibration: {', '.join(bad)} not finite")
+
+
 def json_clean(obj):
     """Plain JSON types, NaN and infinities as null (strict JSON for other tools)."""
     if isinstance(obj, dict):
@@ -512,7 +532,7 @@ def save(cal: Calibration, path, force: bool = False) -> None:
     """Write ``cal`` as JSON; refuses to replace an existing file unless ``force``."""
     path = os.fspath(path)
     if os.path.exists(path) and not force:
-        raise FileExistsError(f"{path} exists; not overwriting a calibration (use --force)")
+        raise FileExistsError(f"{path} exists; not overwriting a calibration (use --overwrite)")
     tmp = path + ".tmp"
     with open(tmp, "w") as fh:
         json.dump(json_clean(cal.to_dict()), fh, indent=1)
@@ -544,25 +564,47 @@ MAX_OUTLIER_ROUNDS = 5
 def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorParams(),
                     lab: LabParams = LabParams(), zeta_max_deg=None, fixed=(),
                     global_evals: int = 300, local_evals: int = 400, max_rounds: int = 4,
-                    x0=None, rejected=None, name: str = "run", zeta_lab: LabParams | None = None
-                    ) -> tuple[FitResult, np.ndarray, dict]:
+                    x0=None, rejected=None, name: str = "run", zeta_lab: LabParams | None = None,
+                    reasons=None) -> tuple[FitResult, np.ndarray, dict]:
     """Fit the 12 parameters to given peaks (n, 4) and logged joints (n, 3, deg).
 
     Returns (fit, used mask (n,), rejected counts by reason).  ``base``/``lab`` are
     the prior (and the optics held as given); ``x0`` overrides the start.  Samples
     beyond ``zeta_max_deg`` are selected by Eq. 51 with ``zeta_lab`` (default
     ``lab``): the planned boresight angle, so that the selection stays put while
-    the fit moves.
+    the fit moves.  ``reasons`` (n,): why the caller marked samples invalid ("" for valid);
+    the fit's ``reasons`` say, per sample, why it was not used ("" if used).
     """
     peaks = np.asarray(peaks, dtype=float)
     joints = np.radians(np.asarray(joints_deg, dtype=float))
     n = peaks.shape[0]
-    use = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).copy()
-    use &= np.all(np.isfinite(peaks), axis=1) & np.all(np.isfinite(joints), axis=1)
+    given = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).copy()
+    joints_ok = np.all(np.isfinite(joints), axis=1)
+    peaks_ok = np.all(np.isfinite(peaks), axis=1)
+    use = given & peaks_ok & joints_ok
+    # Why each sample is not used: the caller's reasons (``reasons``, or only counts in
+    # ``rejected``) for the samples it marked invalid; for the others, a non-finite joint
+    # angle is named as such (it is not a peak problem), then non-finite peaks.
     rejected = dict(rejected or {})
-    n_bad = int(n - use.sum()) - sum(rejected.values())
-    if n_bad > 0:
-        rejected["no valid peaks"] = rejected.get("no valid peaks", 0) + n_bad
+    why = np.full(n, "", dtype=object)
+    if reasons is not None:
+        r = np.asarray(reasons, dtype=object)
+        why[~given] = np.where(r[~given] == "", "no valid peaks", r[~given])
+    else:
+        why[~given] = "no valid peaks"
+        unexplained = int(np.count_nonzero(~given)) - sum(rejected.values())
+        if unexplained > 0:
+            rejected["no valid peaks"] = rejected.get("no valid peaks", 0) + unexplained
+    for mask, reason in ((given & ~joints_ok, "non-finite joint angles"), (given & joints_ok & ~peaks_ok,
+                                                                           "no valid peaks")):
+        k = int(np.count_nonzero(mask))
+        if k:
+            why[mask] = reason
+            rejected[reason] = rejected.get(reason, 0) + k
+    if reasons is not None:
+        rejected = {}
+        for r in why[why != ""]:
+            rejected[r] = rejected.get(r, 0) + 1
     x_start = params_vector(base, lab) if x0 is None else np.asarray(x0, dtype=float)
     if zeta_max_deg is not None:
         from .kinematics import sun_vector_from_joints_v
@@ -572,6 +614,7 @@ def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorPa
         k = int(np.count_nonzero(beyond & use))
         if k:
             rejected[f"beyond {zeta_max_deg:g} deg"] = k
+            why[beyond & use] = f"beyond {zeta_max_deg:g} deg"
         use &= ~beyond
     p_free = N_PARAMS - len(set(fixed))
     result = None
@@ -579,9 +622,9 @@ def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorPa
     for round_ in range(MAX_OUTLIER_ROUNDS):
         n_use = int(use.sum())
         if n_use < 2 * p_free:
-            why = ", ".join(f"{v} {k}" for k, v in rejected.items()) or "none rejected"
+            counts = ", ".join(f"{v} {k}" for k, v in rejected.items()) or "none rejected"
             raise CalibrationError(f"{name}: {n_use} usable samples of {n} are too few to calibrate "
-                                   f"{p_free} parameters (need at least {2 * p_free}; {why})")
+                                   f"{p_free} parameters (need at least {2 * p_free}; {counts})")
         prob = Problem(peaks[use], joints[use], base, None)
         result = fit(prob, x_start, fixed=fixed, global_evals=global_evals if round_ == 0 else 0,
                      local_evals=local_evals, max_rounds=max_rounds)
@@ -598,8 +641,10 @@ def calibrate_peaks(peaks, joints_deg, valid=None, base: SensorParams = SensorPa
             break
         idx = np.flatnonzero(use)
         use[idx[out]] = False
+        why[idx[out]] = "outlier"
         rejected["outlier"] = rejected.get("outlier", 0) + int(out.sum())
     result.evaluations = evals
+    result.reasons = why
     full = np.full(n, np.nan)
     full[use] = result.angles
     result.angles = full
@@ -638,7 +683,11 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         raise CalibrationError(f"{name}: joint angles have shape {joints_deg.shape}, expected (n, 3)")
     if images.shape != (n, base.n_pixels):
         raise CalibrationError(f"{name}: images have shape {images.shape}, expected ({n}, {base.n_pixels})")
+    bad = [k for k, v in zip(PARAM_NAMES, params_vector(base, lab)) if not np.isfinite(v)]
+    if bad:
+        raise CalibrationError(f"{name}: the prior is not usable: {', '.join(bad)} not finite")
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+    joints_ok = np.all(np.isfinite(joints_deg), axis=1)
     sensor, lab_cur = base, lab
     x_prev, result, total = None, None, {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0,
                                          "residual_sets": 0, "peak_estimates": 0}
@@ -658,16 +707,16 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         except ValueError as exc:
             raise CalibrationError(f"{name}: {exc}") from None
         total["peak_estimates"] += n
-        rejected = {}
-        for r in pk.reason[~pk.valid]:
-            key = str(r) or "invalid"
-            rejected[key] = rejected.get(key, 0) + 1
+        # Why each sample cannot be used: a non-finite joint angle first (whatever the image
+        # gave, there is no kinematic direction to fit it to), then the peak estimator's reason.
+        reasons = np.where(joints_ok, np.asarray(pk.reason, dtype=object), "non-finite joint angles")
+        reasons = np.where(pk.valid & joints_ok, "", np.where(reasons == "", "invalid", reasons))
         try:
             fitted = calibrate_peaks(
-                pk.peaks, joints_deg, pk.valid, base=sensor, lab=lab_cur, zeta_max_deg=zeta_max_deg,
+                pk.peaks, joints_deg, pk.valid & joints_ok, base=sensor, lab=lab_cur, zeta_max_deg=zeta_max_deg,
                 fixed=fixed, global_evals=global_evals if it == 1 else 0, local_evals=local_evals,
-                max_rounds=max_rounds, x0=None if x_prev is None else x_prev, rejected=rejected, name=name,
-                zeta_lab=lab)
+                max_rounds=max_rounds, x0=None if x_prev is None else x_prev, name=name,
+                zeta_lab=lab, reasons=reasons)
         except CalibrationError as exc:
             if result is None:
                 raise
@@ -702,4 +751,5 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         converged=converged, message=msg, iterations=it, gn_step_sigma=result.gn_step_sigma,
         method=method, zeta_max_deg=zeta_max_deg,
         source=name, created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        wall_time_s=time.perf_counter() - t0, peaks=pk.peaks, used=use, residual_angles=result.angles)
+        wall_time_s=time.perf_counter() - t0, peaks=pk.peaks, used=use, residual_angles=result.angles,
+        rejected_reason=result.reasons)

@@ -90,6 +90,7 @@ def template_fit(x: np.ndarray, params: SensorParams, prior_peaks, iterations: i
     spacing = np.array([-0.5 * sx, 0.5 * sx, -0.5 * sy, 0.5 * sy])
     sel = np.array([[1, 0], [1, 0], [0, 1], [0, 1]], dtype=float)  # dm_k / d(centre_x, centre_y)
     ok = np.all(np.isfinite(prior), axis=1) & np.all(np.isfinite(x), axis=1)
+    x = np.where(ok[:, None], x, 0.0)  # rows flagged below; a NaN must not reach the table lookup
     centre = np.where(ok[:, None], np.stack([prior[:, :2].mean(axis=1), prior[:, 2:].mean(axis=1)], axis=1), 0.0)
     resp = slit_response(params)
     n = pixel_indices(params).astype(float)

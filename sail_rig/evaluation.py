@@ -37,6 +37,80 @@ METHOD_LABELS = {"peak": "Peak detection", "centroid": "Centroiding", "linear_ph
                  "nlsq": "NLSQ", "nlsq_model": "NLSQ (model template)", TEMPLATE: "Template (joint-seeded)"}
 
 
+# evaluate and report refuse a run on which fewer than this share of the planned samples are
+# valid (``--min-valid``): Table 3 over part of the field is not Table 3.
+DEFAULT_MIN_VALID = 0.9
+# The estimator whose reason is quoted for a sample no method could use (the first that ran).
+REASON_ORDER = ("nlsq", "nlsq_model", "linear_phase", "centroid", "peak", TEMPLATE)
+
+
+def data_problems(joints_deg, images) -> np.ndarray:
+    """Per sample, why its data cannot give a result ("" when it can): non-finite joint angles
+    (no reference direction), non-finite pixels, or a flat image (no signal at all)."""
+    joints = np.asarray(joints_deg, dtype=float)
+    img = np.asarray(images)
+    why = np.full(joints.shape[0], "", dtype=object)
+    if np.issubdtype(img.dtype, np.floating):
+        bad_px = ~np.all(np.isfinite(img), axis=1)
+        why[bad_px] = "non-finite pixels"
+        flat = ~bad_px & (np.ptp(np.where(np.isfinite(img), img, 0.0), axis=1) == 0)
+    else:
+        flat = np.ptp(img, axis=1) == 0
+    why[flat & (why == "")] = "no signal (flat image)"
+    why[~np.all(np.isfinite(joints), axis=1)] = "non-finite joint angles"
+    return why
+
+
+@dataclass(frozen=True)
+class Usability:
+    """How much of the planned survey gave valid samples, and why the rest did not."""
+
+    n_planned: int
+    n_recorded: int
+    n_valid: int  # recorded samples at least one method measured
+    not_valid: dict  # reason -> count over the planned samples that are not valid
+
+    @property
+    def share(self) -> float:
+        return self.n_valid / self.n_planned if self.n_planned else 0.0
+
+    def summary(self) -> str:
+        why = ", ".join(f"{v} {k}" for k, v in sorted(self.not_valid.items(), key=lambda kv: -kv[1]))
+        return (f"{self.n_valid} of {self.n_planned} planned samples valid ({100 * self.share:.1f}%)"
+                + (f"; not valid: {why}" if why else ""))
+
+    def refusal(self, min_valid: float) -> str | None:
+        """Why no result is reported at ``min_valid`` (a share of the planned samples), or None."""
+        if self.n_valid == 0 or self.share < min_valid:
+            return (f"only {self.summary()}, fewer than the {100 * min_valid:g}% needed for results "
+                    "(--min-valid); nothing reported")
+        return None
+
+    def warning(self) -> str | None:
+        return None if self.n_valid >= self.n_planned else f"results from {self.summary()}"
+
+    def as_dict(self) -> dict:
+        return {"n_planned": self.n_planned, "n_recorded": self.n_recorded, "n_valid": self.n_valid,
+                "share": self.share, "not_valid": dict(self.not_valid)}
+
+
+def data_usability(joints_deg, images, n_planned: int | None = None) -> Usability:
+    """Usability from the data alone (before any estimator ran): an upper bound of the final one."""
+    why = data_problems(joints_deg, images)
+    return _usability(why, why == "", n_planned)
+
+
+def _usability(why, valid, n_planned) -> Usability:
+    n = int(np.asarray(valid).size)
+    planned = max(int(n_planned if n_planned is not None else n), n)
+    counts: dict = {}
+    for r in np.asarray(why, dtype=object)[~np.asarray(valid, dtype=bool)]:
+        counts[str(r) or "invalid"] = counts.get(str(r) or "invalid", 0) + 1
+    if planned > n:
+        counts["not recorded"] = planned - n
+    return Usability(n_planned=planned, n_recorded=n, n_valid=int(np.count_nonzero(valid)), not_valid=counts)
+
+
 def default_methods() -> tuple[str, ...]:
     return PPE_METHODS if ppe_available() else (TEMPLATE,)
 
@@ -74,16 +148,26 @@ def error_vectors(s_est, s_ref) -> np.ndarray:
     return np.stack([np.sum(s_est * e1, axis=-1), np.sum(s_est * e2, axis=-1)], axis=-1)
 
 
-def method_errors(images, s_ref, cal: Calibration, method: str, weights) -> MethodResult:
-    """Estimate peaks by ``method``, sun vectors with the calibrated sensor, errors to s_ref."""
+def method_errors(images, s_ref, cal: Calibration, method: str, weights, data_reason=None) -> MethodResult:
+    """Estimate peaks by ``method``, sun vectors with the calibrated sensor, errors to s_ref.
+
+    ``data_reason`` (n,): samples whose data cannot give a result ("" otherwise, see
+    ``data_problems``) are invalid with that reason, whatever the estimator made of them.
+    """
     prior = forward_peaks(cal.sensor, s_ref) if method == TEMPLATE else None
     pk = estimate_peaks(images, cal.sensor, method, prior_peaks=prior)
     s_est, ok = solve_sun_vector(cal.sensor, np.where(pk.valid[:, None], pk.peaks, 0.0))
     ok &= pk.valid
+    reason = np.asarray(pk.reason, dtype=object)
+    if data_reason is not None:
+        bad = np.asarray(data_reason, dtype=object) != ""
+        ok &= ~bad
+        reason = np.where(bad, data_reason, reason)
+    reason = np.where(ok, "", np.where(reason == "", "beyond critical angle", reason))
     err = np.where(ok, angle_between(np.where(ok[:, None], s_est, s_ref), s_ref), np.nan) * DEG
     vec = np.where(ok[:, None], error_vectors(np.where(ok[:, None], s_est, s_ref), s_ref), np.nan) * DEG
     return MethodResult(method=method, errors_deg=err, vectors_deg=vec, valid=ok,
-                        weights=np.asarray(weights, dtype=float), reason=pk.reason,
+                        weights=np.asarray(weights, dtype=float), reason=reason,
                         sun_vectors=np.where(ok[:, None], s_est, np.nan))
 
 
@@ -130,6 +214,20 @@ class Evaluation:
     fidelity: np.ndarray  # (n,) rms image difference, fraction of the peak
     truth: dict = field(default_factory=dict)  # method -> MethodResult vs the simulator's truth
     unavailable: dict = field(default_factory=dict)  # method -> why
+    n_planned: int | None = None  # samples the survey planned (rings/count); default n
+    data_reason: np.ndarray | None = None  # (n,) why a sample's data cannot give a result, "" if it can
+
+    @property
+    def usability(self) -> Usability:
+        """Valid samples (at least one method measured them on the run's images) of those planned."""
+        data = self.data_reason if self.data_reason is not None else np.full(self.n, "", dtype=object)
+        if self.real:
+            valid = np.any([r.valid for r in self.real.values()], axis=0)
+            first = next(self.real[m] for m in REASON_ORDER + tuple(self.real) if m in self.real)
+            why = np.where(data != "", data, first.reason)
+        else:
+            valid, why = data == "", data
+        return _usability(why, valid, self.n_planned)
 
     def fidelity_stats(self):
         return weighted_stats(self.fidelity, self.weights)
@@ -167,7 +265,9 @@ class Evaluation:
                               "real_mean_error_deg": pr, "real_performance_index": pir}
             methods[m] = d
         f = self.fidelity_stats()
-        return {"n": self.n, "methods": methods,
+        use = self.usability
+        warning = use.warning()
+        return {"n": self.n, "methods": methods, "usable": use.as_dict(), "warnings": [warning] if warning else [],
                 "fidelity": {"weighted_mean_percent": 100 * f.mean, "rms_percent": 100 * f.rms,
                              "max_percent": 100 * f.max, "paper_weighted_mean_percent": PAPER_FIDELITY_PERCENT},
                 "cumulative": {"zeta_hi_deg": self.zeta_hi_deg.tolist(), "real": self.cumulative("real"),
@@ -176,7 +276,9 @@ class Evaluation:
     def table(self) -> str:
         """Table 3 side by side with the paper's."""
         f = self.fidelity_stats()
-        lines = [f"Table 3 ({self.n} samples; mean = solid-angle weighted, Eq. 50; deg)",
+        warning = self.usability.warning()
+        lines = ([f"WARNING: {warning}"] if warning else []) + [
+                 f"Table 3 ({self.n} samples; mean = solid-angle weighted, Eq. 50; deg)",
                  f"  {'method':24s} {'synthetic':>28s}   {'run images':>28s}   {'paper syn':>9s} {'paper real':>10s}",
                  f"  {'':24s} {'mean':>8s} {'rms':>8s} {'max':>6s} {'n':>4s}   {'mean':>8s} {'rms':>8s} "
                  f"{'max':>6s} {'n':>4s}"]
@@ -204,13 +306,27 @@ class Evaluation:
 
 
 def evaluate(joints_deg, images, cal: Calibration, ring, weights, zeta_hi_deg, methods=None,
-             seed: int = 0, synthetic: bool = True, truth_sun_vectors=None) -> Evaluation:
-    """Table 3, fidelity and the figures' data for one run under one calibration."""
+             seed: int = 0, synthetic: bool = True, truth_sun_vectors=None, n_planned: int | None = None
+             ) -> Evaluation:
+    """Table 3, fidelity and the figures' data for one run under one calibration.
+
+    Samples whose data cannot give a result (``data_problems``: non-finite joint angles,
+    non-finite pixels, a flat image) are invalid in every table, with that reason, and
+    left out of the fidelity; ``n_planned`` (the survey's planned samples) is what the
+    ``usability`` share is of.
+    """
+    from .calibration import check_usable
+
+    check_usable(cal, getattr(cal, "source", "") or "calibration")
     joints_deg = np.asarray(joints_deg, dtype=float)
     images = np.asarray(images)
     ring = np.asarray(ring)
     weights = np.asarray(weights, dtype=float)
-    s_ref = reference_sun_vectors(joints_deg, cal)
+    data_reason = data_problems(joints_deg, images)
+    joints_ok = np.all(np.isfinite(joints_deg), axis=1)
+    # Reference directions for the finite joints; the others get a placeholder (the boresight),
+    # masked out of every result below.
+    s_ref = reference_sun_vectors(np.where(joints_ok[:, None], joints_deg, 0.0), cal)
     zeta, az = boresight_azimuth(s_ref)
     methods = tuple(methods or default_methods())
     unavailable = {}
@@ -220,10 +336,11 @@ def evaluate(joints_deg, images, cal: Calibration, ring, weights, zeta_hi_deg, m
     run_methods = [m for m in methods if m not in unavailable]
     syn_images = render(cal.sensor, s_ref, rng=np.random.default_rng(seed)) if synthetic else None
     real, syn, truth = {}, {}, {}
+    joint_reason = np.where(joints_ok, "", "non-finite joint angles").astype(object)
     for m in run_methods:
-        real[m] = method_errors(images, s_ref, cal, m, weights)
+        real[m] = method_errors(images, s_ref, cal, m, weights, data_reason)
         if synthetic:
-            syn[m] = method_errors(syn_images, s_ref, cal, m, weights)
+            syn[m] = method_errors(syn_images, s_ref, cal, m, weights, joint_reason)
         if truth_sun_vectors is not None:
             st = np.asarray(truth_sun_vectors, dtype=float)
             r = real[m]
@@ -232,10 +349,14 @@ def evaluate(joints_deg, images, cal: Calibration, ring, weights, zeta_hi_deg, m
             err = np.where(r.valid, angle_between(s_est, st), np.nan) * DEG
             vec = np.where(r.valid[:, None], error_vectors(s_est, st), np.nan) * DEG
             truth[m] = MethodResult(m, err, vec, r.valid, weights, r.reason, r.sun_vectors)
-    return Evaluation(n=int(joints_deg.shape[0]), zeta_deg=zeta * DEG, az_deg=az * DEG, ring=ring,
+    fidelity = np.where(data_reason == "", image_fidelity(np.where(np.isfinite(images), images, 0)
+                                                          if np.issubdtype(images.dtype, np.floating) else images,
+                                                          s_ref, cal), np.nan)
+    return Evaluation(n=int(joints_deg.shape[0]), zeta_deg=np.where(joints_ok, zeta * DEG, np.nan),
+                      az_deg=np.where(joints_ok, az * DEG, np.nan), ring=ring,
                       weights=weights, zeta_hi_deg=np.asarray(zeta_hi_deg, dtype=float), real=real,
-                      synthetic=syn, fidelity=image_fidelity(images, s_ref, cal), truth=truth,
-                      unavailable=unavailable)
+                      synthetic=syn, fidelity=fidelity, truth=truth,
+                      unavailable=unavailable, n_planned=n_planned, data_reason=data_reason)
 
 
 def evaluate_run(run, cal: Calibration, methods=None, seed: int = 0, synthetic: bool = True) -> Evaluation:
@@ -243,4 +364,10 @@ def evaluate_run(run, cal: Calibration, methods=None, seed: int = 0, synthetic: 
     truth = getattr(run, "truth", None)
     st = getattr(truth, "sun_vector", None) if truth is not None else None
     return evaluate(run.joints_deg, run.image, cal, run.ring, run.weights, run.zeta_hi_deg,
-                    methods=methods, seed=seed, synthetic=synthetic, truth_sun_vectors=st)
+                    methods=methods, seed=seed, synthetic=synthetic, truth_sun_vectors=st,
+                    n_planned=planned_samples(run))
+
+
+def planned_samples(run) -> int:
+    """The samples a run's survey planned (the sum of its rings' planned counts, Eq. 48's N_i)."""
+    return max(int(np.sum(run.count)), int(run.n))

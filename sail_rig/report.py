@@ -186,6 +186,12 @@ def write_report(ev: Evaluation, cal: Calibration, out_dir, run_name: str = "run
         f"<p>Calibration {html.escape(cal_name or cal.source)} ({status}; {cal.n_used} samples used, "
         f"{cal.n_rejected} rejected; residual rms {cal.rms_error_deg:.4f} deg, max {cal.max_error_deg:.4f} deg; "
         f"peaks by {html.escape(cal.method)}).</p>",
+    ]
+    warning = ev.usability.warning()
+    if warning:
+        body.append(f"<p class=\"warning\"><b>Warning:</b> {html.escape(warning)}. Statistics are over the "
+                    "valid samples only.</p>")
+    body += [
         "<h2>Accuracy of the peak-position methods (Table 3)</h2>", _table3(ev),
         f"<p>Image fidelity: solid-angle-weighted mean rms difference between logged and simulated images "
         f"{100 * f.mean:.2f}% (paper: {PAPER_FIDELITY_PERCENT}%).</p>",
@@ -198,7 +204,8 @@ def write_report(ev: Evaluation, cal: Calibration, out_dir, run_name: str = "run
     body += ["<h2>Calibrated parameters</h2>", _param_table(cal)]
     page = ("<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>sail-rig report</title><style>"
             "body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
-            "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}img{max-width:100%}</style>"
+            "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}img{max-width:100%}"
+            ".warning{background:#fff3cd;border:1px solid #e0b400;padding:6px}</style>"
             "</head><body>" + "\n".join(body) + "</body></html>\n")
     with open(out("index.html"), "w") as fh:
         fh.write(page)

@@ -109,7 +109,7 @@ def test_out_refuses_to_overwrite(calibrated, runs):
     cal_file, _ = calibrated
     before = cal_file.read_bytes()
     rc, out, err = _run_main(["calibrate", str(runs[1]), "--out", str(cal_file)])
-    assert rc == 2 and "exists" in err and "--force" in err and out == ""
+    assert rc == 2 and "exists" in err and "--overwrite" in err and out == ""
     assert cal_file.read_bytes() == before
 
 
@@ -124,7 +124,7 @@ def test_report_writes_pngs_and_html(calibrated, runs, tmp_path):
     page = (out_dir / "index.html").read_text()
     assert all(n in page for n in pngs) and "r2_z" in page and "Table 3" in page
     rc, _, err = _run_main(["report", str(runs[2]), "--cal", str(calibrated[0]), "--out", str(out_dir)])
-    assert rc == 2 and "--force" in err
+    assert rc == 2 and "--overwrite" in err
 
 
 def _copy_without(src, dst, drop=None, replace=None):
@@ -169,3 +169,80 @@ def test_bad_files_give_clear_messages(runs, tmp_path, case, expect):
 
     assert re.search(expect, err), err
     assert not out_cal.exists()
+
+
+def _variant(src, dst, joints=None, image=None, rows=None):
+    """A copy of run file ``src`` with its joints or images replaced, or only its first ``rows``."""
+    with h5py.File(src, "r") as f:
+        data = {k: f[k][...] for k in ("samples/joints_deg", "samples/image", "samples/ring", "samples/time")}
+        rings = {k: f[k][...] for k in ("rings/zeta_lo_deg", "rings/zeta_hi_deg", "rings/count")}
+        attrs = dict(f.attrs)
+    if joints is not None:
+        data["samples/joints_deg"] = joints(data["samples/joints_deg"].copy())
+    if image is not None:
+        data["samples/image"] = image(data["samples/image"].copy())
+    if rows is not None:
+        data = {k: v[:rows] for k, v in data.items()}
+    with h5py.File(dst, "w") as g:
+        g.attrs.update(attrs)
+        for k, v in {**data, **rings}.items():
+            g[k] = v
+    return dst
+
+
+def test_evaluate_and_report_refuse_unusable_runs(calibrated, runs, tmp_path):
+    cal = str(calibrated[0])
+    zeros = _variant(runs[2], tmp_path / "zeros.h5", image=lambda im: np.zeros_like(im))
+    five = _variant(runs[2], tmp_path / "five.h5", rows=5)
+    for run, expect in ((zeros, "only 0 of 400 planned samples valid (0.0%); not valid: 400 no signal (flat image), "
+                                "fewer than the 90% needed for results (--min-valid); nothing reported"),
+                        (five, "only 5 of 400 planned samples valid (1.2%); not valid: 395 not recorded")):
+        for cmd in (["evaluate", str(run), "--cal", cal], ["report", str(run), "--cal", cal, "--out",
+                                                           str(tmp_path / "rep")]):
+            rc, out, err = _run_main(cmd)
+            assert rc == 2 and out == "" and err.count("\n") == 1 and expect in err, err
+    assert not (tmp_path / "rep" / "index.html").exists()
+
+
+def test_nan_joints_are_rejected_with_their_reason_and_warned_about(calibrated, runs, tmp_path):
+    cal = str(calibrated[0])
+    bad_rows = [0, 10, 11, 12, 13, 14, 15, 16, 17, 399]
+
+    def nan_joints(j):
+        j[bad_rows] = np.nan
+        return j
+
+    run = _variant(runs[2], tmp_path / "nan.h5", joints=nan_joints)
+    rc, out, err = _run_main(["evaluate", str(run), "--cal", cal, "--json", "--methods", METHOD, "--no-synthetic"])
+    assert rc == 0, err
+    assert err.startswith("sail-rig evaluate: warning: results from ") and "10 non-finite joint angles" in err
+    d = json.loads(out)
+    assert d["usable"]["not_valid"]["non-finite joint angles"] == 10 and d["usable"]["n_valid"] <= 390
+    assert "10 non-finite joint angles" in d["warnings"][0] and d["methods"][METHOD]["n_valid"] <= 390
+    rc, out, err = _run_main(["evaluate", str(run), "--cal", cal, "--methods", METHOD, "--min-valid", "0.99"])
+    assert rc == 2 and "fewer than the 99% needed" in err
+    rc, out, err = _run_main(["report", str(run), "--cal", cal, "--out", str(tmp_path / "rep"), "--methods", METHOD])
+    assert rc == 0, err
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert "<b>Warning:</b> results from" in page and "10 non-finite joint angles" in page
+    assert out.startswith("WARNING: results from")
+    # Calibration names the reason: NaN joints are not "no valid peaks".
+    cal_run = _variant(runs[1], tmp_path / "cal_nan.h5", joints=nan_joints)
+    rc, out, err = _run_main(["calibrate", str(cal_run), "--json", "--method", METHOD, "--global-evals", "100"])
+    assert rc == 0, err
+    rej = json.loads(out)["rejected"]
+    assert rej.get("non-finite joint angles") == 10 and "no valid peaks" not in rej, rej
+
+
+def test_non_finite_calibration_values_are_refused(calibrated, runs, tmp_path):
+    d = json.loads(calibrated[0].read_text())
+    d["params"]["r1_x"] = float("nan")
+    d["params"]["eta1"] = float("inf")
+    bad = tmp_path / "bad.cal.json"
+    bad.write_text(json.dumps(d))  # NaN, Infinity: what json.dumps writes for them
+    expect = "not a usable calibration: parameter(s) eta1 = inf, r1_x = nan not finite numbers"
+    for argv in (["evaluate", str(runs[2]), "--cal", str(bad)],
+                 ["report", str(runs[2]), "--cal", str(bad), "--out", str(tmp_path / "rep")],
+                 ["calibrate", str(runs[1]), "--prior", str(bad)]):
+        rc, out, err = _run_main(argv)
+        assert rc == 2 and err.count("\n") == 1 and expect in err and "Error" not in err, err

@@ -2,36 +2,80 @@
 
 from __future__ import annotations
 
+import sys
+
 NAME = "evaluate"
 HELP = "Evaluate the peak-position methods on a run under a calibration (Table 3, Fig. 7)."
 
 
+def add_min_valid(parser) -> None:
+    """``--min-valid``: the share of the planned samples that must be valid (shared with report)."""
+    from sail_rig.evaluation import DEFAULT_MIN_VALID
+
+    from ._common import fraction
+
+    parser.add_argument("--min-valid", type=fraction, default=DEFAULT_MIN_VALID, metavar="FRACTION",
+                        help="refuse to report results when fewer than this share of the survey's planned "
+                             f"samples are valid (default {DEFAULT_MIN_VALID:g}); below 1, a warning with "
+                             "the counts is printed and embedded")
+
+
+def parse_methods(text):
+    """The --methods list, checked (None: all)."""
+    from sail_rig.cli import UserError
+    from sail_rig.estimation import PPE_METHODS, TEMPLATE
+
+    if not text:
+        return None
+    methods = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in methods if m not in PPE_METHODS + (TEMPLATE,)]
+    if bad or not methods:
+        raise UserError(f"--methods: unknown method(s) {', '.join(bad) or repr(text)} "
+                        f"(choose from {', '.join(PPE_METHODS + (TEMPLATE,))})")
+    return methods
+
+
+def usable_evaluation(args, run_data, cal):
+    """The evaluation of ``run_data``, refused (UserError, one line) when fewer than
+    ``args.min_valid`` of the planned samples are valid; a warning on stderr otherwise."""
+    from sail_rig.cli import UserError
+    from sail_rig.evaluation import data_usability, evaluate_run, planned_samples
+
+    early = data_usability(run_data.joints_deg, run_data.image, planned_samples(run_data))
+    why = early.refusal(args.min_valid)  # from the data alone: no estimator needed to refuse
+    if why is None:
+        ev = evaluate_run(run_data, cal, methods=parse_methods(args.methods), seed=args.seed,
+                          synthetic=not getattr(args, "no_synthetic", False))
+        why = ev.usability.refusal(args.min_valid)
+    if why:
+        raise UserError(f"{args.run}: {why}")
+    warning = ev.usability.warning()
+    if warning:
+        print(f"sail-rig {args.command}: warning: {warning}", file=sys.stderr)
+    return ev
+
+
 def add_arguments(parser):
-    parser.add_argument("run", metavar="RUN.h5", help="evaluation run file")
-    parser.add_argument("--cal", required=True, metavar="CAL", help="calibration file (from calibrate --out)")
+    from ._common import input_file, seed
+
+    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="evaluation run file")
+    parser.add_argument("--cal", required=True, metavar="CAL", type=input_file,
+                        help="calibration file (from calibrate --out)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON (CONVENTIONS)")
     parser.add_argument("--methods", default=None, metavar="M[,M]",
                         help="methods to run (default: peak, centroid, linear_phase, nlsq, nlsq_model)")
     parser.add_argument("--no-synthetic", action="store_true", help="skip the simulated images")
-    parser.add_argument("--seed", type=int, default=0, help="noise seed of the simulated images")
+    parser.add_argument("--seed", type=seed, default=0, help="noise seed of the simulated images")
+    add_min_valid(parser)
 
 
 def run(args) -> int:
-    from sail_rig.cli import UserError
-    from sail_rig.estimation import PPE_METHODS, TEMPLATE
-    from sail_rig.evaluation import evaluate_run
-
     from ._common import dumps, load_calibration, load_run
 
-    methods = None
-    if args.methods:
-        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-        bad = [m for m in methods if m not in PPE_METHODS + (TEMPLATE,)]
-        if bad:
-            raise UserError(f"--methods: unknown method(s) {', '.join(bad)}")
+    parse_methods(args.methods)
     cal = load_calibration(args.cal)
     run_data = load_run(args.run)
-    ev = evaluate_run(run_data, cal, methods=methods, seed=args.seed, synthetic=not args.no_synthetic)
+    ev = usable_evaluation(args, run_data, cal)
     if args.json:
         d = ev.to_dict()
         d["run"], d["calibration"] = args.run, args.cal
