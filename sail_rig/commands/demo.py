@@ -18,24 +18,59 @@ NAME = "demo"
 HELP = "Simulated rig end to end: survey, evaluation survey, calibrate, evaluate, report."
 
 
+MARKER = ".sail-rig-demo"  # written first into the demo's folder: only such a folder is ever replaced
+OUTPUTS = ("calibration_survey.h5", "evaluation_survey.h5", "calibration.json", "report")
+
+
 def add_arguments(parser):
-    parser.add_argument("--out", default="sail-rig-demo", metavar="DIR", help="output folder (default sail-rig-demo)")
-    parser.add_argument("--n", type=int, default=400, help="points per survey (default 400)")
-    parser.add_argument("--seed", type=int, default=1, help="simulator seed")
-    parser.add_argument("--force", action="store_true", help="replace the output folder's earlier results")
+    from ._common import add_overwrite, integer, output_dir
+
+    parser.add_argument("--out", default="sail-rig-demo", metavar="DIR", type=output_dir,
+                        help="output folder (default sail-rig-demo)")
+    parser.add_argument("--n", type=integer(40, 100_000), default=400, help="points per survey (default 400)")
+    parser.add_argument("--seed", type=integer(0, 2**31), default=1, help="simulator seed")
+    add_overwrite(parser, "replace the results of an earlier demo in the output folder (only a folder the "
+                          "demo wrote, recognised by its marker file; anything else in it is left alone)")
     parser.add_argument("--paper-model", action="store_true", help="simulated sensor with the paper's image model")
     parser.add_argument("--no-report", action="store_true", help="skip the PNG/HTML report")
 
 
+def prepare_folder(out: Path, overwrite: bool) -> None:
+    """Make ``out`` ready for the demo: new or empty, or an earlier demo's (with ``overwrite``:
+    its outputs are removed, nothing else).  A folder the demo did not write is refused."""
+    import json
+
+    if out.exists() and any(out.iterdir()):
+        if not (out / MARKER).is_file():
+            raise UserError(f"{out} holds files the demo did not write (no {MARKER} marker); not touching it: "
+                            "give --out a new or empty folder")
+        if not overwrite:
+            raise UserError(f"{out} holds an earlier demo's results; give --overwrite to replace them, "
+                            "or --out another folder")
+        for name in OUTPUTS:  # only what the demo writes; a lock file of a live run refuses below
+            p = out / name
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            elif p.exists() or p.is_symlink():
+                p.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    from sail_rig import __version__
+
+    (out / MARKER).write_text(json.dumps({"written_by": "sail-rig demo", "version": __version__,
+                                          "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                          "outputs": list(OUTPUTS)}) + "\n")
+
+
 def run(args) -> int:
     from sail_rig.cli import main
+    from sail_rig.runlock import current_holder
 
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        if not args.force:
-            raise UserError(f"{out} holds earlier results; give --force to replace them, or --out another folder")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUTS[:2]:
+        h = current_holder(out / name)
+        if h is not None:
+            raise UserError(f"{out / name}: being written by {h.describe()}; not replacing it")
+    prepare_folder(out, args.overwrite)
     cal_run, eval_run, cal = out / "calibration_survey.h5", out / "evaluation_survey.h5", out / "calibration.json"
     common = ["--sim", "--n", str(args.n), "--quiet"] + (["--paper-model"] if args.paper_model else [])
     steps = [
