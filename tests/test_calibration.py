@@ -48,15 +48,20 @@ def test_calibrated_model_accurate_on_another_survey(fitted):
 
 
 def test_standard_errors_agree_with_scipy_least_squares(fitted, cal_survey):
+    # An independent optimiser (MINPACK's Levenberg-Marquardt) from the same prior as the fit
+    # (Table 1, nominal mounting), not from the truth: it must find the same minimum.
     pk, res, _, _ = fitted
     prob = C.Problem(pk, np.radians(cal_survey.joints_deg), SensorParams())
+    prior = C.params_vector(SensorParams(), LabParams())
 
     def fun(z):
-        return prob.residuals(TRUTH + z * C.SCALE)[0]
+        return prob.residuals(prior + z * C.SCALE)[0]
 
-    ls = least_squares(fun, np.zeros(12), method="lm", x_scale="jac", xtol=1e-14, ftol=1e-14)
-    x_ls = TRUTH + ls.x * C.SCALE
-    assert np.all(np.abs(x_ls - res.x) < 0.05 * res.stderr)
+    ls = least_squares(fun, np.zeros(12), method="lm", x_scale="jac", xtol=1e-14, ftol=1e-14, max_nfev=20000)
+    assert ls.success, ls.message
+    x_ls = prior + ls.x * C.SCALE
+    assert np.max(np.abs(prior - res.x) / res.stderr) > 100  # it had far to go
+    assert np.all(np.abs(x_ls - res.x) < 0.05 * res.stderr), dict(zip(C.PARAM_NAMES, (x_ls - res.x) / res.stderr))
     # sigma^2 (J^T J)^-1 from scipy's Jacobian, in true (unweighted) residual units.
     jac = ls.jac * np.sqrt(prob.n) / C.SCALE
     sigma2 = np.sum((ls.fun * np.sqrt(prob.n)) ** 2) / (ls.fun.size - 12)
@@ -122,7 +127,7 @@ def test_save_load_round_trip_and_no_overwrite(tmp_path, fitted):
     assert back.sensor == cal.sensor and back.lab == cal.lab and back.n_used == 400
     np.testing.assert_allclose(back.correlation, cal.correlation)
     assert set(back.to_dict()["params"]) == set(C.PARAM_NAMES)
-    with pytest.raises(FileExistsError, match="--force"):
+    with pytest.raises(FileExistsError, match="--overwrite"):
         C.save(cal, path)
     C.save(cal, path, force=True)
     (tmp_path / "bad.json").write_text('{"params": {"h": 1}}')
