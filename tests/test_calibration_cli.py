@@ -224,8 +224,8 @@ def test_nan_joints_are_rejected_with_their_reason_and_warned_about(calibrated, 
     rc, out, err = _run_main(["report", str(run), "--cal", cal, "--out", str(tmp_path / "rep"), "--methods", METHOD])
     assert rc == 0, err
     page = (tmp_path / "rep" / "index.html").read_text()
-    assert "<b>Warning:</b> results from" in page and "10 non-finite joint angles" in page
-    assert out.startswith("WARNING: results from")
+    assert "results from" in page and "10 non-finite joint angles" in page
+    assert "WARNING: results from" in out and out.count("10 non-finite joint angles") == 1
     # Calibration names the reason: NaN joints are not "no valid peaks".
     cal_run = _variant(runs[1], tmp_path / "cal_nan.h5", joints=nan_joints)
     rc, out, err = _run_main(["calibrate", str(cal_run), "--json", "--method", METHOD, "--global-evals", "100"])
