@@ -8,17 +8,20 @@ HELP = ("Export a run's samples as a table: CSV (a header line, one row per samp
 
 
 def add_arguments(parser):
-    parser.add_argument("run", metavar="RUN.h5", help="run file to export")
+    from ._common import add_overwrite, input_file, output_file
+
+    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="run file to export")
     out = parser.add_mutually_exclusive_group(required=True)
-    out.add_argument("--csv", metavar="FILE", help="write the samples as CSV")
-    out.add_argument("--netcdf", metavar="FILE", help="write the samples as netCDF-4 (dimensions sample, joint, "
-                                                      "estimator, peak)")
-    parser.add_argument("--cal", metavar="CAL", help="calibration file: peaks and sun angles with the calibrated "
+    out.add_argument("--csv", metavar="FILE", type=output_file, help="write the samples as CSV")
+    out.add_argument("--netcdf", metavar="FILE", type=output_file,
+                     help="write the samples as netCDF-4 (dimensions sample, joint, estimator, peak)")
+    parser.add_argument("--cal", metavar="CAL", type=input_file,
+                        help="calibration file: peaks and sun angles with the calibrated "
                                                      "sensor, plus the Eq. 51 reference and each method's error "
                                                      "(without it: Table 1's sensor, no errors)")
-    parser.add_argument("--images", metavar="FILE", help="also write the images (sample x 256 pixels) to FILE: "
-                                                         ".csv, .nc or .npy")
-    parser.add_argument("--force", action="store_true", help="overwrite existing output files")
+    parser.add_argument("--images", metavar="FILE", type=output_file,
+                        help="also write the images (sample x 256 pixels) to FILE: .csv, .nc or .npy")
+    add_overwrite(parser, "overwrite existing output files")
 
 
 IMAGE_SUFFIXES = (".csv", ".nc", ".npy")
@@ -46,7 +49,7 @@ def run(args) -> int:
     for path in outputs:
         if os.path.abspath(path) == os.path.abspath(args.run):
             raise UserError(f"{path} is the run file itself; choose another output name")
-        refuse_overwrite(path, args.force, "export")
+        refuse_overwrite(path, args.overwrite, "export")
         parent = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(parent):
             raise UserError(f"{path}: no such directory {parent}")

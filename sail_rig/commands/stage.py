@@ -10,8 +10,11 @@ HELP = "Operate the rotary table: status, enable, disable, move, home, stop."
 
 
 def add_arguments(parser):
+    from ._common import finite, input_file, number
+
+    timeout = number(0, 86400, lo_open=True, unit="s")
     src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument("--config", metavar="RIG.toml", help="rig configuration file")
+    src.add_argument("--config", metavar="RIG.toml", type=input_file, help="rig configuration file")
     src.add_argument("--sim", action="store_true", help="an in-process simulated table")
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     p = sub.add_parser("status", help="angles, limits, speeds, motor state and whether the axes are referenced")
@@ -19,13 +22,16 @@ def add_arguments(parser):
     sub.add_parser("enable", help="turn the motors on (and send the software limits and speeds again)")
     sub.add_parser("disable", help="turn the motors off (the axes are then free; their reference lapses)")
     p = sub.add_parser("move", help="move to joint angles (deg), or by them with --relative")
-    p.add_argument("angles", nargs=3, type=float, metavar=("THETA1", "THETA2", "THETA3"))
+    # Three positionals, not nargs=3 with a tuple metavar: argparse (3.11) cannot print that in
+    # --help or in its "required" message.
+    for i in (1, 2, 3):
+        p.add_argument(f"theta{i}", type=finite, metavar=f"THETA{i}", help=f"joint {i} angle, deg")
     p.add_argument("--relative", action="store_true", help="angles are offsets from the commanded position")
     p.add_argument("--enable", action="store_true", help="turn the motors on first if they are off")
-    p.add_argument("--timeout", type=float, default=None, help="give up waiting after S seconds")
+    p.add_argument("--timeout", type=timeout, default=None, metavar="S", help="give up waiting after S seconds")
     p = sub.add_parser("home", help="home every axis (a home search: the axes are referenced afterwards)")
     p.add_argument("--enable", action="store_true", help="turn the motors on first if they are off")
-    p.add_argument("--timeout", type=float, default=None)
+    p.add_argument("--timeout", type=timeout, default=None, metavar="S", help="give up waiting after S seconds")
     sub.add_parser("stop", help="decelerate every axis to rest (motors that are off are left alone)")
 
 
@@ -115,7 +121,7 @@ def run(args) -> int:
             stage.enable()
             print("motors on (--enable)")
         if args.action == "move":
-            target = list(args.angles)
+            target = [args.theta1, args.theta2, args.theta3]
             if args.relative:
                 target = (stage.commanded_deg() + target).tolist()
             status = stage.move(target)
