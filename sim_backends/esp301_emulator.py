@@ -1,4 +1,4 @@
-"""Newport ESP301 emulator: the ASCII protocol of PROTOCOLS section 2 on the shared motion model.
+"""Newport ESP301 emulator: the ASCII protocol of docs/protocols.md section 2 on the shared motion model.
 
 Serves on a pty or TCP through ``sim_backends.link``.  Satisfies clients in
 the wild: ``TB?`` after every command, ``TP`` without ``?``, empty ``;``
@@ -281,7 +281,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="garble one byte of the N-th reply")
     f.add_argument("--delay-reply", type=int, action="append", default=[], metavar="N",
                    help="send the N-th reply late (see --delay-s)")
-    f.add_argument("--delay-s", type=float, default=1.0, help="lateness of a delayed reply")
+    f.add_argument("--delay-s", type=float, default=1.0, metavar="S", help="lateness of a delayed reply, s")
     f.add_argument("--drop-p", type=float, default=0.0, metavar="P", help="drop each reply with probability P")
     f.add_argument("--garble-p", type=float, default=0.0, metavar="P", help="garble each reply with probability P")
     f.add_argument("--stall-axis", type=int, action="append", default=[], metavar="AXIS",
@@ -291,12 +291,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--alarm-axis", type=int, action="append", default=[], metavar="AXIS",
                    help="axis whose drive alarms at the start of a move")
     m = parser.add_argument_group("motion model")
-    m.add_argument("--velocity", type=float, default=AxisParams.velocity_deg_s,
-                   help=f"deg/s (default {AxisParams.velocity_deg_s:g})")
-    m.add_argument("--acceleration", type=float, default=AxisParams.acceleration_deg_s2,
-                   help=f"deg/s^2 (default {AxisParams.acceleration_deg_s2:g})")
-    m.add_argument("--settle", type=float, default=0.05, help="settle time, s (default 0.05)")
-    m.add_argument("--seed", type=int, default=1, help="repeatability noise seed")
+    m.add_argument("--velocity", type=float, default=AxisParams.velocity_deg_s, metavar="DEG_S",
+                   help="speed of every axis, deg/s")
+    m.add_argument("--acceleration", type=float, default=AxisParams.acceleration_deg_s2, metavar="DEG_S2",
+                   help="acceleration of every axis, deg/s^2")
+    m.add_argument("--settle", type=float, default=0.05, metavar="S", help="settle time after each move, s")
+    m.add_argument("--seed", type=int, default=1, help="seed of the positioning noise and of random faults")
 
 
 def model_from_args(args) -> MotionModel:

@@ -1,6 +1,6 @@
 """Oriental AZ drives emulator: pymodbus server (TCP, or RTU over a pty at 8N1), stations 1, 2, 3.
 
-Register map of PROTOCOLS section 3 (constants from ``drivers.azmodbus``);
+Register map of docs/protocols.md section 3 (constants from ``drivers.azmodbus``);
 a direct-data write with trigger 1 starts a move in the shared motion
 model; status, alarm and feedback position are refreshed from the model on
 every read.  Faults: dropped, garbled or late replies (by reply number), a
@@ -246,7 +246,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from sim_backends.esp301_emulator import add_arguments as esp_args
 
     esp_args(parser)  # the same fault and motion options (axis = station 1..3)
-    parser.add_argument("--steps-per-deg", type=float, default=100.0, help="steps per degree (default 100)")
+    parser.add_argument("--steps-per-deg", type=float, default=100.0, metavar="STEPS", help="motor steps per degree")
 
 
 def serve(args, transport: str, host: str, port: int, announce) -> None:

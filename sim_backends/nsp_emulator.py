@@ -265,18 +265,20 @@ class NspEmulator:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("SS-330 emulator")
     g.add_argument("--address", type=lambda s: int(s, 0), default=nsp.DEFAULT_SENSOR_ADDRESS,
-                   help="NSP address of the sensor (default 0x39)")
-    g.add_argument("--measurement-ms", type=float, default=20.0, help="measurement time (20 ms)")
+                   metavar="ADDR", help="NSP address of the sensor (default 0x39)")
+    g.add_argument("--measurement-ms", type=float, default=20.0, metavar="MS",
+                   help="time from the go command until the go code reads 0, ms")
     f = parser.add_argument_group("faults (probabilities per reply)")
-    f.add_argument("--crc-error-p", type=float, default=0.0, help="reply with a corrupted CRC")
-    f.add_argument("--drop-p", type=float, default=0.0, help="drop the reply")
-    f.add_argument("--noise-p", type=float, default=0.0, help="random bytes before the reply")
-    f.add_argument("--noise-bytes", type=int, default=8, help="length of each noise burst")
-    f.add_argument("--slow-p", type=float, default=0.0, help="reply late, after --slow-s")
-    f.add_argument("--slow-s", type=float, default=4.0, help="delay of a slow reply (4 s)")
+    f.add_argument("--crc-error-p", type=float, default=0.0, metavar="P", help="reply with a corrupted CRC")
+    f.add_argument("--drop-p", type=float, default=0.0, metavar="P", help="drop the reply")
+    f.add_argument("--noise-p", type=float, default=0.0, metavar="P", help="random bytes before the reply")
+    f.add_argument("--noise-bytes", type=int, default=8, metavar="N", help="length of each noise burst, bytes")
+    f.add_argument("--slow-p", type=float, default=0.0, metavar="P", help="reply late, after --slow-s")
+    f.add_argument("--slow-s", type=float, default=4.0, metavar="S",
+                   help="delay of a slow reply, s (longer than the driver's 3 s reply timeout)")
     f.add_argument("--stop-after", type=int, default=None, metavar="N",
-                   help="stop answering after N replies")
-    f.add_argument("--seed", type=int, default=None, help="fault random seed")
+                   help="stop answering after N replies (default: never)")
+    f.add_argument("--seed", type=int, default=None, help="fault random seed (default: a new one each run)")
 
 
 def from_args(args) -> NspEmulator:

@@ -8,6 +8,20 @@ from sail_rig.cli import UserError
 
 NAME = "calibrate"
 HELP = "Calibrate the 12 sensor and lab parameters (Eq. 51) from a survey run file."
+DESCRIPTION = """\
+Fit the 12 parameters of Eq. 51 (h, rho_x, rho_y, psi, phi of the sensor; eta1, eta2,
+r1_x, r1_y, r2_x, r2_y, r2_z of the mounting and lamp) to a survey: the rms angle
+between the sun vector from each image's peaks (Eqs. 4-8) and the one from the logged
+joint angles (Eq. 51) is minimised. Peaks are estimated again with the calibrated psi
+until the parameters settle. Prints the parameters with standard errors, the residuals
+and the strongly correlated pairs; --out writes the calibration file that evaluate,
+report and the window load.
+
+  sail-rig calibrate CAL.h5 --out UNIT.cal.json
+  sail-rig calibrate CAL.h5 --zeta-max 45 --fix h,r2_z --json
+
+The parameters, their order and the --json format: docs/conventions.md.
+"""
 
 
 def add_arguments(parser):
@@ -15,19 +29,25 @@ def add_arguments(parser):
     from sail_rig.estimation import PPE_METHODS, TEMPLATE
 
     parser.add_argument("run", metavar="RUN.h5", help="survey run file")
-    parser.add_argument("--json", action="store_true", help="print the result as JSON (CONVENTIONS)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON (format: docs/conventions.md)")
     parser.add_argument("--out", metavar="CAL", help="write the calibration file (JSON) here")
     parser.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     parser.add_argument("--method", choices=PPE_METHODS + (TEMPLATE,), default=None,
-                        help="peak-position method (default nlsq; 'template' is a model fit seeded "
-                             "from the joint angles, the default when sail_rig.ppe is absent)")
+                        help="peak-position method (default: nlsq; 'template' fits the model's slit response "
+                             "to peaks predicted from the joint angles)")
     parser.add_argument("--zeta-max", type=float, metavar="DEG", default=None,
-                        help="use only samples within this boresight angle (Fig. 11c: 45)")
+                        help="use only samples within this boresight angle, deg "
+                             "(default: all; the paper's Fig. 11c uses 45)")
     parser.add_argument("--fix", action="append", default=[], metavar="NAME[,NAME]",
-                        help=f"hold parameters at their prior values ({', '.join(PARAM_NAMES)})")
-    parser.add_argument("--prior", metavar="CAL", help="start from (and hold fixed values of) this calibration")
-    parser.add_argument("--global-evals", type=int, default=300, help="evaluations of the global stage")
-    parser.add_argument("--local-evals", type=int, default=400, help="evaluation limit of each local polish")
+                        help=f"hold parameters at their prior values, comma-separated or repeated "
+                             f"({', '.join(PARAM_NAMES)}; default: none held)")
+    parser.add_argument("--prior", metavar="CAL",
+                        help="start from this calibration file, and hold --fix parameters at its values "
+                             "(default: Table 1 and the nominal mounting)")
+    parser.add_argument("--global-evals", type=int, default=300, metavar="N",
+                        help="evaluations of the global search that seeds the fit")
+    parser.add_argument("--local-evals", type=int, default=400, metavar="N",
+                        help="evaluation limit of each local polish")
 
 
 def run(args) -> int:

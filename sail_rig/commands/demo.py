@@ -16,14 +16,24 @@ from sail_rig.cli import UserError
 
 NAME = "demo"
 HELP = "Simulated rig end to end: survey, evaluation survey, calibrate, evaluate, report."
+DESCRIPTION = """\
+The main job on the simulated rig, end to end: a 400-point calibration survey, an
+evaluation survey at other points (half-step azimuths), the calibration of the 12
+parameters of Eq. 51, the Table 3 evaluation and the report, into one folder. Each
+step is the command an operator types on the real rig; each is printed before it runs.
+
+The simulated unit is not Table 1's: it has construction and mounting parameters of
+its own, which the calibration has to find, and images with the effects the paper's
+model lacks (use --paper-model for the paper's images).
+"""
 
 
 def add_arguments(parser):
-    parser.add_argument("--out", default="sail-rig-demo", metavar="DIR", help="output folder (default sail-rig-demo)")
-    parser.add_argument("--n", type=int, default=400, help="points per survey (default 400)")
-    parser.add_argument("--seed", type=int, default=1, help="simulator seed")
+    parser.add_argument("--out", default="sail-rig-demo", metavar="DIR", help="output folder")
+    parser.add_argument("--n", type=int, default=400, help="points per survey")
+    parser.add_argument("--seed", type=int, default=1, help="simulator seed (the evaluation survey uses SEED + 1)")
     parser.add_argument("--force", action="store_true", help="replace the output folder's earlier results")
-    parser.add_argument("--paper-model", action="store_true", help="simulated sensor with the paper's image model")
+    parser.add_argument("--paper-model", action="store_true", help="simulated sensor with the paper's image model only")
     parser.add_argument("--no-report", action="store_true", help="skip the PNG/HTML report")
 
 

@@ -4,7 +4,7 @@ Prints the device path (``--pty``) or URL (``--tcp``) to open on its first
 line, then serves until interrupted.  Each emulator module registered in
 ``EMULATORS`` provides ``add_arguments(parser)`` (its fault options) and
 ``serve(args, transport, host, port, announce)``, where ``announce(url)``
-prints the first line.
+prints the first line; ``EMULATOR_HELP`` holds the line its ``--help`` starts with.
 """
 
 from __future__ import annotations
@@ -15,11 +15,28 @@ import sys
 
 NAME = "emulate"
 HELP = "Serve a wire-level simulated device (ESP301, AZ Modbus drives, SS-330)."
+DESCRIPTION = """\
+Serve a simulated device on a pseudo-terminal or a TCP port, speaking the device's own
+protocol, so that a driver (ours or another program) can be tried without hardware.
+The first line printed is the device path or URL to open (a /dev/pts path, or
+socket://HOST:PORT, tcp://HOST:PORT for the Modbus drives); it then serves until
+Ctrl-C. Each device's --help lists its fault options.
+
+  sail-rig emulate esp301 --pty
+  sail-rig emulate ss330 --tcp 127.0.0.1:5021 --crc-error-p 0.01
+
+What each emulator implements of its protocol: docs/protocols.md.
+"""
 
 EMULATORS: dict[str, str] = {
     "esp301": "sim_backends.esp301_emulator",
     "modbus": "sim_backends.modbus_emulator",
     "ss330": "sim_backends.nsp_emulator",
+}
+EMULATOR_HELP: dict[str, str] = {
+    "esp301": "Newport ESP301 motion controller (ASCII), three axes of a simulated rotary table.",
+    "modbus": "Oriental Motor AZ drives (Modbus RTU on a pty, or Modbus TCP), stations 1, 2, 3.",
+    "ss330": "Sinclair SS-330 sun sensor (NSP over SLIP), with stand-in images of four peaks.",
 }
 
 
@@ -27,9 +44,9 @@ def add_arguments(parser):
     sub = parser.add_subparsers(dest="device", metavar="DEVICE", required=True)
     for name, modname in EMULATORS.items():
         mod = importlib.import_module(modname)
-        p = sub.add_parser(name, help=mod.__doc__.splitlines()[0] if mod.__doc__ else name)
+        p = sub.add_parser(name, help=EMULATOR_HELP.get(name) or (mod.__doc__ or name).splitlines()[0])
         g = p.add_mutually_exclusive_group()
-        g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (default)")
+        g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (the default)")
         g.add_argument("--tcp", metavar="HOST:PORT", help="serve on TCP, e.g. 127.0.0.1:5020")
         mod.add_arguments(p)
         p.set_defaults(_emulator=mod)

@@ -4,15 +4,29 @@ from __future__ import annotations
 
 NAME = "evaluate"
 HELP = "Evaluate the peak-position methods on a run under a calibration (Table 3, Fig. 7)."
+DESCRIPTION = """\
+Table 3 for one run under one calibration: every peak-position method estimates the
+sun vector from each of the run's images, and its error is the angle to the direction
+Eq. 51 gives for the logged joints with the calibrated mounting; the same on
+paper-model images simulated for the same directions (the synthetic column). Means
+are solid-angle weighted (Eq. 50). Also the image fidelity (Fig. 7): the rms
+difference between each image and the model's. Use an evaluation survey, not the
+calibration survey, for errors the calibration has not seen.
+
+  sail-rig evaluate EVAL.h5 --cal UNIT.cal.json [--json]
+
+The --json format: docs/conventions.md.
+"""
 
 
 def add_arguments(parser):
     parser.add_argument("run", metavar="RUN.h5", help="evaluation run file")
     parser.add_argument("--cal", required=True, metavar="CAL", help="calibration file (from calibrate --out)")
-    parser.add_argument("--json", action="store_true", help="print the result as JSON (CONVENTIONS)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON (format: docs/conventions.md)")
     parser.add_argument("--methods", default=None, metavar="M[,M]",
                         help="methods to run (default: peak, centroid, linear_phase, nlsq, nlsq_model)")
-    parser.add_argument("--no-synthetic", action="store_true", help="skip the simulated images")
+    parser.add_argument("--no-synthetic", action="store_true",
+                        help="skip the simulated paper-model images (the synthetic column)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed of the simulated images")
 
 

@@ -4,17 +4,28 @@ from __future__ import annotations
 
 NAME = "gui"
 HELP = "The operator's window: live image, stage, survey, results."
+DESCRIPTION = """\
+The operator's window. Live tab: the sensor's image with its peaks and the estimated
+sun; the stage (jog, move, home, Stop, ABORT); the survey (start, pause, resume,
+abort; progress) and its sky map. Results tab: open a run file (also one a survey is
+still writing), calibrate, see parameters and residuals. Messages tab: faults,
+retries, suspensions.
+
+Esc stops the stage; F12 or Ctrl+Shift+A aborts. Closing the window during a survey
+aborts it, stops the table and closes the run file (sail-rig survey --resume
+continues it).
+"""
 
 
 def add_arguments(parser):
     src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument("--sim", action="store_true", help="the simulated rig (in process, real time)")
+    src.add_argument("--sim", action="store_true", help="the simulated rig (in process, moving in real time)")
     src.add_argument("--config", metavar="RIG.toml", help="rig configuration file")
     parser.add_argument("--wire", choices=("pty", "tcp"), default=None,
-                        help="with --sim: run the simulated devices on their wire-level emulators")
-    parser.add_argument("--cal", metavar="CAL.json", default=None, help="a calibration to use from the start")
+                        help="with --sim: run the real drivers against the wire-level emulators (default: in process)")
+    parser.add_argument("--cal", metavar="CAL.json", default=None, help="a calibration file to use from the start")
     parser.add_argument("--run", metavar="RUN.h5", default=None, help="open this run file in the Results tab")
-    parser.add_argument("--dir", default=".", help="default directory of new run files")
+    parser.add_argument("--dir", default=".", help="directory for new run files")
 
 
 def install_sigint(app, window):

@@ -4,11 +4,19 @@ from __future__ import annotations
 
 NAME = "report"
 HELP = "Write the evaluation figures (Figs. 7, 10, 11, residual vectors) and an HTML page."
+DESCRIPTION = """\
+The evaluation of a run under a calibration (as sail-rig evaluate computes it), as
+PNG figures and one HTML page in DIR: the error of every method over the field of
+view (Fig. 10), the cumulative weighted error against boresight angle (Fig. 11), the
+image fidelity (Fig. 7) and the residual vectors. Open DIR/index.html.
+
+  sail-rig report EVAL.h5 --cal UNIT.cal.json --out REPORT
+"""
 
 
 def add_arguments(parser):
     parser.add_argument("run", metavar="RUN.h5", help="run file to evaluate")
-    parser.add_argument("--cal", required=True, metavar="CAL", help="calibration file")
+    parser.add_argument("--cal", required=True, metavar="CAL", help="calibration file (from calibrate --out)")
     parser.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files and index.html")
     parser.add_argument("--force", action="store_true", help="write into a directory that already has a report")
     parser.add_argument("--methods", default=None, metavar="M[,M]", help="methods to run (default: all)")

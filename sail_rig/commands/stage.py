@@ -7,6 +7,17 @@ import sys
 
 NAME = "stage"
 HELP = "Operate the rotary table: status, move, home, stop."
+DESCRIPTION = """\
+Operate the rotary table by hand: read its status, move it to joint angles (or by
+them), home it, stop it. A target past a software limit is refused before anything
+is sent to the controller. Ctrl-C during a move stops the table.
+
+  sail-rig stage --config RIG.toml status [--json]
+  sail-rig stage --config RIG.toml move 0 -30 45
+  sail-rig stage --sim move 0 5 0 --relative
+
+Joint angles are theta1, theta2, theta3 of axes X, Y, Z (outer to inner), degrees.
+"""
 
 
 def add_arguments(parser):
@@ -17,11 +28,14 @@ def add_arguments(parser):
     p = sub.add_parser("status", help="actual and commanded angles, limits, speeds")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p = sub.add_parser("move", help="move to joint angles (deg), or by them with --relative")
-    p.add_argument("angles", nargs=3, type=float, metavar=("THETA1", "THETA2", "THETA3"))
+    p.add_argument("angles", nargs=3, type=float, metavar=("THETA1", "THETA2", "THETA3"),
+                   help="joint angles of axes X, Y, Z, deg")
     p.add_argument("--relative", action="store_true", help="angles are offsets from the commanded position")
-    p.add_argument("--timeout", type=float, default=None, help="give up waiting after S seconds")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="stop the table if the move has not ended after S seconds (default: wait)")
     p = sub.add_parser("home", help="home every axis")
-    p.add_argument("--timeout", type=float, default=None)
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="stop the table if homing has not ended after S seconds (default: wait)")
     sub.add_parser("stop", help="decelerate every axis to rest")
 
 

@@ -15,29 +15,52 @@ from sail_rig.cli import UserError
 
 NAME = "survey"
 HELP = "Run the 400-point ring survey (or continue one with --resume) and log it to a run file."
+DESCRIPTION = """\
+Run the ring survey: sun directions in rings about the boresight out to --zeta-max,
+each ring's share of the points proportional to its solid angle (Eqs. 48-50). The
+plan is checked against the software limits before anything moves. Every sample
+(image, measured and commanded joints, telemetry, retries) is written and flushed to
+the run file before the next move, so the file can be read while it grows and a
+survey stopped by Ctrl-C, a fault or a crash continues with --resume.
+
+  sail-rig survey --sim --out RUN.h5                # simulated rig, modelled time
+  sail-rig survey --config RIG.toml --out RUN.h5    # the real rig
+  sail-rig survey --config RIG.toml --evaluation --out EVAL.h5
+  sail-rig survey --resume RUN.h5                   # continue an interrupted survey
+
+The grid recipe, the run-file layout and the rig configuration: docs/conventions.md.
+"""
 
 
 def add_arguments(p):
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--sim", action="store_true", help="the simulated rig")
-    src.add_argument("--config", metavar="RIG.toml", help="the rig configuration")
-    src.add_argument("--resume", metavar="RUN.h5", help="continue an interrupted survey")
-    p.add_argument("--out", metavar="RUN.h5", help="run file to write")
-    p.add_argument("--n", type=int, default=400, help="number of points (default 400)")
-    p.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="largest boresight angle")
-    p.add_argument("--rings", type=int, default=13, help="number of rings")
+    src.add_argument("--sim", action="store_true",
+                     help="the simulated rig (in process, modelled time: a survey takes seconds)")
+    src.add_argument("--config", metavar="RIG.toml", help="the rig configuration (docs/conventions.md)")
+    src.add_argument("--resume", metavar="RUN.h5",
+                     help="continue an interrupted survey: the same plan and rig, from the file")
+    p.add_argument("--out", metavar="RUN.h5", help="run file to write (required unless --resume)")
+    p.add_argument("--n", type=int, default=400, help="number of points")
+    p.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="largest boresight angle, deg")
+    p.add_argument("--rings", type=int, default=13, help="number of rings, the first on the boresight")
     p.add_argument("--az-offset", type=float, default=0.0, metavar="STEPS",
-                   help="azimuth offset in steps of each ring (0.5: the evaluation survey)")
-    p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
-    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine", help="visiting order")
+                   help="azimuth offset of every ring in steps of that ring; 0.5 is the evaluation survey")
+    p.add_argument("--evaluation", action="store_true",
+                   help="the evaluation survey: --az-offset 0.5, points the calibration survey never saw")
+    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine",
+                   help="visiting order; serpentine sweeps each ring by Z from its nearer end, "
+                        "grid keeps the grid's order")
     p.add_argument("--settle", type=float, default=0.05, metavar="S",
-                   help="extra settle time after each move is reported done (default 0.05 s)")
+                   help="extra settle time, s, after each move is reported done")
     p.add_argument("--note", default="", help="operator's note stored in the run file")
-    p.add_argument("--wire", choices=("pty", "tcp"), help="simulated rig: real drivers against wire-level emulators")
+    p.add_argument("--wire", choices=("pty", "tcp"),
+                   help="simulated rig: run the real ESP301 and SS-330 drivers against their wire-level "
+                        "emulators (default: in process, no wire)")
     p.add_argument("--realtime", action="store_true", help="simulated rig: real time instead of modelled time")
-    p.add_argument("--seed", type=int, help="simulated rig: random seed")
+    p.add_argument("--seed", type=int,
+                   help="simulated rig: random seed (default: the configuration's [sim] seed, 1)")
     p.add_argument("--fault-rate", type=float, default=0.0, metavar="P",
-                   help="with --wire: drop or corrupt this fraction of the emulators' replies (e.g. 0.01)")
+                   help="with --wire: the share of the emulators' replies dropped or corrupted, e.g. 0.01")
     p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
