@@ -1,7 +1,7 @@
 """Oriental Motor AZ-series drives over Modbus (RTU on a serial port, or TCP through a gateway).
 
 One drive per axis (station ids from configuration).  Register map and bits:
-PROTOCOLS section 3, all in the constants below (one place to edit).
+docs/protocols.md section 3, all in the constants below (one place to edit).
 Uses pymodbus's synchronous clients with ``device_id=``; the client's own
 retries are off: reads are retried here (bounded), writes never.
 """
@@ -17,7 +17,7 @@ import numpy as np
 from drivers.errors import AxisError, DeviceError, DeviceTimeout
 from drivers.stage import AXIS_NAMES, AxisLimits, MotionSettings, PolledStage, axis_kwargs
 
-# ---- register map (PROTOCOLS section 3)
+# ---- register map (docs/protocols.md section 3)
 REG_DIRECT = 0x0058          # 16 registers: 8 x 32-bit
 DIRECT_COUNT = 16
 REG_INPUT_CMD = 0x007D       # lower word of the driver input command

@@ -4,7 +4,7 @@ Every command the driver (and the emulator) speaks is one line of
 ``COMMANDS``; error codes are ``ERRORS``.  A vendor document that differs is
 matched by editing these two tables.
 
-Wire rules (PROTOCOLS section 2): the host ends a line with CR, the
+Wire rules (docs/protocols.md section 2): the host ends a line with CR, the
 controller answers each query with one line ending CR LF; several commands
 share a line separated by ``;``.  The driver appends ``TB?`` to every line
 holding a command that can fail and raises ``AxisError`` for a non-zero
@@ -38,7 +38,7 @@ def _tb(text: str) -> tuple[int, int, str]:
     return int(code), int(ts), msg
 
 
-# name -> command.  Mnemonics and formats: PROTOCOLS section 2.
+# name -> command.  Mnemonics and formats: docs/protocols.md section 2.
 COMMANDS: dict[str, Command] = {
     "move_abs":      Command("{n}PA{v:.4f}", can_fail=True),
     "move_rel":      Command("{n}PR{v:.4f}", can_fail=True),

@@ -1,6 +1,6 @@
 """Sinclair NSP (SLIP-framed, CRC-16/MCRF4XX) codec and the SS-330 protocol tables.
 
-Every protocol constant lives in this one module (``/work/shared/PROTOCOLS.md``
+Every protocol constant lives in this one module (docs/protocols.md
 section 1): the SLIP bytes, the CRC, the message control field, the command
 table and the telemetry channel table with its struct formats.  A vendor ICD
 that differs is matched by editing the tables here, not the driver's logic.
@@ -126,7 +126,7 @@ _CRC_TABLE = _make_crc_table()
 
 
 def crc16(data: bytes, crc: int = CRC_INIT) -> int:
-    """CRC of PROTOCOLS section 1 (``b"123456789"`` -> 0x6F91)."""
+    """CRC of docs/protocols.md section 1 (``b"123456789"`` -> 0x6F91)."""
     t = _CRC_TABLE
     for b in data:
         crc = (crc >> 8) ^ t[(crc ^ b) & 0xFF]
@@ -134,7 +134,7 @@ def crc16(data: bytes, crc: int = CRC_INIT) -> int:
 
 
 def crc16_bitwise(data: bytes, crc: int = CRC_INIT) -> int:
-    """The bit-by-bit form printed in PROTOCOLS (reference for tests)."""
+    """The bit-by-bit form of the vendor's description (reference for tests)."""
     for b in data:
         for _ in range(8):
             crc = (crc >> 1) ^ (CRC_POLY_REFLECTED if (b ^ crc) & 1 else 0)
@@ -270,7 +270,7 @@ class NspDecoder:
     an error are kept).  Rules:
 
     - bytes before the first FEND after construction/``reset()`` are skipped
-      (counted in ``skipped``), as PROTOCOLS says;
+      (counted in ``skipped``), as docs/protocols.md section 1 says;
     - every FEND ends the current frame and starts the next (so a frame's
       closing FEND may be the next one's opening FEND); empty frames are ignored;
     - a bad escape, a frame shorter than 5 or longer than 260 bytes gives

@@ -45,7 +45,7 @@ class Frame:
     ``image`` is the raw operating image, ``np.uint16`` shape (256,), array
     element ``i`` = pixel ``n = i - 128``.  ``timestamp`` is POSIX seconds at
     the start of the measurement (go command accepted).  ``sun_vector`` is the
-    sensor's own estimate (unit vector, s0 convention of CONVENTIONS) or None
+    sensor's own estimate (unit vector, s0 convention of docs/conventions.md section 2) or None
     when it reports none.  ``retries`` counts every re-sent request of this
     capture.  ``extras`` holds anything else (qualities, raw channels, timing).
     """

@@ -43,7 +43,7 @@ import numpy as np
 from .kinematics import LAB_FIELDS, LabParams, k_inverse
 from .optics import CONSTRUCTION_FIELDS, SensorParams, angle_between
 
-PARAM_NAMES = CONSTRUCTION_FIELDS + LAB_FIELDS  # the 12 of CONVENTIONS, in order
+PARAM_NAMES = CONSTRUCTION_FIELDS + LAB_FIELDS  # the 12 of docs/conventions.md section 7, in order
 N_PARAMS = len(PARAM_NAMES)
 # One scaled unit of each parameter (SI): steps of this size move s0 by ~1e-3 rad.
 SCALE = np.array([1e-4, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])
@@ -76,7 +76,7 @@ class CalibrationError(ValueError):
 # ---------------------------------------------------------------------------
 
 def params_vector(sensor: SensorParams, lab: LabParams) -> np.ndarray:
-    """The 12 parameters in CONVENTIONS order (SI)."""
+    """The 12 parameters in their order (docs/conventions.md section 7), SI."""
     return np.concatenate([np.asarray(sensor.construction_vector(), dtype=float), lab.vector()])
 
 
@@ -143,7 +143,7 @@ class Problem:
              + np.concatenate([r2x, r2y, r2z], axis=-1))  # (k, n, 3)
         c1, s1 = np.cos(eta1[..., 0]), np.sin(eta1[..., 0])
         c2, s2 = np.cos(eta2[..., 0]), np.sin(eta2[..., 0])
-        # R_x(eta1) R_y(eta2) v, with the frame rotations of CONVENTIONS.
+        # R_x(eta1) R_y(eta2) v, with the frame rotations of docs/conventions.md section 7.
         vx = c2 * v[..., 0] - s2 * v[..., 2]
         vy = v[..., 1]
         vz = s2 * v[..., 0] + c2 * v[..., 2]
@@ -400,7 +400,7 @@ class Calibration:
         return strong_pairs(self.correlation)
 
     def to_dict(self) -> dict:
-        """The CONVENTIONS calibrate --json object (params, rms_error_deg, n_used) and more."""
+        """The calibrate --json object of docs/conventions.md section 9 (params, rms_error_deg, n_used) and more."""
         base = dataclasses.asdict(self.sensor)
         for f in CONSTRUCTION_FIELDS:
             base.pop(f)
@@ -623,7 +623,7 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
     ``lab`` are the prior (and ``base`` holds the optics not calibrated); ``fixed`` names
     parameters held at the prior; ``zeta_max_deg`` keeps samples whose planned boresight
     angle is within it.  The fit minimises the plain rms angle over the samples used
-    (CONVENTIONS); ``weights`` (Eq. 48) only weight the reported mean.  Raises
+    (docs/conventions.md section 7); ``weights`` (Eq. 48) only weight the reported mean.  Raises
     CalibrationError (with ``name``) when the data cannot be calibrated; a fit that
     stops short comes back with ``converged`` False and the reason in ``message``.
     """

@@ -1,6 +1,6 @@
 """The rig configuration (TOML): ``[stage]``, ``[sensor]``, optional ``[sim]``.
 
-A file holding only the minimum keys of CONVENTIONS works; everything else
+A file holding only the minimum keys of docs/conventions.md section 10 works; everything else
 has a default.  Errors (TOML syntax, unknown keys, wrong types, missing
 ports) raise ``ConfigError`` naming the dotted key and the file's line.
 
@@ -78,7 +78,7 @@ class StageConfig:
     baudrate: int = 19200
     timeout_s: float = 0.5
     retries: int = 2
-    rtscts: bool = True  # ESP301: RTS/CTS (PROTOCOLS section 2)
+    rtscts: bool = True  # ESP301: RTS/CTS (docs/protocols.md section 2)
     parity: str = "N"  # Modbus RTU; "N" | "E" | "O"
     poll_interval_s: float = 0.005
     timeout_factor: float = 1.5

@@ -42,7 +42,7 @@ def available_methods() -> tuple[str, ...]:
 
 
 def prepare_images(images) -> np.ndarray:
-    """CONVENTIONS: integer images are raw counts (subtract the minimum, divide by the maximum)."""
+    """Integer images are raw counts (docs/conventions.md section 5) (subtract the minimum, divide by the maximum)."""
     a = np.asarray(images)
     if np.issubdtype(a.dtype, np.integer):
         x = a.astype(float)

@@ -142,7 +142,8 @@ class Evaluation:
                 for m, r in table.items()}
 
     def to_dict(self) -> dict:
-        """CONVENTIONS evaluate --json: {"n", "methods": {m: {mean/rms/max_error_deg, n_valid}}}
+        """The evaluate --json object (docs/conventions.md section 9):
+        {"n", "methods": {m: {mean/rms/max_error_deg, n_valid}}}
         (the run's own images), with the synthetic images, the paper and fidelity beside."""
         base = self.real.get("peak")
         base_mean = base.stats.mean if base is not None else np.nan

@@ -1,9 +1,9 @@
 """The HDF5 run file: one survey's samples, written point by point (the only I/O of the core).
 
-Layout (the CONVENTIONS minimum, then what sail-rig adds)::
+Layout (docs/conventions.md section 8: the minimum, then what sail-rig adds)::
 
     /                     attrs format="sail-rig-run", format_version=1, software_version,
-                          created, note, plan (JSON), rig_config (TOML text), sensor_id, simulated
+                          created, note, plan (JSON), rig_config (JSON), sensor_id, simulated
     /samples/joints_deg   (n, 3) float64  measured joint angles at capture
     /samples/image        (n, 256) uint16 (or float32) the image as read
     /samples/ring         (n,) int32
@@ -331,7 +331,7 @@ def _open_for_read(path: Path) -> h5py.File:
 
 
 def read_run(path) -> RunData:
-    """Read a run file (the CONVENTIONS minimum suffices); complete samples only."""
+    """Read a run file (the minimum layout of docs/conventions.md section 8 suffices); complete samples only."""
     path = Path(path)
     with _open_for_read(path) as f:
         for name, (ndim, width) in REQUIRED.items():
@@ -390,7 +390,7 @@ def read_run(path) -> RunData:
 
 
 def write_minimal_run(path, joints_deg, image, ring, time, zeta_lo_deg, zeta_hi_deg, count) -> None:
-    """Write exactly the CONVENTIONS minimum layout (what another tool would write)."""
+    """Write exactly the minimum layout of docs/conventions.md section 8 (what another tool would write)."""
     with h5py.File(path, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION

@@ -78,7 +78,7 @@ def largest_remainder(shares, total: int, minimum: int = 1) -> np.ndarray:
 
 def ring_grid(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13,
               az_offset: float = 0.0) -> RingGrid:
-    """The survey of CONVENTIONS: K rings at zeta_i = i zeta_max / (K-1), bounds at the
+    """The survey of docs/conventions.md section 6: K rings at zeta_i = i zeta_max / (K-1), bounds at the
     midpoints clamped to [0, zeta_max], counts by largest remainder, azimuths
     2 pi (j + az_offset) / N_i (``az_offset`` in steps: 0.5 gives the half-step
     evaluation survey of the same unit)."""

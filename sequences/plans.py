@@ -128,7 +128,7 @@ def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_
                 settle_s: float = 0.2, theta1_deg: float = 0.0, lab: LabParams | None = None,
                 order: str = "serpentine", velocity_deg_s=(10.0, 10.0, 20.0), acceleration_deg_s2=(20.0, 20.0, 40.0),
                 name: str = "ring_survey") -> Plan:
-    """The CONVENTIONS ring survey, visiting order chosen to minimise motion time.
+    """The ring survey of docs/conventions.md section 6, visiting order chosen to minimise motion time.
 
     Targets come from the inverse kinematics of Eq. 51 with ``lab`` (the nominal
     mounting unless a calibration is given): theta1 held, theta2 tilting to the

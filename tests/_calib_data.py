@@ -45,7 +45,7 @@ def survey(az_offset: float = 0.0, seed: int = 1, n: int = 400) -> Survey:
 
 
 def write_run(path, s: Survey, images=None, image_dtype=None) -> None:
-    """The CONVENTIONS minimum layout, as another tool would write it."""
+    """The minimum run-file layout (docs/conventions.md section 8), as another tool would write it."""
     img = s.images() if images is None else images
     if image_dtype is not None and np.issubdtype(np.dtype(image_dtype), np.integer):
         img = np.clip(np.round(img * 3000 + 200), 0, 65535).astype(image_dtype)  # raw counts with dark level

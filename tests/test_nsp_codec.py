@@ -1,4 +1,4 @@
-"""NSP codec: CRC check values, the PROTOCOLS example frames, SLIP, the decoder."""
+"""NSP codec: CRC check values, the example frames of docs/protocols.md section 1, SLIP, the decoder."""
 
 from __future__ import annotations
 

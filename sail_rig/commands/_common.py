@@ -9,7 +9,10 @@ from sail_rig.cli import UserError
 
 
 def load_run(path):
-    """The run file at ``path`` (the CONVENTIONS minimum suffices), or a UserError naming it."""
+    """The run file at ``path``, or a UserError naming it.
+
+    The minimum layout of docs/conventions.md section 8 suffices.
+    """
     from sail_rig.runfile import RunFileError, read_run
 
     try:

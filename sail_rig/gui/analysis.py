@@ -59,7 +59,7 @@ def prepare(image) -> np.ndarray:
     if _ppe is not None and hasattr(_ppe, "prepare_image"):
         try:
             return np.asarray(_ppe.prepare_image(img), dtype=float)
-        except Exception:  # fall back to the CONVENTIONS recipe
+        except Exception:  # fall back to the grid recipe of docs/conventions.md section 6
             pass
     x = img.astype(float)
     if np.issubdtype(img.dtype, np.integer):

@@ -40,7 +40,7 @@ class SurveyPanel(QtWidgets.QGroupBox):
         self.n_points = QtWidgets.QSpinBox()
         self.n_points.setRange(1, 100000)
         self.n_points.setValue(400)
-        self.n_points.setToolTip("number of sun directions (CONVENTIONS default 400)")
+        self.n_points.setToolTip("number of sun directions (default 400, the paper's survey)")
         cell("points N:", self.n_points)
         self.n_rings = QtWidgets.QSpinBox()
         self.n_rings.setRange(1, 200)

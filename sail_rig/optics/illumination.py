@@ -1,4 +1,4 @@
-"""The paper's illumination model (Eqs. 9-23), read as CONVENTIONS fixes it.
+"""The paper's illumination model (Eqs. 9-23), read as docs/conventions.md section 4 fixes it.
 
 This is the direct reference evaluation: every pixel's trapezoid samples
 (Eqs. 20-22) of every slit (Eqs. 13-14, 19) under every sun band (Eqs. 15-18)

@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 
 # The construction parameters that the calibration of Eq. 51 adjusts, in the
-# order of CONVENTIONS (the first five of the 12).
+# order of docs/conventions.md section 7 (the first five of the 12).
 CONSTRUCTION_FIELDS = ("h", "rho_x", "rho_y", "psi", "phi")
 
 

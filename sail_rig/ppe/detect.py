@@ -2,7 +2,7 @@
 
 Eq. 24 marks pixel n when it is the maximum of its five-pixel window; the
 window falls back to three pixels when fewer than three peaks are found.
-CONVENTIONS adds what the printed equation lacks:
+docs/conventions.md section 5 adds what the printed equation lacks:
 
 * a threshold: a candidate must reach ``high`` times the image maximum, so
   noise bumps on the background are not peaks;

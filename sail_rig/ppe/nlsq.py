@@ -2,7 +2,7 @@
 
 Model (Eq. 37): ``a_x1 g(n - m_x1) + a_x2 g(n - m_x1 - S_x) + a_y1 g(n - m_y1)
 + a_y2 g(n - m_y1 - S_y)`` with the signed pair spacings ``S`` in pixels
-(CONVENTIONS erratum of Eq. 38) and parameters ``[a1, a2, b1, b2, m_x1, m_y1]``
+(the Eq. 38 erratum, docs/conventions.md section 5) and parameters ``[a1, a2, b1, b2, m_x1, m_y1]``
 (Eq. 41). The template g is either the paper's Gaussian (Eq. 39, sigma in
 pixels) or, beyond the paper, the tabulated pixel response of the
 illumination model itself (``optics.slit_response``).

@@ -1,4 +1,4 @@
-"""Input checks and image preparation (CONVENTIONS: integer images are raw counts)."""
+"""Input checks and image preparation (integer images are raw counts: docs/conventions.md section 5)."""
 
 from __future__ import annotations
 
