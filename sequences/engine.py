@@ -52,6 +52,8 @@ class Event:
     n_total: int = 0
     data: dict = field(default_factory=dict)
     time: float = 0.0  # wall-clock time.time() when emitted
+    retries: int = 0  # this run's retries so far (the summary's count), stage and sensor
+    suspensions: int = 0  # this run's suspensions so far (the summary's count)
 
 
 Observer = Callable[[Event], Any]
@@ -212,7 +214,7 @@ class Engine:
 
     def _emit(self, kind: str, point: Point | None = None, **data) -> None:
         self.events.emit(Event(kind, None if point is None else point.index, self.writer.n_samples,
-                               self.plan.n, data, time.time()))
+                               self.plan.n, data, time.time(), self.retries, self.suspensions))
 
     def _set_state(self, state: State, point: Point | None = None, **data) -> None:
         self.state = state

@@ -68,29 +68,37 @@ def add_arguments(p):
 
 
 class Progress:
-    """Progress bar observer (runs on the engine's event thread)."""
+    """Progress bar observer (runs on the engine's event thread).
 
-    def __init__(self, stream=sys.stderr, quiet: bool = False):
-        self.stream = stream
+    The retry and suspension counts are the engine's running totals carried by every
+    event, so the bar shows the same figures the summary prints at the end.
+    """
+
+    def __init__(self, stream=None, quiet: bool = False):
+        self.stream = stream if stream is not None else sys.stderr
         self.quiet = quiet
-        self.tty = stream.isatty()
+        self.tty = self.stream.isatty()
         self.t0 = time.monotonic()
         self.first_done = None
         self.n_start = 0
         self.retries = 0
+        self.suspensions = 0
         self.last_pct = -1
+        self._drawn = None  # (retries, suspensions) of the last bar drawn
 
     def __call__(self, ev) -> None:
+        self.retries = getattr(ev, "retries", self.retries)
+        self.suspensions = getattr(ev, "suspensions", self.suspensions)
         if ev.kind == "run_started":
             self.t0 = time.monotonic()
             self.n_start = ev.n_done
-        elif ev.kind == "retry":
-            self.retries += 1
         elif ev.kind in ("suspended", "unsuspended", "fault"):
             msg = ev.data.get("reason") or ev.data.get("message") or ""
             self._line(f"{ev.kind} at point {ev.point}: {msg}" if msg else f"{ev.kind} at point {ev.point}")
         elif ev.kind == "recorded" and not self.quiet:
             self._bar(ev.n_done, ev.n_total)
+        elif ev.kind == "run_finished" and not self.quiet and self._drawn != (self.retries, self.suspensions):
+            self._bar(ev.n_done, ev.n_total, force=True)  # counts changed after the last point
 
     def _line(self, text: str) -> None:
         if self.tty:
@@ -98,7 +106,7 @@ class Progress:
         self.stream.write(text + "\n")
         self.stream.flush()
 
-    def _bar(self, done: int, total: int) -> None:
+    def _bar(self, done: int, total: int, force: bool = False) -> None:
         elapsed = time.monotonic() - self.t0
         this_run = done - self.n_start
         rate = this_run / elapsed if elapsed > 0 else 0.0
@@ -107,14 +115,15 @@ class Progress:
         width = 30
         fill = int(width * done / total) if total else width
         text = (f"[{'#' * fill}{'.' * (width - fill)}] {done}/{total} {pct:3d}%  {rate:6.1f} pt/s  "
-                f"ETA {_fmt(eta)}  retries {self.retries}")
+                f"ETA {_fmt(eta)}  retries {self.retries}  suspensions {self.suspensions}")
         if self.tty:
             self.stream.write("\r" + text)
             self.stream.flush()
-        elif pct // 10 != self.last_pct // 10 or done == total:
+        elif force or pct // 10 != self.last_pct // 10 or done == total:
             self.stream.write(text + "\n")
             self.stream.flush()
         self.last_pct = pct
+        self._drawn = (self.retries, self.suspensions)
 
 
 class CaptureLog:
