@@ -2,8 +2,10 @@
 
 A calibration survey (400 points), an evaluation survey at other points
 (half-step azimuths), the calibration of Eq. 51's 12 parameters, the Table 3
-evaluation and the report: the same commands an operator types, one after
-the other, into one output folder.
+evaluation, a CSV export of the evaluation survey and the report (HTML and
+PDF): the same commands an operator types, one after the other, into one
+output folder.  Each table is printed once (the report prints its header,
+not Table 3 again).
 """
 
 from __future__ import annotations
@@ -15,12 +17,13 @@ from pathlib import Path
 from sail_rig.cli import UserError
 
 NAME = "demo"
-HELP = "Simulated rig end to end: survey, evaluation survey, calibrate, evaluate, report."
+HELP = "Simulated rig end to end: survey, evaluation survey, calibrate, evaluate, export, report."
 DESCRIPTION = """\
 The main job on the simulated rig, end to end: a 400-point calibration survey, an
 evaluation survey at other points (half-step azimuths), the calibration of the 12
-parameters of Eq. 51, the Table 3 evaluation and the report, into one folder. Each
-step is the command an operator types on the real rig; each is printed before it runs.
+parameters of Eq. 51, the Table 3 evaluation, a CSV export of the evaluation survey
+and the report (HTML and PDF), into one folder. Each step is the command an operator
+types on the real rig; each is printed before it runs.
 
 The simulated unit is not Table 1's: it has construction and mounting parameters of
 its own, which the calibration has to find, and images with the effects the paper's
@@ -34,7 +37,7 @@ def add_arguments(parser):
     parser.add_argument("--seed", type=int, default=1, help="simulator seed (the evaluation survey uses SEED + 1)")
     parser.add_argument("--force", action="store_true", help="replace the output folder's earlier results")
     parser.add_argument("--paper-model", action="store_true", help="simulated sensor with the paper's image model only")
-    parser.add_argument("--no-report", action="store_true", help="skip the PNG/HTML report")
+    parser.add_argument("--no-report", action="store_true", help="skip the report (HTML and PDF)")
 
 
 def run(args) -> int:
@@ -54,9 +57,11 @@ def run(args) -> int:
                                "--out", str(eval_run)]),
         ("calibration", ["calibrate", str(cal_run), "--out", str(cal)]),
         ("evaluation", ["evaluate", str(eval_run), "--cal", str(cal)]),
+        ("export", ["export", str(eval_run), "--cal", str(cal), "--csv", str(out / "evaluation_samples.csv")]),
     ]
     if not args.no_report:
-        steps.append(("report", ["report", str(eval_run), "--cal", str(cal), "--out", str(out / "report")]))
+        steps.append(("report", ["report", str(eval_run), "--cal", str(cal), "--out", str(out / "report"),
+                                 "--pdf", "--no-table"]))
     t0 = time.monotonic()
     for title, argv in steps:
         print(f"\n=== {title}: sail-rig {' '.join(argv)}", flush=True)
