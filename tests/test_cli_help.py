@@ -34,9 +34,12 @@ IDS = [" ".join(p) or "sail-rig" for p, _ in PARSERS]
 def help_text(path) -> str:
     """What ``sail-rig PATH --help`` prints, run in-process; asserts it exits 0."""
     out = io.StringIO()
-    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exc:
-        cli.main(list(path) + ["--help"])
-    assert exc.value.code == 0, f"sail-rig {' '.join(path)} --help exited {exc.value.code}"
+    with contextlib.redirect_stdout(out):
+        try:
+            code = cli.main(list(path) + ["--help"])
+        except SystemExit as exc:
+            code = exc.code
+    assert code == 0, f"sail-rig {' '.join(path)} --help exited {code}"
     return out.getvalue()
 
 
@@ -108,9 +111,13 @@ def test_top_level_help_says_what_the_tool_does_and_the_order_of_work():
 
 
 @pytest.mark.parametrize("example,what", cli.workflow_lines({m.rsplit(".", 1)[1] for m in cli.COMMANDS}))
-def test_the_order_of_work_examples_are_valid_command_lines(example, what):
+def test_the_order_of_work_examples_are_valid_command_lines(example, what, tmp_path, monkeypatch):
     argv = shlex.split(example)
     assert argv[0] == "sail-rig"
+    monkeypatch.chdir(tmp_path)  # the files an example names exist here (the parser checks inputs)
+    for arg in argv:
+        if re.fullmatch(r"[A-Z][\w.]*\.(?:toml|h5|json)", arg):
+            (tmp_path / arg).write_text("")
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         try:

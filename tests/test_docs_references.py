@@ -25,6 +25,7 @@ DOC_NAMES = ("CONVENTIONS", "PROTOCOLS", "ARCHITECTURE", "BRIEF", "WORKFLOW", "T
 
 _URL = re.compile(r"\b(?:https?|ftp|file|socket|tcp|rfc2217)://\S+")
 _DOC_PATH = re.compile(r"(?<![\w/.-])((?:[\w.-]+/)*[\w-]+\.(?:md|rst|txt))\b")
+_DOC_PATH_IN_CODE = re.compile(r"(?<![\w/.-])((?:[\w.-]+/)*[\w-]+\.(?:md|rst))\b")  # .txt there is data
 _REPO_PATH = re.compile(r"(?<![\w/.-])((?:%s)/[\w./-]*)" % "|".join(re.escape(d) for d in REPO_DIRS))
 _CAPS = re.compile(r"\b(%s)\b" % "|".join(DOC_NAMES))
 _CAPS_SECTION = re.compile(r"\b([A-Z][A-Z_]{2,})(?:\.md)?\s+(?:section|document)\b")
@@ -49,7 +50,7 @@ def _exists(ref: str, base: Path) -> bool:
     return any((b / ref).exists() for b in (ROOT, base))
 
 
-def problems(text: str, where: str, base: Path = ROOT, markdown: bool = False) -> list[str]:
+def problems(text: str, where: str, base: Path = ROOT, markdown: bool = False, code: bool = False) -> list[str]:
     """Every reference in ``text`` that does not resolve, as "where: line N: ..." lines."""
     out = []
     for n, line in enumerate(text.splitlines(), 1):
@@ -57,7 +58,7 @@ def problems(text: str, where: str, base: Path = ROOT, markdown: bool = False) -
         at = f"{where}: line {n}"
         for m in _OUTSIDE.finditer(plain):
             out.append(f"{at}: {m.group(0)!r} is outside the repository")
-        for m in _DOC_PATH.finditer(plain):
+        for m in (_DOC_PATH_IN_CODE if code else _DOC_PATH).finditer(plain):
             if not _exists(m.group(1), base):
                 out.append(f"{at}: document {m.group(1)!r} is not in the repository")
         for m in _REPO_PATH.finditer(plain):
@@ -113,7 +114,7 @@ def test_readme_and_docs_references_resolve():
 def test_docstrings_and_comments_reference_only_documents_in_the_repository():
     bad = []
     for f in _source_files():
-        bad += problems(f.read_text(), str(f.relative_to(ROOT)))
+        bad += problems(f.read_text(), str(f.relative_to(ROOT)), code=True)
     assert not bad, "\n".join(bad)
 
 

@@ -157,10 +157,10 @@ def test_bad_requests_are_refused(run_and_cal, tmp_path):
     assert rc == 0 and np.array_equal(np.load(tmp_path / "img.npy"), run.image)
     before = out.read_bytes()
     rc, _, err = _main(["export", str(path), "--csv", str(out)])
-    assert rc == 2 and "--force" in err and out.read_bytes() == before
+    assert rc == 2 and "--overwrite" in err and out.read_bytes() == before
     rc, _, err = _main(["export", str(path), "--csv", str(path)])
     assert rc == 2 and "run file itself" in err
     rc, _, err = _main(["export", str(tmp_path / "missing.h5"), "--csv", str(tmp_path / "b.csv")])
     assert rc == 2 and "no such file" in err
-    with pytest.raises(SystemExit):
-        _main(["export", str(path), "--csv", str(out), "--netcdf", str(tmp_path / "c.nc")])
+    rc, _, err = _main(["export", str(path), "--csv", str(out), "--netcdf", str(tmp_path / "c.nc")])
+    assert rc == 2 and "not allowed with argument" in err and err.count("\n") == 1  # one line, exit 2
