@@ -1,12 +1,12 @@
 """The rig configuration (TOML): ``[stage]``, ``[sensor]``, optional ``[sim]``.
 
-A file holding only the minimum keys of CONVENTIONS works; everything else
-has a default, except ``driver`` in ``[stage]`` and ``[sensor]``: a file must
-say which devices it names (the simulated rig is chosen only by ``--sim`` or
-an explicit ``driver = "sim"``, never by an empty file).  Errors (TOML
-syntax, unknown keys, wrong types, missing drivers or ports, values that are
-physically impossible) raise ``ConfigError`` naming the dotted key and the
-file's line.
+A file holding only the minimum keys of docs/conventions.md section 10 works;
+everything else has a default, except ``driver`` in ``[stage]`` and
+``[sensor]``: a file must say which devices it names (the simulated rig is
+chosen only by ``--sim`` or an explicit ``driver = "sim"``, never by an empty
+file).  Errors (TOML syntax, unknown keys, wrong types, missing drivers or
+ports, values that are physically impossible) raise ``ConfigError`` naming the
+dotted key and the file's line.
 
 Physical sanity, per axis: ``lo_deg < hi_deg`` within the stage's travel
 (``travel_lo_deg``, ``travel_hi_deg``, default -180..180), ``settle_s >= 0``,
@@ -97,7 +97,7 @@ class StageConfig:
     baudrate: int = 19200
     timeout_s: float = 0.5
     retries: int = 2
-    rtscts: bool = True  # ESP301: RTS/CTS (PROTOCOLS section 2)
+    rtscts: bool = True  # ESP301: RTS/CTS (docs/protocols.md section 2)
     parity: str = "N"  # Modbus RTU; "N" | "E" | "O"
     poll_interval_s: float = 0.005
     timeout_factor: float = 1.5

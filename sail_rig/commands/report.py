@@ -5,6 +5,15 @@ from __future__ import annotations
 NAME = "report"
 HELP = ("Write the evaluation report: a self-contained folder (index.html, PNG figures of Figs. 7, 10, 11 and "
         "the residual vectors) and, with --pdf, the same content as one PDF.")
+DESCRIPTION = """\
+The evaluation of a run under a calibration (as sail-rig evaluate computes it), as a
+self-contained folder DIR: index.html and PNG figures of the error of every method
+over the field of view (Fig. 10), the cumulative weighted error against boresight
+angle (Fig. 11), the image fidelity (Fig. 7) and the residual vectors; with --pdf,
+the same content as one PDF.
+
+  sail-rig report EVAL.h5 --cal UNIT.cal.json --out REPORT --pdf
+"""
 
 
 def add_arguments(parser):
@@ -12,7 +21,8 @@ def add_arguments(parser):
     from .evaluate import add_min_valid
 
     parser.add_argument("run", metavar="RUN.h5", type=input_file, help="run file to evaluate")
-    parser.add_argument("--cal", required=True, metavar="CAL", type=input_file, help="calibration file")
+    parser.add_argument("--cal", required=True, metavar="CAL", type=input_file,
+                        help="calibration file (from calibrate --out)")
     parser.add_argument("--out", required=True, metavar="DIR", type=output_dir,
                         help="directory for index.html and the figures")
     parser.add_argument("--pdf", nargs="?", const=True, default=None, metavar="FILE",
