@@ -5,7 +5,7 @@ docs/protocols.md section 3, all in the constants below (one place to edit).
 Uses pymodbus's synchronous clients with ``device_id=``; the client's own
 retries are off: reads are retried here (bounded), writes never.
 
-Excitation (PROTOCOLS section 3): a drive is READY only while excited and
+Excitation (docs/protocols.md section 3): a drive is READY only while excited and
 not in alarm.  FREE (bit 6 of the input command) is a level: the driver keeps
 it in every write to the input command, so a STOP pulse never excites a drive
 that was freed.  ``enable`` resets a present alarm, excites each drive that is

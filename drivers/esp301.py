@@ -10,7 +10,7 @@ share a line separated by ``;``.  The driver appends ``TB?`` to every line
 holding a command that can fail and raises ``AxisError`` for a non-zero
 code; every read has a timeout; queries are retried (bounded), moves never.
 
-Power-up (PROTOCOLS section 2): motors off, positions 0, software limits and
+Power-up (docs/protocols.md section 2): motors off, positions 0, software limits and
 speeds lost.  The driver reads ``nMO?`` with the start positions of every move
 and refuses one to a motor that is off before sending it; ``enable`` sends the
 limits and speeds again, then ``nMO`` and checks that every motor came on;
@@ -415,7 +415,7 @@ class Esp301Stage(PolledStage):
         self.command([("motor_on" if on else "motor_off", n, None) for n in self.axis_numbers])
         if on:
             self._alarm = [(0, "")] * len(self.names)
-            self._send_settings()  # lost at power-up (PROTOCOLS section 2)
+            self._send_settings()  # lost at power-up (docs/protocols.md section 2)
             state = self.query([("motor_state", n) for n in self.axis_numbers])
             off = [name for name, s in zip(self.names, state) if s != 1]
             if off:

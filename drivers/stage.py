@@ -9,7 +9,7 @@ computed from distance and speed, stopping every axis on any failure,
 interruptible waits, what this client knows about the axes' reference); a
 backend supplies a few ``_hw_*`` primitives.
 
-Power states (PROTOCOLS section 2 and 3): a controller powers up with its
+Power states (docs/protocols.md section 2 and 3): a controller powers up with its
 motors off and its positions counting from wherever the table stood.  A move
 or home to an axis that is not ready (motor off, drive not excited or in
 alarm) is refused with ``NotReadyError`` before anything is sent; a motor that
@@ -274,7 +274,7 @@ class PolledStage:
         self._cancel = threading.Event()
         self._aborted = False
         self._thread: threading.Thread | None = None
-        # what this client knows about the axes (PROTOCOLS section 2: power-up and power cycle)
+        # what this client knows about the axes (docs/protocols.md section 2: power-up and power cycle)
         self._referenced = np.zeros(n, dtype=bool)
         self._lost = np.zeros(n, dtype=bool)
         self._enabled_by_us = np.zeros(n, dtype=bool)  # turned on by this client, not turned off since

@@ -104,7 +104,7 @@ class StageConfig:
     timeout_margin_s: float = 1.0
     position_tolerance_deg: float = 0.05
     home_mode: int = 0
-    enable_on_connect: bool = True  # surveys and the window turn the motors on (PROTOCOLS: off at power-up)
+    enable_on_connect: bool = True  # surveys and the window turn the motors on (docs/protocols.md: off at power-up)
     axes: tuple[AxisConfig, ...] = field(default_factory=_default_axes)
 
 

@@ -1,7 +1,7 @@
 """What this computer remembers about the table's reference between sail-rig processes.
 
 An ESP301 cannot be asked whether its axes were homed since it powered up
-(PROTOCOLS section 2), and every sail-rig command is a process of its own.
+(docs/protocols.md section 2), and every sail-rig command is a process of its own.
 So, for each real stage (driver and port), a small JSON file records how the
 last process left it: which motors were on, which axes were referenced
 (homed, or taken as referenced by the operator), where they stood, and

@@ -8,7 +8,7 @@ stalled axis, a tripped limit switch (alarm 0x66), a drive alarm (0x10), a
 power cycle (``power_cycle()``, or mid-way through the N-th move with
 ``power_cycle_at_move``).
 
-Power-up and excitation, the stricter reading of PROTOCOLS section 3: a drive
+Power-up and excitation, the stricter reading of docs/protocols.md section 3: a drive
 powers up not excited (READY off) with its feedback position 0 wherever the
 table stands.  FREE is a level: set, the drive is not excited; a falling edge
 of FREE (a write with FREE set, then one without) stands in for the drive's

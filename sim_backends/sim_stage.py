@@ -6,7 +6,7 @@ milliseconds of wall time while the modelled time is realistic.  The
 sensor simulator reads ``stage.model.actual_deg()`` (the table's true angles)
 at capture time.
 
-Both power up as the controllers do (PROTOCOLS section 2): motors off, and
+Both power up as the controllers do (docs/protocols.md section 2): motors off, and
 positions read 0 wherever the table stands (``SimStage`` keeps the offset
 between the true angles and its readings; a home finds the true zero).
 ``power_cycle()`` is the fault of a controller that loses power mid-run.

@@ -1,4 +1,4 @@
-"""Power states through the real drivers and their emulators (PROTOCOLS sections 2 and 3): the
+"""Power states through the real drivers and their emulators (docs/protocols.md sections 2 and 3): the
 emulators power up as the devices do, a move to a motor that is off is refused before anything is
 sent, enabling sends the software limits and speeds again, stop and abort with the motors off are
 not errors, and a power cycle (between moves or mid-move) is reported as lost positions."""

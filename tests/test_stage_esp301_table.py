@@ -205,7 +205,7 @@ def test_error_seen_while_polling_fails_the_move_and_stops_every_axis():
     assert port.done()
 
 
-# ------------------------------------------------------------------ power states (PROTOCOLS section 2)
+# ------------------------------------------------------------------ power states (docs/protocols.md section 2)
 def test_power_up_move_is_refused_before_the_wire():
     # a controller just powered up: motors off.  Only the state query goes out, never nPA.
     stage, port = make([(START_Q, "0\r\n0\r\n0\r\n" + OFF3)] * 2)

@@ -67,7 +67,7 @@ def test_emulator_answers_clients_in_the_wild():
     ("2MO;2MF;2PA1", 213),  # motor off
     ("2PA1", 213),      # power-up: every motor off
     ("3OR0", 313),      # a home search too
-    ("1ST", 113),       # and a stop (PROTOCOLS section 2)
+    ("1ST", 113),       # and a stop (docs/protocols.md section 2)
 ])
 def test_emulator_errors(line, code):
     emu = Esp301Emulator(MotionModel(clock=SimClock()))
