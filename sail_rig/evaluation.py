@@ -76,13 +76,13 @@ class Usability:
 
     def summary(self) -> str:
         why = ", ".join(f"{v} {k}" for k, v in sorted(self.not_valid.items(), key=lambda kv: -kv[1]))
-        return (f"{self.n_valid} of {self.n_planned} planned samples valid ({100 * self.share:.1f}%)"
-                + (f"; not valid: {why}" if why else ""))
+        return (f"{self.n_valid} of {self.n_planned} planned samples valid ({100 * self.share:.1f}%"
+                + (f"; not valid: {why})" if why else ")"))
 
     def refusal(self, min_valid: float) -> str | None:
         """Why no result is reported at ``min_valid`` (a share of the planned samples), or None."""
         if self.n_valid == 0 or self.share < min_valid:
-            return (f"only {self.summary()}, fewer than the {100 * min_valid:g}% needed for results "
+            return (f"only {self.summary()}: fewer than the {100 * min_valid:g}% needed for results "
                     "(--min-valid); nothing reported")
         return None
 

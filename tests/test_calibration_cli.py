@@ -194,9 +194,9 @@ def test_evaluate_and_report_refuse_unusable_runs(calibrated, runs, tmp_path):
     cal = str(calibrated[0])
     zeros = _variant(runs[2], tmp_path / "zeros.h5", image=lambda im: np.zeros_like(im))
     five = _variant(runs[2], tmp_path / "five.h5", rows=5)
-    for run, expect in ((zeros, "only 0 of 400 planned samples valid (0.0%); not valid: 400 no signal (flat image), "
+    for run, expect in ((zeros, "only 0 of 400 planned samples valid (0.0%; not valid: 400 no signal (flat image)): "
                                 "fewer than the 90% needed for results (--min-valid); nothing reported"),
-                        (five, "only 5 of 400 planned samples valid (1.2%); not valid: 395 not recorded")):
+                        (five, "only 5 of 400 planned samples valid (1.2%; not valid: 395 not recorded): fewer")):
         for cmd in (["evaluate", str(run), "--cal", cal], ["report", str(run), "--cal", cal, "--out",
                                                            str(tmp_path / "rep")]):
             rc, out, err = _run_main(cmd)

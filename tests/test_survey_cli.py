@@ -143,3 +143,27 @@ def test_ctrl_c_stops_the_table_closes_the_file_and_prints_the_resume_command(tm
     with h5py.File(path, "r") as f:  # a normal (non-SWMR) open works only on a cleanly closed file
         assert f["samples/point"].shape[0] == run.n
     assert 3 <= run.n < 60
+
+
+def test_the_window_gets_the_lock_through_the_session(tmp_path):
+    """session.create_run (the window's way to start a survey) is refused on a file another writer holds."""
+    from sail_rig.config import sim_config
+    from sail_rig.errors import RunFileLocked
+    from sail_rig.runlock import WriterLock
+    from sail_rig.session import RigOptions, create_run, open_session_rig
+    from sequences.plans import ring_survey
+
+    path = tmp_path / "run.h5"
+    other = WriterLock.acquire(path, "another writer")
+    rig = open_session_rig(sim_config(), RigOptions())
+    try:
+        with pytest.raises(RunFileLocked, match="in use: being written by pid"):
+            create_run(path, rig, ring_survey(n=20, n_rings=3), RigOptions(), overwrite=True)
+        assert not path.exists()
+        other.release()
+        w = create_run(path, rig, ring_survey(n=20, n_rings=3), RigOptions())
+        with pytest.raises(RunFileLocked):
+            WriterLock.acquire(path, wait_s=0.0)  # the session's writer holds it now
+        w.close()
+    finally:
+        rig.close()

@@ -93,7 +93,8 @@ def _folder_problem(folder: str) -> str | None:
     try:
         fd, probe = tempfile.mkstemp(prefix=".sail-rig-write-test-", dir=folder)
     except OSError as exc:
-        return f"cannot write in folder {folder} ({exc.strerror})"
+        why = "it takes no new files" if exc.errno == errno.ENOENT else exc.strerror  # e.g. /proc
+        return f"cannot write in folder {folder} ({why})"
     os.close(fd)
     os.unlink(probe)
     return None
