@@ -94,7 +94,7 @@ def test_silx_sees_an_image_and_the_data_are_links_not_copies(sim_run):
                              ("entry/data/time", "/samples/time"), ("entry/data/sample_index", "/samples/index")):
             link = f.get(path, getlink=True)
             assert isinstance(link, h5py.SoftLink) and link.path == target
-        # the CONVENTIONS datasets stay where they are, and nothing per-sample is stored twice
+        # the datasets of docs/conventions.md section 8 stay where they are; nothing per-sample is stored twice
         sizes = []
         f.visititems(lambda n, o: sizes.append((n, o.id.get_storage_size())) if isinstance(o, h5py.Dataset) else None)
         assert sum(1 for n, _ in sizes if n.startswith("entry") and "image" in n) == 0
