@@ -194,12 +194,23 @@ class Evaluation:
     unavailable: dict = field(default_factory=dict)  # method -> why
     fidelity_floor: np.ndarray | None = None  # (n,) the same for a perfect model with the run's noise
 
+    @property
+    def fidelity_used(self) -> np.ndarray:
+        """Samples the fidelity statistics use: those with a valid estimate by at least one method
+        on the run images (a dark frame or a lost image says nothing about the model); all of
+        them when no method ran or none found any."""
+        if self.real:
+            any_valid = np.any([np.asarray(r.valid, bool) for r in self.real.values()], axis=0)
+            if np.any(any_valid):
+                return any_valid
+        return np.ones(self.n, dtype=bool)
+
     def fidelity_stats(self):
-        return weighted_stats(self.fidelity, self.weights)
+        return weighted_stats(self.fidelity, self.weights, self.fidelity_used)
 
     def fidelity_floor_stats(self):
         floor = self.fidelity_floor if self.fidelity_floor is not None else np.full(self.n, np.nan)
-        return weighted_stats(floor, self.weights)
+        return weighted_stats(floor, self.weights, self.fidelity_used)
 
     def cumulative(self, which: str = "real") -> dict:
         table = {"real": self.real, "synthetic": self.synthetic, "truth": self.truth}[which]
@@ -237,6 +248,7 @@ class Evaluation:
         return {"n": self.n, "methods": methods,
                 "fidelity": {"weighted_mean_percent": 100 * f.mean, "rms_percent": 100 * f.rms,
                              "max_percent": 100 * f.max, "noise_floor_weighted_mean_percent": 100 * fl.mean,
+                             "n_used": f.n_valid,
                              "paper_weighted_mean_percent": PAPER_FIDELITY_PERCENT},
                 "cumulative": {"zeta_hi_deg": self.zeta_hi_deg.tolist(), "real": self.cumulative("real"),
                                "synthetic": self.cumulative("synthetic")}}
@@ -263,8 +275,10 @@ class Evaluation:
                              f" {ptxt}")
                 continue
             lines.append(f"  {METHOD_LABELS.get(m, m):24s} {cells(self.synthetic.get(m))}   {cells(self.real[m])}   {ptxt}")
+        used = "" if f.n_valid == self.n else f"; over the {f.n_valid} samples with an estimate"
         lines.append(f"  image fidelity (Fig. 7): weighted mean rms difference {100 * f.mean:.2f}% of the peak "
-                     f"(max {100 * f.max:.2f}%); noise floor {100 * fl.mean:.2f}%; paper {PAPER_FIDELITY_PERCENT}%")
+                     f"(max {100 * f.max:.2f}%); noise floor {100 * fl.mean:.2f}%; paper {PAPER_FIDELITY_PERCENT}%"
+                     + used)
         if self.truth:
             lines.append("  against the simulator's truth (run images), rms deg: "
                          + ", ".join(f"{METHOD_LABELS.get(m, m)} {r.stats.rms:.4f}" for m, r in self.truth.items()))

@@ -70,6 +70,17 @@ def planned_samples(run) -> int | None:
     return int(np.sum(run.count)) if run.count.size else None
 
 
+def _reason_counts(r) -> str:
+    """'12 no peaks found, 3 ...' for the invalid samples of a MethodResult."""
+    reason = np.asarray(r.reason, dtype=object)
+    if reason.size != np.asarray(r.valid).size:
+        return ""
+    why = [str(x) or "no sun direction from the peaks" for x in reason[~np.asarray(r.valid, bool)]]
+    names, counts = np.unique(why, return_counts=True) if why else ([], [])
+    order = np.argsort(counts)[::-1]
+    return ", ".join(f"{counts[i]} {names[i]}" for i in order)
+
+
 def report_warnings(ev: Evaluation, cal: Calibration, run=None, extra=()) -> list[str]:
     """Every condition a reader must know before trusting the numbers."""
     out = list(extra)
@@ -81,9 +92,12 @@ def report_warnings(ev: Evaluation, cal: Calibration, run=None, extra=()) -> lis
         label = METHOD_LABELS.get(m, m)
         if s.n_valid == 0:
             out.append(f"{label}: no valid samples of {s.n}; its statistics are undefined")
-        elif s.n_valid < MIN_VALID_FRACTION * s.n:
-            out.append(f"{label}: too few valid samples, {s.n_valid} of {s.n} "
-                       f"({100 * s.n_valid / max(s.n, 1):.0f}%, below {100 * MIN_VALID_FRACTION:.0f}%)")
+        elif s.n_valid < s.n:
+            reasons = _reason_counts(r)
+            head = (f"too few valid samples, {s.n_valid} of {s.n} ({100 * s.n_valid / max(s.n, 1):.0f}%, below "
+                    f"{100 * MIN_VALID_FRACTION:.0f}%)" if s.n_valid < MIN_VALID_FRACTION * s.n
+                    else f"{s.n - s.n_valid} of {s.n} samples without a valid estimate")
+            out.append(f"{label}: {head}" + (f" ({reasons})" if reasons else ""))
     for m, why in ev.unavailable.items():
         out.append(f"{METHOD_LABELS.get(m, m)} not run: {why}")
     if not cal.converged:
@@ -217,7 +231,9 @@ def fidelity_section(ctx: ReportContext) -> Section:
             f"and the noise-free paper-model images of the calibrated sensor: {100 * f.mean:.2f}% of the peak "
             f"(max {100 * f.max:.2f}%). Noise floor: {100 * fl.mean:.2f}%, what a perfect model would score with "
             f"this run's noise (each image's background noise, the same peak height, rounding and preparation); "
-            f"the model's own misfit is what lies above it. Paper: {PAPER_FIDELITY_PERCENT}%.")
+            f"the model's own misfit is what lies above it. Paper: {PAPER_FIDELITY_PERCENT}%."
+            + (f" {ev.n - f.n_valid} sample(s) without a valid estimate by any method (a dark or lost image) are "
+               f"not in these statistics." if f.n_valid < ev.n else ""))
     return Section("Image fidelity", f"<p>{html.escape(text)}</p>", text)
 
 

@@ -149,7 +149,8 @@ def error_map_data(ev: Evaluation) -> PolarMap:
 def fidelity_map_data(ev: Evaluation) -> PolarMap:
     """Fig. 7: rms image difference (percent of the peak) over the field of view."""
     values = 100 * np.asarray(ev.fidelity, dtype=float)
-    valid = np.isfinite(values)
+    valid = np.isfinite(values) & ev.fidelity_used
+    values = np.where(valid, values, np.nan)
     panel = PolarPanel("rms difference, logged - simulated image", values, valid, colour_scale(values, "%"),
                        "rms image difference, % of peak")
     return PolarMap(ev.zeta_deg, ev.az_deg, float(max(ev.zeta_hi_deg.max(), 1.0)), [[panel]],
@@ -158,8 +159,10 @@ def fidelity_map_data(ev: Evaluation) -> PolarMap:
 
 def fidelity_title(ev: Evaluation) -> str:
     f, fl = ev.fidelity_stats(), ev.fidelity_floor_stats()
+    excl = ev.n - f.n_valid
     return (f"Image fidelity: weighted mean {100 * f.mean:.2f}% of the peak; noise floor {100 * fl.mean:.2f}% "
-            f"(a perfect model with this run's noise); paper {PAPER_FIDELITY_PERCENT}%")
+            f"(a perfect model with this run's noise); paper {PAPER_FIDELITY_PERCENT}%"
+            + (f"\n{excl} sample(s) without any valid estimate excluded" if excl else ""))
 
 
 def _draw_polar_panel(fig, ax, pm: PolarMap, p: PolarPanel):
@@ -180,6 +183,10 @@ def _draw_polar_panel(fig, ax, pm: PolarMap, p: PolarPanel):
     ax.grid(True, alpha=0.35, lw=0.6)
     ax.tick_params(axis="x", labelsize=6, pad=0)
     ax.set_title(p.title, fontsize=7.5)
+    if not np.isfinite(p.scale.data_max):  # nothing to colour: no bar that would claim a range
+        ax.text(0.5, -0.1, "no valid samples: no colour scale", transform=ax.transAxes, ha="center", va="top",
+                fontsize=6, color="#a00000")
+        return sc, None
     cb = fig.colorbar(sc, ax=ax, shrink=0.8, extend=p.scale.extend, pad=0.12)
     cb.set_label(p.colour_label, fontsize=7)
     cb.ax.tick_params(labelsize=6)
@@ -214,7 +221,8 @@ def draw_polar_map(pm: PolarMap):
         for j, p in enumerate(row):
             _draw_polar_panel(fig, axes[i, j], pm, p)
     fig.suptitle(pm.suptitle, fontsize=9)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    height = fig.get_size_inches()[1]
+    fig.tight_layout(rect=(0, 0.45 / height, 1, 1 - 0.35 / height))
     _marker_legend(fig, pm.legend)
     return fig
 
@@ -231,6 +239,7 @@ class FidelityData:
     mean_percent: float
     floor_mean_percent: float
     paper_percent: float = PAPER_FIDELITY_PERCENT
+    n_excluded: int = 0  # samples without any valid estimate (dark, lost): not in the statistics
 
     @property
     def legend(self) -> list[str]:
@@ -242,8 +251,10 @@ class FidelityData:
 def fidelity_data(ev: Evaluation) -> FidelityData:
     f, fl = ev.fidelity_stats(), ev.fidelity_floor_stats()
     floor = ev.fidelity_floor if ev.fidelity_floor is not None else np.full(ev.n, np.nan)
-    return FidelityData(fidelity_map_data(ev), 100 * np.asarray(ev.fidelity, float), 100 * np.asarray(floor, float),
-                        100 * f.mean, 100 * fl.mean)
+    used = ev.fidelity_used
+    return FidelityData(fidelity_map_data(ev), np.where(used, 100 * np.asarray(ev.fidelity, float), np.nan),
+                        np.where(used, 100 * np.asarray(floor, float), np.nan), 100 * f.mean, 100 * fl.mean,
+                        n_excluded=int(np.sum(~used)))
 
 
 def draw_fidelity(ev: Evaluation):

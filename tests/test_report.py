@@ -171,6 +171,23 @@ def test_fidelity_colour_range_fits_the_data_and_floor_is_shown():
         fig.clf()
 
 
+def test_fidelity_leaves_out_samples_no_method_could_read():
+    fid = np.linspace(0.018, 0.038, 400)
+    e = np.full(400, 0.01)
+    dark = np.arange(0, 400, 16)  # 25 dark frames: no estimate, and an image unlike any model
+    fid[dark], e[dark] = 0.6, np.nan
+    ev = _evaluation({"nlsq": e, "peak": e.copy()}, fidelity=fid, synthetic=False)
+    assert ev.fidelity_stats().n_valid == 375 and ev.fidelity_stats().max < 0.04
+    d = rf.fidelity_data(ev)
+    s = d.map.panels[0][0].scale
+    assert s.vmax < 3.9 and not s.clipped and d.n_excluded == 25
+    assert "25 sample(s) without any valid estimate excluded" in d.map.suptitle
+    assert rf.INVALID_LABEL in d.map.legend
+    assert ev.to_dict()["fidelity"]["n_used"] == 375
+    h = report_header(ev, _cal(), None, "run.h5")
+    assert "NLSQ: 25 of 400 samples without a valid estimate" in "\n".join(h.warnings)
+
+
 def test_noise_floor_of_a_perfect_model():
     cal = _cal()
     s = survey(0.0, seed=3, n=200)
