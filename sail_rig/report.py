@@ -292,7 +292,8 @@ def build_sections(ctx: ReportContext, extra=()) -> list[Section]:
 
 CSS = ("body{font-family:sans-serif;max-width:1150px;margin:auto;padding:0 1em}table{border-collapse:collapse}"
        "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}table.header th,table.header td"
-       "{text-align:left}td:first-child{text-align:left}.warn{background:#fff0f0;border:1px solid #d08080;padding:4px 10px;margin:8px 0}"
+       "{text-align:left}td:first-child{text-align:left}"
+       ".warn{background:#fff0f0;border:1px solid #d08080;padding:4px 10px;margin:8px 0}"
        ".ok{color:#206020}img{max-width:100%}figcaption{font-size:90%;color:#333}ul.legend{font-size:90%}")
 
 
