@@ -33,13 +33,13 @@ class SampleExport:
     """Everything exported, as arrays (n samples, methods in ``methods`` order)."""
 
     index: np.ndarray  # (n,) row of the run file
-    point: np.ndarray  # (n,) plan point, -1 where the file has none
+    point: np.ndarray | None  # (n,) plan point; None: the file has none (another tool's minimal layout)
     ring: np.ndarray
     time_s: np.ndarray
     joints_deg: np.ndarray  # (n, 3) measured
-    commanded_deg: np.ndarray  # (n, 3), NaN where the file has none
-    exposure: np.ndarray
-    retries: np.ndarray
+    commanded_deg: np.ndarray | None  # (n, 3)
+    exposure: np.ndarray | None
+    retries: np.ndarray | None
     methods: tuple[str, ...]
     peaks_px: np.ndarray  # (n, M, 4), NaN where not valid
     valid: np.ndarray  # (n, M) bool
@@ -56,11 +56,9 @@ class SampleExport:
         return int(self.index.size)
 
 
-def _extra(run, name, shape, fill, dtype):
+def _extra(run, name, dtype):
     v = run.extra.get(name)
-    if v is None:
-        return np.full((run.n,) + shape, fill, dtype=dtype)
-    return np.asarray(v).astype(dtype)
+    return None if v is None else np.asarray(v).astype(dtype)
 
 
 def build(run, cal=None, methods=EXPORT_METHODS, cal_name: str = "") -> SampleExport:
@@ -101,12 +99,11 @@ def build(run, cal=None, methods=EXPORT_METHODS, cal_name: str = "") -> SampleEx
              "sensor_parameters": (f"calibrated ({cal_name or 'calibration of ' + (cal.source or 'a run')})"
                                    if cal is not None
                                    else "Table 1 nominal (no calibration given)")}
-    return SampleExport(index=index.astype(np.int64), point=_extra(run, "point", (), -1, np.int64),
+    return SampleExport(index=index.astype(np.int64), point=_extra(run, "point", np.int64),
                         ring=np.asarray(run.ring, dtype=np.int64), time_s=np.asarray(run.time, dtype=float),
                         joints_deg=np.asarray(run.joints_deg, dtype=float),
-                        commanded_deg=_extra(run, "commanded_deg", (3,), np.nan, float),
-                        exposure=_extra(run, "exposure", (), np.nan, float),
-                        retries=_extra(run, "retries", (), -1, np.int64), methods=methods, peaks_px=peaks,
+                        commanded_deg=_extra(run, "commanded_deg", float), exposure=_extra(run, "exposure", float),
+                        retries=_extra(run, "retries", np.int64), methods=methods, peaks_px=peaks,
                         valid=valid, reason=reason, zeta_deg=zeta, az_deg=az, ref_zeta_deg=ref_z,
                         ref_az_deg=ref_a, error_deg=err, attrs=attrs)
 
@@ -115,11 +112,16 @@ def build(run, cal=None, methods=EXPORT_METHODS, cal_name: str = "") -> SampleEx
 
 
 def columns(ex: SampleExport) -> list[tuple[str, np.ndarray]]:
-    """The CSV's columns in order: (name, values (n,))."""
-    cols = [("index", ex.index), ("point", ex.point), ("ring", ex.ring), ("time_s", ex.time_s)]
-    cols += [(f"commanded_{j}_deg", ex.commanded_deg[:, k]) for k, j in enumerate(JOINT_NAMES)]
+    """The CSV's columns in order: (name, values (n,)); a field the run file lacks is a column of
+    empty cells (the columns are the same for every run file)."""
+    none = np.full(ex.n, None, dtype=object)
+    cmd = ex.commanded_deg
+    cols = [("index", ex.index), ("point", none if ex.point is None else ex.point), ("ring", ex.ring),
+            ("time_s", ex.time_s)]
+    cols += [(f"commanded_{j}_deg", none if cmd is None else cmd[:, k]) for k, j in enumerate(JOINT_NAMES)]
     cols += [(f"{j}_deg", ex.joints_deg[:, k]) for k, j in enumerate(JOINT_NAMES)]
-    cols += [("exposure", ex.exposure), ("retries", ex.retries)]
+    cols += [("exposure", none if ex.exposure is None else ex.exposure),
+             ("retries", none if ex.retries is None else ex.retries)]
     if ex.ref_zeta_deg is not None:
         cols += [("ref_zeta_deg", ex.ref_zeta_deg), ("ref_az_deg", ex.ref_az_deg)]
     for j, m in enumerate(ex.methods):
@@ -133,6 +135,8 @@ def columns(ex: SampleExport) -> list[tuple[str, np.ndarray]]:
 
 
 def _cell(v) -> str:
+    if v is None:
+        return ""
     if isinstance(v, (float, np.floating)):
         return "" if not math.isfinite(v) else repr(float(v))  # shortest text that reads back exactly
     if isinstance(v, (np.integer, int)):
@@ -197,6 +201,9 @@ def to_dataset(ex: SampleExport):
                           {"long_name": "commanded joint angles", "units": "degree"}),
         "exposure": (s, ex.exposure, {"long_name": "exposure length (sensor telemetry units)"}),
         "retries": (s, ex.retries, {"long_name": "re-sent requests during the capture"}),
+    }
+    data = {k: v for k, v in data.items() if v[1] is not None}  # fields the run file lacks are left out
+    data.update({
         "peaks_px": (("sample", "estimator", "peak"), ex.peaks_px,
                      {"long_name": "peak positions relative to pixel 0", "units": "pixel"}),
         "valid": (sm, ex.valid.astype(np.int8), {"long_name": "estimate valid", "flag_values": np.array([0, 1], "i1"),
@@ -205,7 +212,7 @@ def to_dataset(ex: SampleExport):
         "zeta_deg": (sm, ex.zeta_deg, {"long_name": "boresight angle of the estimated sun direction",
                                        "units": "degree"}),
         "az_deg": (sm, ex.az_deg, {"long_name": "azimuth of the estimated sun direction", "units": "degree"}),
-    }
+    })
     if ex.ref_zeta_deg is not None:
         data["ref_zeta_deg"] = (s, ex.ref_zeta_deg, {"long_name": "boresight angle from Eq. 51 (calibrated)",
                                                      "units": "degree"})

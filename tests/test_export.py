@@ -164,3 +164,26 @@ def test_bad_requests_are_refused(run_and_cal, tmp_path):
     assert rc == 2 and "no such file" in err
     with pytest.raises(SystemExit):
         _main(["export", str(path), "--csv", str(out), "--netcdf", str(tmp_path / "c.nc")])
+
+
+def test_a_minimal_layout_file_exports_with_empty_cells_for_what_it_lacks(tmp_path):
+    import xarray as xr
+
+    from _calib_data import survey, write_run
+
+    path = tmp_path / "other_tool.h5"
+    write_run(path, survey(0.0, seed=2, n=40), image_dtype="uint16")  # the CONVENTIONS minimum only
+    run = read_run(path)
+    out = tmp_path / "min.csv"
+    rc, _, err = _main(["export", str(path), "--csv", str(out)])
+    assert rc == 0, err
+    rows = list(csv.DictReader(open(out, newline="")))
+    assert len(rows) == 40 and [int(r["index"]) for r in rows] == list(range(40))
+    assert all(r["point"] == "" and r["retries"] == "" and r["commanded_theta1_deg"] == "" for r in rows)
+    np.testing.assert_array_equal([float(r["theta2_deg"]) for r in rows], run.joints_deg[:, 1])
+    assert sum(r["nlsq_valid"] == "1" for r in rows) >= 38
+    nc = tmp_path / "min.nc"
+    rc, _, err = _main(["export", str(path), "--netcdf", str(nc)])
+    assert rc == 0, err
+    with xr.open_dataset(nc) as ds:
+        assert "point" not in ds and "retries" not in ds and ds.sizes["sample"] == 40
