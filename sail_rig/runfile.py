@@ -47,6 +47,8 @@ from sail_rig.errors import RunFileError, RunFileLocked  # noqa: F401  (re-expor
 from sail_rig.runlock import WriterLock, current_holder, stale_lock
 from sail_rig.runrepair import hdf5_lock_error
 
+LOCK_PATIENCE_S = 2.0  # how long a writer waits for a brief reader's HDF5 lock to go
+
 FORMAT = "sail-rig-run"
 FORMAT_VERSION = 1
 N_PIXELS = 256
@@ -185,13 +187,22 @@ class RunWriter:
 
     @classmethod
     def _open_for_append(cls, path: Path, lock: WriterLock) -> "RunWriter":
-        try:
-            f = h5py.File(path, "a", libver="latest")
-        except OSError as exc:
-            if hdf5_lock_error(exc):
-                raise RunFileError(path, "is open in another program that holds HDF5's file lock "
-                                   "(an HDF5 viewer, a script); close it there first") from None
-            raise RunFileError(path, f"cannot be opened for writing: {exc}") from None
+        # A reader (read_run of the window or a script polling for the new file) may hold HDF5's
+        # shared lock for a moment just as the writer opens the file: wait that out; a program
+        # that keeps the file open longer is refused.
+        deadline = time.monotonic() + LOCK_PATIENCE_S
+        while True:
+            try:
+                f = h5py.File(path, "a", libver="latest")
+                break
+            except OSError as exc:
+                if hdf5_lock_error(exc):
+                    if time.monotonic() < deadline:
+                        time.sleep(0.02)
+                        continue
+                    raise RunFileError(path, "is open in another program that holds HDF5's file lock "
+                                       "(an HDF5 viewer, a script); close it there first") from None
+                raise RunFileError(path, f"cannot be opened for writing: {exc}") from None
         try:
             f.swmr_mode = True  # at once: from here a crash leaves a file a SWMR reader can copy
         except BaseException:

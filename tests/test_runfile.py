@@ -361,3 +361,38 @@ def test_unequal_extents_after_a_crash_drop_the_last_row(tmp_path):
     w.close()
     run = read_run(path)
     assert run.n == 4 and run.truth.sun_vector.shape == (4, 3)
+
+
+BRIEF_READER = textwrap.dedent("""
+    import time, h5py
+    f = h5py.File({path!r}, "r")  # a plain reader: HDF5's shared file lock
+    print("open", flush=True)
+    time.sleep({hold})
+    f.close()
+    print("closed", flush=True)
+    time.sleep(30)
+""")
+
+
+@pytest.mark.parametrize("hold, ok", [(0.4, True), (5.0, False)])
+def test_writer_waits_out_a_brief_reader_but_not_a_viewer(tmp_path, hold, ok):
+    grid = ring_grid()
+    path = tmp_path / "run.h5"
+    with RunWriter.create(path, rings=rings_of(grid)) as w:
+        w.append(sample(0, grid))
+    proc = subprocess.Popen([sys.executable, "-c", BRIEF_READER.format(path=str(path), hold=hold)],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "open"
+        t0 = time.monotonic()
+        if ok:  # e.g. read_run polling for a new file just as the survey opens it for writing
+            with RunWriter.reopen(path) as w:
+                w.append(sample(1, grid))
+            assert read_run(path).n == 2
+        else:
+            with pytest.raises(RunFileError, match="holds HDF5's file lock"):
+                RunWriter.reopen(path)
+            assert time.monotonic() - t0 >= 1.5
+    finally:
+        proc.kill()
+        proc.wait()
