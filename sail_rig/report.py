@@ -59,15 +59,10 @@ def _attr_json(attrs: dict, key: str) -> dict:
 
 
 def planned_samples(run) -> int | None:
-    """The plan's number of points (from the run file), or None if it does not say."""
-    if run is None:
-        return None
-    n = run.plan.get("n")
-    if isinstance(n, (int, float)) and n > 0:
-        return int(n)
-    if run.plan_points.get("ring") is not None:
-        return int(np.asarray(run.plan_points["ring"]).size)
-    return int(np.sum(run.count)) if run.count.size else None
+    """The survey's planned samples (``evaluation.planned_samples``), or None without a run."""
+    from .evaluation import planned_samples as planned
+
+    return None if run is None else planned(run)
 
 
 def _reason_counts(r) -> str:
@@ -390,7 +385,7 @@ def write_report(ev: Evaluation, cal: Calibration, out_dir, run_name: str = "run
 
 def terminal_summary(ev: Evaluation, header: ReportHeader) -> str:
     """What ``sail-rig report`` prints: the header block and Table 3 with its legend."""
-    return "Report\n" + header.text() + "\n\n" + ev.table(legend=True)
+    return "Report\n" + header.text() + "\n\n" + ev.table(legend=True, warning=False)  # the header has it
 
 
 __all__ = ["PARAM_NAMES", "SECTIONS", "Section", "FigureSpec", "ReportContext", "ReportHeader", "build_sections",
