@@ -65,13 +65,14 @@ def planned_samples(run) -> int | None:
     return None if run is None else planned(run)
 
 
-def _reason_counts(r) -> str:
-    """'12 no peaks found, 3 ...' for the invalid samples of a MethodResult."""
+def _reason_counts(r, which) -> str:
+    """'12 no peaks found, 3 ...' for the samples ``which`` of a MethodResult."""
     reason = np.asarray(r.reason, dtype=object)
-    if reason.size != np.asarray(r.valid).size:
+    which = np.asarray(which, bool)
+    if reason.size != which.size or not np.any(which):
         return ""
-    why = [str(x) or "no sun direction from the peaks" for x in reason[~np.asarray(r.valid, bool)]]
-    names, counts = np.unique(why, return_counts=True) if why else ([], [])
+    why = [str(x) or "no sun direction from the peaks" for x in reason[which]]
+    names, counts = np.unique(why, return_counts=True)
     order = np.argsort(counts)[::-1]
     return ", ".join(f"{counts[i]} {names[i]}" for i in order)
 
@@ -79,20 +80,29 @@ def _reason_counts(r) -> str:
 def report_warnings(ev: Evaluation, cal: Calibration, run=None, extra=()) -> list[str]:
     """Every condition a reader must know before trusting the numbers."""
     out = list(extra)
+    use = ev.usability.warning()  # valid samples of those planned, and why the rest are not
+    if use and use not in out:
+        out.append(use)
     planned = planned_samples(run)
     if planned is not None and run is not None and run.n < planned:
         out.append(f"run incomplete: {run.n} of {planned} planned samples recorded")
+    some = (np.any([np.asarray(r.valid, bool) for r in ev.real.values()], axis=0) if ev.real
+            else np.zeros(ev.n, dtype=bool))
     for m, r in ev.real.items():
         s = r.stats
         label = METHOD_LABELS.get(m, m)
+        valid = np.asarray(r.valid, bool)
+        own = ~valid & some  # lost by this method although another measured them (not in the line above)
+        reasons = _reason_counts(r, own)
         if s.n_valid == 0:
             out.append(f"{label}: no valid samples of {s.n}; its statistics are undefined")
-        elif s.n_valid < s.n:
-            reasons = _reason_counts(r)
-            head = (f"too few valid samples, {s.n_valid} of {s.n} ({100 * s.n_valid / max(s.n, 1):.0f}%, below "
-                    f"{100 * MIN_VALID_FRACTION:.0f}%)" if s.n_valid < MIN_VALID_FRACTION * s.n
-                    else f"{s.n - s.n_valid} of {s.n} samples without a valid estimate")
-            out.append(f"{label}: {head}" + (f" ({reasons})" if reasons else ""))
+        elif s.n_valid < MIN_VALID_FRACTION * s.n:
+            out.append(f"{label}: too few valid samples, {s.n_valid} of {s.n} ({100 * s.n_valid / max(s.n, 1):.0f}%, "
+                       f"below {100 * MIN_VALID_FRACTION:.0f}%)" + (f"; of those other methods measured: {reasons}"
+                                                                     if reasons else ""))
+        elif np.any(own):
+            out.append(f"{label}: {int(own.sum())} sample(s) that other methods measured have no valid estimate "
+                       f"({reasons})")
     for m, why in ev.unavailable.items():
         out.append(f"{METHOD_LABELS.get(m, m)} not run: {why}")
     if not cal.converged:

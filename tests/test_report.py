@@ -33,7 +33,7 @@ def _result(method, errors, weights, rng):
     valid = np.isfinite(errors)
     ang = rng.uniform(0, 2 * np.pi, errors.size)
     vec = np.where(valid[:, None], np.stack([errors * np.cos(ang), errors * np.sin(ang)], axis=1), np.nan)
-    return MethodResult(method, errors, vec, valid, weights)
+    return MethodResult(method, errors, vec, valid, weights, reason=np.where(valid, "", "no signal").astype(object))
 
 
 def _evaluation(errors: dict, fidelity=None, synthetic=True, n=400):
@@ -185,7 +185,13 @@ def test_fidelity_leaves_out_samples_no_method_could_read():
     assert rf.INVALID_LABEL in d.map.legend
     assert ev.to_dict()["fidelity"]["n_used"] == 375
     h = report_header(ev, _cal(), None, "run.h5")
-    assert "NLSQ: 25 of 400 samples without a valid estimate" in "\n".join(h.warnings)
+    assert h.warnings == [ev.usability.warning()]  # said once, not again per method
+    assert h.warnings[0].startswith("results from 375 of 400 planned samples valid")
+    e2 = e.copy()
+    e2[[1, 2]] = np.nan  # two more lost by NLSQ alone
+    ev2 = _evaluation({"nlsq": e2, "peak": e.copy()}, fidelity=fid, synthetic=False)
+    w2 = report_header(ev2, _cal(), None, "run.h5").warnings
+    assert len(w2) == 2 and w2[1].startswith("NLSQ: 2 sample(s) that other methods measured have no valid estimate")
 
 
 def test_noise_floor_of_a_perfect_model():

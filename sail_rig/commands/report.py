@@ -51,9 +51,7 @@ def run(args) -> int:
     cal = load_calibration(args.cal)
     run_data = load_run(args.run)
     ev = usable_evaluation(args, run_data, cal)
-    warning = ev.usability.warning()
-    header = report_header(ev, cal, run_data, args.run, args.cal, seed=args.seed,
-                           extra_warnings=[warning] if warning else [])
+    header = report_header(ev, cal, run_data, args.run, args.cal, seed=args.seed)  # with the usability warning
     try:
         files = write_report(ev, cal, args.out, run_name=args.run, cal_name=args.cal, run=run_data, pdf=args.pdf,
                              seed=args.seed, header=header)
