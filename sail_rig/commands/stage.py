@@ -7,6 +7,17 @@ import sys
 
 NAME = "stage"
 HELP = "Operate the rotary table: status, move, home, stop."
+DESCRIPTION = """\
+Operate the rotary table by hand: read its status, move it to joint angles (or by
+them), home it, stop it. A target past a software limit is refused before anything
+is sent to the controller. Ctrl-C during a move stops the table.
+
+  sail-rig stage --config RIG.toml status [--json]
+  sail-rig stage --config RIG.toml move 0 -30 45
+  sail-rig stage --sim move 0 5 0 --relative
+
+Joint angles are theta1, theta2, theta3 of axes X, Y, Z (outer to inner), degrees.
+"""
 
 
 def add_arguments(parser):
@@ -22,12 +33,14 @@ def add_arguments(parser):
     p = sub.add_parser("move", help="move to joint angles (deg), or by them with --relative")
     # Three positionals, not nargs=3 with a tuple metavar: argparse (3.11) cannot print that in
     # --help or in its "required" message.
-    for i in (1, 2, 3):
-        p.add_argument(f"theta{i}", type=finite, metavar=f"THETA{i}", help=f"joint {i} angle, deg")
+    for i, axis in zip((1, 2, 3), "XYZ"):
+        p.add_argument(f"theta{i}", type=finite, metavar=f"THETA{i}", help=f"joint {i} (axis {axis}) angle, deg")
     p.add_argument("--relative", action="store_true", help="angles are offsets from the commanded position")
-    p.add_argument("--timeout", type=timeout, default=None, metavar="S", help="give up waiting after S seconds")
+    p.add_argument("--timeout", type=timeout, default=None, metavar="S",
+                   help="stop the table if the move has not ended after S seconds (default: wait)")
     p = sub.add_parser("home", help="home every axis")
-    p.add_argument("--timeout", type=timeout, default=None, metavar="S", help="give up waiting after S seconds")
+    p.add_argument("--timeout", type=timeout, default=None, metavar="S",
+                   help="stop the table if homing has not ended after S seconds (default: wait)")
     sub.add_parser("stop", help="decelerate every axis to rest")
 
 

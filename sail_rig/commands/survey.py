@@ -15,33 +15,58 @@ from sail_rig.cli import UserError
 
 NAME = "survey"
 HELP = "Run the 400-point ring survey (or continue one with --resume) and log it to a run file."
+DESCRIPTION = """\
+Run the ring survey: sun directions in rings about the boresight out to --zeta-max,
+each ring's share of the points proportional to its solid angle (Eqs. 48-50). The
+plan is checked against the software limits before anything moves. Every sample
+(image, measured and commanded joints, telemetry, retries) is written and flushed to
+the run file before the next move, so the file can be read while it grows and a
+survey stopped by Ctrl-C, a fault or a crash continues with --resume.
+
+  sail-rig survey --sim --out RUN.h5                # simulated rig, modelled time
+  sail-rig survey --config RIG.toml --out RUN.h5    # the real rig
+  sail-rig survey --config RIG.toml --evaluation --out EVAL.h5
+  sail-rig survey --resume RUN.h5                   # continue an interrupted survey
+
+The grid recipe, the run-file layout and the rig configuration: docs/conventions.md.
+"""
 
 
 def add_arguments(p):
     from ._common import input_file, integer, number, output_file, seed, text_value
 
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--sim", action="store_true", help="the simulated rig")
-    src.add_argument("--config", metavar="RIG.toml", type=input_file, help="the rig configuration")
-    src.add_argument("--resume", metavar="RUN.h5", type=input_file, help="continue an interrupted survey")
-    p.add_argument("--out", metavar="RUN.h5", type=output_file, help="run file to write")
-    p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points (default 400)")
+    src.add_argument("--sim", action="store_true",
+                     help="the simulated rig (in process, modelled time: a survey takes seconds)")
+    src.add_argument("--config", metavar="RIG.toml", type=input_file,
+                     help="the rig configuration (docs/conventions.md)")
+    src.add_argument("--resume", metavar="RUN.h5", type=input_file,
+                     help="continue an interrupted survey: the same plan and rig, from the file")
+    p.add_argument("--out", metavar="RUN.h5", type=output_file, help="run file to write (required unless --resume)")
+    p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points")
     p.add_argument("--zeta-max", type=number(0, 90, lo_open=True, hi_open=True, unit="deg",
                                              why="the sun must be in front of the sensor"),
-                   default=70.0, metavar="DEG", help="largest boresight angle")
-    p.add_argument("--rings", type=integer(2, MAX_RINGS), default=13, help="number of rings")
+                   default=70.0, metavar="DEG", help="largest boresight angle, deg")
+    p.add_argument("--rings", type=integer(2, MAX_RINGS), default=13,
+                   help="number of rings, the first on the boresight")
     p.add_argument("--az-offset", type=number(-1, 1, unit="steps"), default=0.0, metavar="STEPS",
-                   help="azimuth offset in steps of each ring (0.5: the evaluation survey)")
-    p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
-    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine", help="visiting order")
+                   help="azimuth offset of every ring in steps of that ring; 0.5 is the evaluation survey")
+    p.add_argument("--evaluation", action="store_true",
+                   help="the evaluation survey: --az-offset 0.5, points the calibration survey never saw")
+    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine",
+                   help="visiting order; serpentine sweeps each ring by Z from its nearer end, "
+                        "grid keeps the grid's order")
     p.add_argument("--settle", type=number(0, MAX_SETTLE_S, unit="s"), default=0.05, metavar="S",
-                   help="extra settle time after each move is reported done (default 0.05 s)")
+                   help="extra settle time, s, after each move is reported done")
     p.add_argument("--note", default="", type=text_value, help="operator's note stored in the run file")
-    p.add_argument("--wire", choices=("pty", "tcp"), help="simulated rig: real drivers against wire-level emulators")
+    p.add_argument("--wire", choices=("pty", "tcp"),
+                   help="simulated rig: run the real ESP301 and SS-330 drivers against their wire-level "
+                        "emulators (default: in process, no wire)")
     p.add_argument("--realtime", action="store_true", help="simulated rig: real time instead of modelled time")
-    p.add_argument("--seed", type=seed, help="simulated rig: random seed")
+    p.add_argument("--seed", type=seed,
+                   help="simulated rig: random seed (default: the configuration's [sim] seed, 1)")
     p.add_argument("--fault-rate", type=number(0, 0.5, hi_open=True), default=0.0, metavar="P",
-                   help="with --wire: drop or corrupt this fraction of the emulators' replies (e.g. 0.01)")
+                   help="with --wire: the share of the emulators' replies dropped or corrupted, e.g. 0.01")
     p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -87,7 +112,11 @@ def check_resume_options(args, path, info) -> None:
 
 
 class Progress:
-    """Progress bar observer (runs on the engine's event thread)."""
+    """Progress bar observer (runs on the engine's event thread).
+
+    The retry and suspension counts are the engine's running totals carried by every
+    event, so the bar shows the same figures the summary prints at the end.
+    """
 
     def __init__(self, stream=None, quiet: bool = False):
         self.stream = stream if stream is not None else sys.stderr  # the stderr of now, not of import time
@@ -97,19 +126,23 @@ class Progress:
         self.first_done = None
         self.n_start = 0
         self.retries = 0
+        self.suspensions = 0
         self.last_pct = -1
+        self._drawn = None  # (retries, suspensions) of the last bar drawn
 
     def __call__(self, ev) -> None:
+        self.retries = getattr(ev, "retries", self.retries)
+        self.suspensions = getattr(ev, "suspensions", self.suspensions)
         if ev.kind == "run_started":
             self.t0 = time.monotonic()
             self.n_start = ev.n_done
-        elif ev.kind == "retry":
-            self.retries += 1
         elif ev.kind in ("suspended", "unsuspended", "fault"):
             msg = ev.data.get("reason") or ev.data.get("message") or ""
             self._line(f"{ev.kind} at point {ev.point}: {msg}" if msg else f"{ev.kind} at point {ev.point}")
         elif ev.kind == "recorded" and not self.quiet:
             self._bar(ev.n_done, ev.n_total)
+        elif ev.kind == "run_finished" and not self.quiet and self._drawn != (self.retries, self.suspensions):
+            self._bar(ev.n_done, ev.n_total, force=True)  # counts changed after the last point
 
     def _line(self, text: str) -> None:
         if self.tty:
@@ -117,7 +150,7 @@ class Progress:
         self.stream.write(text + "\n")
         self.stream.flush()
 
-    def _bar(self, done: int, total: int) -> None:
+    def _bar(self, done: int, total: int, force: bool = False) -> None:
         elapsed = time.monotonic() - self.t0
         this_run = done - self.n_start
         rate = this_run / elapsed if elapsed > 0 else 0.0
@@ -126,14 +159,15 @@ class Progress:
         width = 30
         fill = int(width * done / total) if total else width
         text = (f"[{'#' * fill}{'.' * (width - fill)}] {done}/{total} {pct:3d}%  {rate:6.1f} pt/s  "
-                f"ETA {_fmt(eta)}  retries {self.retries}")
+                f"ETA {_fmt(eta)}  retries {self.retries}  suspensions {self.suspensions}")
         if self.tty:
             self.stream.write("\r" + text)
             self.stream.flush()
-        elif pct // 10 != self.last_pct // 10 or done == total:
+        elif force or pct // 10 != self.last_pct // 10 or done == total:
             self.stream.write(text + "\n")
             self.stream.flush()
         self.last_pct = pct
+        self._drawn = (self.retries, self.suspensions)
 
 
 class CaptureLog:
