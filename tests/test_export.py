@@ -172,7 +172,7 @@ def test_a_minimal_layout_file_exports_with_empty_cells_for_what_it_lacks(tmp_pa
     from _calib_data import survey, write_run
 
     path = tmp_path / "other_tool.h5"
-    write_run(path, survey(0.0, seed=2, n=40), image_dtype="uint16")  # the CONVENTIONS minimum only
+    write_run(path, survey(0.0, seed=2, n=40), image_dtype="uint16")  # the minimum layout only (docs/conventions.md)
     run = read_run(path)
     out = tmp_path / "min.csv"
     rc, _, err = _main(["export", str(path), "--csv", str(out)])
