@@ -33,7 +33,7 @@ def _result(method, errors, weights, rng):
     valid = np.isfinite(errors)
     ang = rng.uniform(0, 2 * np.pi, errors.size)
     vec = np.where(valid[:, None], np.stack([errors * np.cos(ang), errors * np.sin(ang)], axis=1), np.nan)
-    return MethodResult(method, errors, vec, valid, weights)
+    return MethodResult(method, errors, vec, valid, weights, reason=np.where(valid, "", "no signal").astype(object))
 
 
 def _evaluation(errors: dict, fidelity=None, synthetic=True, n=400):
@@ -169,6 +169,29 @@ def test_fidelity_colour_range_fits_the_data_and_floor_is_shown():
         assert "% of peak" in hist.get_xlabel()
     finally:
         fig.clf()
+
+
+def test_fidelity_leaves_out_samples_no_method_could_read():
+    fid = np.linspace(0.018, 0.038, 400)
+    e = np.full(400, 0.01)
+    dark = np.arange(0, 400, 16)  # 25 dark frames: no estimate, and an image unlike any model
+    fid[dark], e[dark] = 0.6, np.nan
+    ev = _evaluation({"nlsq": e, "peak": e.copy()}, fidelity=fid, synthetic=False)
+    assert ev.fidelity_stats().n_valid == 375 and ev.fidelity_stats().max < 0.04
+    d = rf.fidelity_data(ev)
+    s = d.map.panels[0][0].scale
+    assert s.vmax < 3.9 and not s.clipped and d.n_excluded == 25
+    assert "25 sample(s) without any valid estimate excluded" in d.map.suptitle
+    assert rf.INVALID_LABEL in d.map.legend
+    assert ev.to_dict()["fidelity"]["n_used"] == 375
+    h = report_header(ev, _cal(), None, "run.h5")
+    assert h.warnings == [ev.usability.warning()]  # said once, not again per method
+    assert h.warnings[0].startswith("results from 375 of 400 planned samples valid")
+    e2 = e.copy()
+    e2[[1, 2]] = np.nan  # two more lost by NLSQ alone
+    ev2 = _evaluation({"nlsq": e2, "peak": e.copy()}, fidelity=fid, synthetic=False)
+    w2 = report_header(ev2, _cal(), None, "run.h5").warnings
+    assert len(w2) == 2 and w2[1].startswith("NLSQ: 2 sample(s) that other methods measured have no valid estimate")
 
 
 def test_noise_floor_of_a_perfect_model():
