@@ -21,6 +21,7 @@ import textwrap
 # In the order of work on a rig (the order ``sail-rig --help`` lists them in).
 COMMANDS = [
     "sail_rig.commands.demo",
+    "sail_rig.commands.check",
     "sail_rig.commands.stage",
     "sail_rig.commands.survey",
     "sail_rig.commands.calibrate",

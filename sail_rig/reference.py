@@ -28,6 +28,7 @@ import json
 import logging
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -112,3 +113,84 @@ def recall(stage, stage_config) -> list[str]:
         notes.append(f"axes {', '.join(lost)}: positions lost since the last session (motors found off that "
                      "were left on: a power cycle?); home them")
     return notes
+
+
+# --------------------------------------------------------------------------- runs and their reference
+FRAME_HOME, FRAME_POWER_UP = "home", "power-up"
+
+
+def run_reference_attrs(stage) -> dict:
+    """What a new run file records about the stage's reference (``--resume`` reads it back)."""
+    try:
+        states = stage.motor_state()
+        ident = stage.identify()
+    except Exception as exc:  # metadata: never worth losing a run over
+        return {"stage_reference": "unknown", "stage_id": f"(failed: {exc})"}
+    ref = [bool(s.referenced) for s in states]
+    return {"stage_id": ident, "stage_referenced": json.dumps(ref),
+            "stage_reference": FRAME_HOME if all(ref) else FRAME_POWER_UP,
+            "stage_positions_lost": ""}
+
+
+def positions_lost_attr(message: str, point: int | None) -> str:
+    return json.dumps({"time": time.time(), "point": point, "message": message})
+
+
+class ReferenceRefused(Exception):
+    """A resume that would move on positions that may be lost: the message says what to do."""
+
+
+@dataclass(frozen=True)
+class ResumePlan:
+    action: str  # "continue", "home", "assume"
+    why: str  # what was found (empty when nothing was lost)
+
+
+def plan_resume(stage, attrs: dict, n_recorded: int, *, home: bool, assume: bool, path="RUN.h5",
+                stage_cmd: str = "sail-rig stage --config RIG.toml") -> ResumePlan:
+    """How a run can go on without moving on lost positions; nothing moves here.
+
+    Lost when the run file says so (a survey stopped by ``PositionLost``), when the stage says so
+    (this process saw it, or ``recall`` found motors off that were left on), or when every motor is off
+    and every axis reads 0 (a controller just powered up).  Then the recorded points are in a frame the
+    controller no longer counts from: a run recorded after a home continues once the axes are homed
+    again (now, or ``--home``); one counted from the power-up position cannot be brought back by a home,
+    only by the operator's word (``--assume-referenced``).
+    """
+    if assume:
+        return ResumePlan("assume", "--assume-referenced")
+    if n_recorded == 0:
+        return ResumePlan("home" if home else "continue", "")
+    marker = attrs.get("stage_positions_lost") or ""
+    states = stage.motor_state()
+    reasons = []
+    if marker:
+        try:
+            m = json.loads(marker)
+            reasons.append(f"the survey stopped at point {m.get('point')}: {m.get('message', '')}".rstrip(": "))
+        except ValueError:
+            reasons.append("the run file says so")
+    if any(s.position_lost for s in states):
+        reasons.append("the stage lost its positions (motors found off that were left on)")
+    if not all(s.referenced for s in states) and all(not s.enabled for s in states):
+        actual = np.asarray(stage.actual_deg(), dtype=float)
+        if np.all(np.abs(actual) < 1e-3):
+            reasons.append("every motor is off and every axis reads 0, as after a power-up")
+    if not reasons:
+        return ResumePlan("home" if home else "continue", "")
+    why = "; ".join(reasons)
+    frame = attrs.get("stage_reference", "unknown")
+    if frame == FRAME_HOME:
+        if all(s.referenced for s in states):
+            return ResumePlan("continue", why + "; homed since")
+        if home:
+            return ResumePlan("home", why)
+        raise ReferenceRefused(
+            f"positions may be lost ({why}): the {n_recorded} points recorded count from the stage's home, so "
+            f"home the axes first: `sail-rig survey --resume {path} --home` (or `{stage_cmd} home --enable`, then "
+            f"--resume), or, if they stand where they were, `--assume-referenced`; nothing moved")
+    raise ReferenceRefused(
+        f"positions may be lost ({why}): the {n_recorded} points recorded count from where the table stood at "
+        f"power-up (the run was not started after a home), so a home cannot bring that frame back.  If the "
+        f"table stands at that zero again, say `--assume-referenced`; otherwise start a new run (after "
+        f"`{stage_cmd} home --enable`, so that it can be resumed after a power cycle); nothing moved")

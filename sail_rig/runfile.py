@@ -271,6 +271,12 @@ class RunWriter:
         self._n = i + 1
         return i
 
+    def set_attrs(self, **attrs: str) -> None:
+        """Write (or replace) root attributes and flush (e.g. the stage's lost positions, for --resume)."""
+        for k, v in attrs.items():
+            self._f.attrs[k] = v
+        self._f.flush()
+
     def close(self) -> None:
         """Close the file (clean: it opens everywhere) and release the writer lock."""
         try:

@@ -17,6 +17,7 @@ from typing import Iterable
 import numpy as np
 
 from sail_rig.config import AxisConfig, RigConfig, SensorConfig, SimConfig, StageConfig
+from sail_rig.reference import run_reference_attrs
 from sail_rig.rig import Rig, open_rig
 from sail_rig.runfile import RunFileError, RunWriter, read_run
 from sequences.engine import Engine, EngineSettings
@@ -113,7 +114,8 @@ def create_run(path, rig: Rig, plan: Plan, options: RigOptions, note: str = "", 
         sensor_id = f"(identify failed: {exc})"
     attrs = {"note": note, "rig_config": json.dumps(config_to_dict(rig.config)),
              "rig_options": json.dumps(options.as_dict()), "rig_description": rig.description,
-             "sensor_id": sensor_id, "simulated": bool(rig.simulated), "plan_name": plan.name}
+             "rig_kind": rig.kind, "sensor_id": sensor_id, "simulated": bool(rig.simulated), "plan_name": plan.name,
+             **run_reference_attrs(rig.stage)}
     return RunWriter.create(path, rings=plan.rings, plan=plan.parameters, plan_points=plan.plan_points(),
                             attrs=attrs, truth=rig.world.describe() if rig.simulated else None,
                             overwrite=overwrite, lock=lock)
@@ -127,6 +129,7 @@ class Resumed:
     truth: dict | None
     n_recorded: int
     last_time: float | None = None  # POSIX s of the latest sample recorded (modelled clock continues after it)
+    attrs: dict = field(default_factory=dict)  # the run file's root attributes (the stage's reference, ...)
 
 
 def read_resume_info(path) -> Resumed:
@@ -144,7 +147,7 @@ def read_resume_info(path) -> Resumed:
         raise RunFileError(path, f"its plan cannot be rebuilt: {exc}") from None
     truth = run.truth.parameters if run.truth is not None else None
     t = run.time[np.isfinite(run.time)]
-    return Resumed(config, options, plan, truth, run.n, float(t.max()) if t.size else None)
+    return Resumed(config, options, plan, truth, run.n, float(t.max()) if t.size else None, dict(run.attrs))
 
 
 def _same(a, b) -> bool:
@@ -186,5 +189,7 @@ class Session:
 def make_engine(rig: Rig, plan: Plan, writer: RunWriter, observers: Iterable = (),
                 settings: EngineSettings | None = None) -> Engine:
     clock = rig.world.clock if rig.world is not None and not rig.world.realtime else None
+    if settings is None:
+        settings = EngineSettings(enable_motors=rig.config.stage.enable_on_connect)
     return Engine(plan, rig.stage, rig.sensor, writer, clock=clock, observers=observers, settings=settings,
                   truth=rig.truth if rig.simulated else None)

@@ -68,6 +68,12 @@ def add_arguments(p):
     p.add_argument("--fault-rate", type=number(0, 0.5, hi_open=True), default=0.0, metavar="P",
                    help="with --wire: the share of the emulators' replies dropped or corrupted, e.g. 0.01")
     p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
+    p.add_argument("--home", action="store_true",
+                   help="home the axes before the first point (a run recorded after a home can be resumed after a "
+                        "power cycle; with --resume after lost positions: re-reference, then continue)")
+    p.add_argument("--assume-referenced", action="store_true",
+                   help="take the axes as referenced (the operator's word: the table stands where the run's "
+                        "positions count from); with --resume after lost positions, continue without homing")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--capture-log", metavar="FILE", help=argparse.SUPPRESS)  # reliability tests: point, sha1
@@ -274,12 +280,14 @@ def run(args) -> int:
             rig.close()
         raise
     try:
+        resume_plan = _preflight(args, rig, path, info if args.resume else None, writer is None)
         bad = plan.preflight(rig.stage.limits(), [a.name for a in rig.config.stage.axes])
         if bad:
             lines = "\n  ".join(str(b) for b in bad[:20])
             more = f"\n  ... and {len(bad) - 20} more" if len(bad) > 20 else ""
             raise UserError(f"pre-flight check: {len(bad)} target(s) outside the software limits, "
                             f"nothing moved:\n  {lines}{more}")
+        _reference(args, rig, resume_plan, writer)
         if writer is None:
             writer = create_run(path, rig, plan, options, note=args.note, overwrite=args.overwrite, lock=lock)
     except BaseException:
@@ -328,6 +336,7 @@ def run(args) -> int:
                   file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, old_term)
+        lost = _note_lost_positions(result.get("summary"), writer, engine)
         session.close()
     if progress.tty and not args.quiet:
         sys.stderr.write("\n")
@@ -337,12 +346,101 @@ def run(args) -> int:
         print(f"interrupted; continue with:  sail-rig survey --resume {path}")
         return 130
     s = result["summary"]
-    print(f"{s.state.value}: {s.n_recorded}/{s.n_total} points recorded in {path} "
+    print(f"{s.state.value}: {s.n_recorded}/{s.n_total} points recorded in {path} on the {rig.kind} "
           f"({s.n_this_run} this run, {_fmt(s.elapsed_s)} wall, {_fmt(s.modelled_s)} rig time, "
           f"{s.retries} retries, {s.suspensions} suspensions)")
     if s.state is not State.FINISHED:
         if s.message:
             print(f"reason: {s.message}")
-        print(f"the run file is consistent; continue with:  sail-rig survey --resume {path}")
+        if lost:
+            print(f"the run file is consistent and says the stage lost its positions; home the axes and continue "
+                  f"with:  sail-rig survey --resume {path} --home")
+        else:
+            print(f"the run file is consistent; continue with:  sail-rig survey --resume {path}")
         return 130 if interrupted else 1
     return 0
+
+
+def _stage_cmd(config) -> str:
+    return f"sail-rig stage --config {config.path}" if config.path else "sail-rig stage --config RIG.toml"
+
+
+def _preflight(args, rig, path, info, new_run: bool):
+    """The checks of ``sail-rig check`` before anything moves (the sensor answers, the stage is ready),
+    and, for --resume, how the run can go on without moving on lost positions."""
+    from drivers.errors import DeviceError
+    from sail_rig.preflight import check_rig
+    from sail_rig.reference import ReferenceRefused, plan_resume
+
+    resume_plan = None
+    if info is not None:
+        try:
+            resume_plan = plan_resume(rig.stage, info.attrs, info.n_recorded, home=args.home,
+                                      assume=args.assume_referenced, path=path, stage_cmd=_stage_cmd(rig.config))
+        except ReferenceRefused as exc:
+            raise UserError(str(exc)) from None
+        except DeviceError as exc:
+            raise UserError(f"pre-flight: {exc}") from None
+    referencing = args.home or args.assume_referenced or (resume_plan is not None and resume_plan.action != "continue")
+    checks = check_rig(rig, referencing=referencing)
+    failed = [c for c in checks if c.failed]
+    for c in checks:
+        if c.status in ("warn", "FAIL"):
+            print(f"pre-flight {c.line()}")
+    if not failed:
+        n_ok = sum(c.status == "ok" for c in checks)
+        n_warn = sum(c.status == "warn" for c in checks)
+        ident = {c.device: c.detail for c in checks if c.name == "identity"}
+        print(f"pre-flight: {n_ok} checks passed" + (f", {n_warn} warning{'s' if n_warn > 1 else ''}" if n_warn else "")
+              + f" (stage {ident.get('stage', '?')}; sensor {ident.get('sensor', '?')}; `sail-rig check` lists them)")
+    if failed:
+        where = "no run file written" if new_run else f"{path} unchanged"
+        raise UserError(f"pre-flight: {len(failed)} check{'s' if len(failed) > 1 else ''} failed "
+                        f"({'; '.join(f'{c.device} {c.name}' for c in failed)}): nothing moved, {where}")
+    return resume_plan
+
+
+def _reference(args, rig, resume_plan, writer) -> None:
+    """Home, or take the axes as referenced, as the options and the run file ask (after the checks)."""
+    import json as _json
+    import time as _time
+
+    action = resume_plan.action if resume_plan is not None else (
+        "assume" if args.assume_referenced else "home" if args.home else "continue")
+    if resume_plan is not None and resume_plan.why:
+        print(f"resume: positions may have been lost ({resume_plan.why})")
+    if action == "assume":
+        rig.stage.mark_referenced()
+        print("the axes are taken as referenced (--assume-referenced): the run goes on from the positions the "
+              "controller reads")
+    elif action == "home":
+        done = rig.enable_motors("--home")
+        if done:
+            print(done)
+        print("homing every axis (--home)...", flush=True)
+        rig.stage.home().wait(None)
+        print("homed: every axis referenced")
+    if writer is not None and action in ("assume", "home") and resume_plan is not None and resume_plan.why:
+        writer.set_attrs(stage_positions_lost="", stage_rereferenced=_json.dumps(
+            {"time": _time.time(), "how": "homed (--home)" if action == "home" else "--assume-referenced",
+             "why": resume_plan.why}))
+    elif writer is not None and resume_plan is not None and resume_plan.why:
+        writer.set_attrs(stage_positions_lost="", stage_rereferenced=_json.dumps(
+            {"time": _time.time(), "how": "homed since (the stage says every axis is referenced)",
+             "why": resume_plan.why}))
+
+
+def _note_lost_positions(summary, writer, engine) -> bool:
+    """A run stopped because the controller lost its positions: say so in the run file (--resume reads it)."""
+    from drivers.errors import PositionLost
+    from sail_rig.reference import positions_lost_attr
+
+    err = getattr(summary, "error", None)
+    if not isinstance(err, PositionLost) or writer is None:
+        return False
+    point = engine.current_point.index if engine.current_point is not None else None
+    try:
+        writer.set_attrs(stage_positions_lost=positions_lost_attr(str(err), point))
+    except Exception:  # the file stays consistent without the note; --resume still checks the stage
+        pass
+    return True
