@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from drivers import esp301, nsp
 
-STANDARD_BAUDS = {"esp301": (19200, 921600), "ss330": (115200,), "modbus": (9600, 19200, 38400, 115200)}
+STANDARD_BAUDS = {"esp301": (19200, 921600), "ss330": (115200,), "modbus": (9600, 19200, 115200)}
 KIND_NAMES = {"esp301": "an ESP301 controller", "ss330": "an SS-330 sensor (NSP)", "modbus": "Modbus RTU drives"}
 
 
@@ -84,7 +84,7 @@ def _try(ser, kinds, wait_s: float, address: int, host: int) -> tuple[str, str] 
     return None
 
 
-def probe(port: str, baudrate: int | None, expected: str, *, wait_s: float = 0.3,
+def probe(port: str, baudrate: int | None, expected: str, *, wait_s: float = 0.15,
           nsp_address: int = nsp.DEFAULT_SENSOR_ADDRESS,
           host_address: int = nsp.DEFAULT_HOST_ADDRESS) -> Found | None:
     """Who answers at ``port``; ``expected`` ("esp301", "ss330", "modbus") is the device that should."""
@@ -93,8 +93,9 @@ def probe(port: str, baudrate: int | None, expected: str, *, wait_s: float = 0.3
     is_socket = "://" in port
     kinds = ["ss330", "esp301", "modbus"] if not is_socket else ["ss330", "esp301"]
     tries: list[tuple[int | None, list[str]]] = [(baudrate, kinds)]
-    if not is_socket:
-        tries += [(b, [expected]) for b in STANDARD_BAUDS.get(expected, ()) if b != baudrate]
+    if not is_socket:  # each device at its own rates (swapped ports: the other device runs at its rate)
+        order = [expected] + [k for k in kinds if k != expected]
+        tries += [(b, [k]) for k in order for b in STANDARD_BAUDS.get(k, ()) if b != baudrate]
     for baud, ks in tries:
         try:
             ser = serial.serial_for_url(port, baudrate=baud or 9600, timeout=0.05, write_timeout=wait_s)

@@ -145,7 +145,8 @@ def diagnose(exc: PortError, port: str, baudrate: int | None, expected: str, key
     if found is None:
         return exc
     if found.kind != expected:
-        return exc.with_cause(f"{found.describe()} here: are the stage and sensor ports swapped?")
+        return exc.with_cause(f"{found.describe()} here, not {probe.KIND_NAMES.get(expected, expected)}: "
+                              "are the stage and sensor ports swapped?")
     if found.baudrate and baudrate and found.baudrate != baudrate:
         return exc.with_cause(f"{found.describe()}, not at the configured {baudrate}: set {key} = {found.baudrate}")
     return exc

@@ -87,8 +87,10 @@ class Esp301Emulator:
         self._power_up_speeds = [(ax.params.velocity_deg_s, ax.params.acceleration_deg_s2) for ax in self.model.axes]
         self.power_cycles = 0
         self.power_cycle_at_move: int | None = None  # power-cycle half way through the N-th move (1-based)
-        self.moves_received = 0
+        self.moves_received = 0  # move lines (each a line of nPA commands)
+        self._line_moved = False
         self.errors: collections.deque = collections.deque(maxlen=10)
+        self.error_log: list[int] = []
         self._tripped_reported = [None] * n
         self._alarm_reported = [False] * n
         self._buf = b""
@@ -133,6 +135,9 @@ class Esp301Emulator:
         return np.asarray(self.model.actual_deg(), dtype=float) - self.zero
 
     def _count_move(self, i: int) -> None:
+        if self._line_moved:  # one move is one line of nPA commands
+            return
+        self._line_moved = True
         self.moves_received += 1
         if self.power_cycle_at_move is not None and self.moves_received == self.power_cycle_at_move:
             t = self.model.axes[i].t_end - self.model.clock.now()
@@ -195,6 +200,7 @@ class Esp301Emulator:
     def _error(self, code: int) -> None:
         msg = codec.ERRORS.get(code) or codec.AXIS_ERRORS.get(code % 100, "UNKNOWN ERROR")
         self.errors.append((code, msg))
+        self.error_log.append(code)  # every error ever raised (tests: "never a 113")
 
     def _axis_error(self, n: int, code: int) -> None:
         self._error(100 * n + code)
@@ -213,6 +219,7 @@ class Esp301Emulator:
         if self.keep_log:
             self.received.append(line)
         out: list[str] = []
+        self._line_moved = False
         for cmd in line.replace(" ", "").replace("\t", "").upper().split(";"):
             if not cmd:
                 continue

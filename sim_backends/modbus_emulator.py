@@ -213,6 +213,8 @@ class AzEmulator:
             m.reset_alarm(i)
 
     def _count_move(self, i: int) -> None:
+        if i != 0:  # one move is one direct-data write per drive: count the first drive's
+            return
         self.moves_received += 1
         if self.power_cycle_at_move is not None and self.moves_received == self.power_cycle_at_move:
             t = self.model.axes[i].t_end - self.model.clock.now()
