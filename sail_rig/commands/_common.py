@@ -249,3 +249,14 @@ def dumps(obj) -> str:
     from sail_rig.calibration import json_clean
 
     return json.dumps(json_clean(obj), indent=1)
+
+
+def recorded_on(run) -> str:
+    """Which rig recorded a run, for a command's summary ("recorded on the simulated rig (...)")."""
+    a = getattr(run, "attrs", {}) or {}
+    desc = a.get("rig_description") or a.get("rig_kind")
+    if desc:
+        return f"recorded on: {desc}"
+    sim = a.get("simulated")
+    return "recorded on: " + ("a simulated rig" if sim else "a real rig" if sim is not None else
+                              "a rig the file does not name")

@@ -60,7 +60,7 @@ def run(args) -> int:
     from sail_rig.kinematics import LabParams
     from sail_rig.optics import SensorParams
 
-    from ._common import dumps, load_calibration, load_run, refuse_overwrite
+    from ._common import dumps, load_calibration, load_run, recorded_on, refuse_overwrite
 
     refuse_overwrite(args.out, args.overwrite, "calibration")
     fixed = [n.strip() for item in args.fix for n in item.split(",") if n.strip()]
@@ -100,6 +100,7 @@ def run(args) -> int:
         print(dumps(d))
     else:
         print(cal.summary())
+        print(f"  {recorded_on(run_data)}")
         if args.out:
             print(f"  written to {args.out}")
     return 0

@@ -84,7 +84,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from ._common import dumps, load_calibration, load_run
+    from ._common import dumps, load_calibration, load_run, recorded_on
 
     parse_methods(args.methods)
     cal = load_calibration(args.cal)
@@ -96,4 +96,5 @@ def run(args) -> int:
         print(dumps(d))
     else:
         print(ev.table())
+        print(recorded_on(run_data))
     return 0
