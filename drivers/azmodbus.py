@@ -194,13 +194,27 @@ class AzModbusStage(PolledStage):
         except Exception:
             pass
         self._drain.wait(2 * self.timeout_s)  # late replies (RTU has no transaction id) die meanwhile
-        self.client.connect()
+        self._reconnect()
+
+    def _reconnect(self, tries: int = 5) -> bool:
+        """Open the link again; a serial port just closed may stay locked for a moment: try a few times."""
+        for k in range(tries):
+            try:
+                if self.client.connect():
+                    return True
+            except Exception:
+                pass
+            self._drain.wait(0.05 * (k + 1))
+        return False
 
     def write(self, i: int, address: int, values: Sequence[int]) -> None:
         """Write registers once (never retried)."""
         from pymodbus.exceptions import ModbusException
 
         with self._io:
+            if not getattr(self.client, "connected", True) and not self._reconnect():
+                raise DeviceTimeout(f"axis {self.names[i]}: write {address:#06x}: the link to the drives "
+                                    f"at {self.port_name} is down and does not reopen")
             try:
                 if len(values) == 1:
                     rr = self.client.write_register(address, int(values[0]), device_id=self.stations[i])
