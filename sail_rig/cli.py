@@ -19,6 +19,7 @@ COMMANDS = [
     "sail_rig.commands.report",
     "sail_rig.commands.survey",
     "sail_rig.commands.stage",
+    "sail_rig.commands.study",
 ]
 
 
