@@ -65,7 +65,8 @@ class Progress:
     """A one-line progress bar on stderr while blocks finish (quiet: nothing)."""
 
     def __init__(self, total_blocks: int, items_per_block, unit: str = "directions", stream=sys.stderr,
-                 quiet: bool = False):
+                 quiet: bool = False, what: str = "blocks"):
+        self.what = what
         self.total = total_blocks
         self.items = items_per_block  # callable block -> items
         self.unit = unit
@@ -88,8 +89,9 @@ class Progress:
         eta = (self.total_items - self.done_items) / rate if rate > 0 else math.inf
         fill = int(30 * self.done / self.total) if self.total else 30
         eta_s = "--" if not math.isfinite(eta) else f"{int(eta) // 60}m{int(eta) % 60:02d}s"
-        text = (f"[{'#' * fill}{'.' * (30 - fill)}] {self.done}/{self.total} blocks  "
-                f"{self.done_items}/{self.total_items} {self.unit}  {rate:,.0f}/s  ETA {eta_s}")
+        rate_s = f"{rate:,.0f}/s" if rate >= 100 else f"{rate:.3g}/s"
+        text = (f"[{'#' * fill}{'.' * (30 - fill)}] {self.done}/{self.total} {self.what}  "
+                f"{self.done_items}/{self.total_items} {self.unit}  {rate_s}  ETA {eta_s}")
         if self.tty:
             self.stream.write("\r" + text + ("\n" if self.done == self.total else ""))
             self.stream.flush()

@@ -36,6 +36,16 @@ class StudyUnit:
     lab: LabParams = field(default_factory=LabParams)
     amplitudes: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     source: str = "Table 1"
+    simulator_unit: dict | None = None  # the simulator's own description of a drawn unit (TrueUnit.as_dict)
+
+    def true_unit(self):
+        """The unit as the simulated rig's ``TrueUnit`` (its realism effects with these slit amplitudes)."""
+        from sim_backends.sensor_physics import Realism
+        from sim_backends.world import TrueUnit
+
+        if self.simulator_unit is not None:
+            return TrueUnit.from_dict(self.simulator_unit)
+        return TrueUnit(params=self.params, lab=self.lab, realism=Realism(slit_amplitudes=tuple(self.amplitudes)))
 
     def estimator_params(self, knows: str = "construction") -> SensorParams:
         """What the estimator is given: the unit's construction parameters (as a calibration
@@ -67,7 +77,9 @@ def _simulator_draw():
 
 def _from_true_unit(u, source: str) -> StudyUnit:
     amps = getattr(getattr(u, "realism", None), "slit_amplitudes", (1.0, 1.0, 1.0, 1.0))
-    return StudyUnit(params=u.params, lab=u.lab, amplitudes=tuple(float(a) for a in amps), source=source)
+    d = u.as_dict() if hasattr(u, "as_dict") else None
+    return StudyUnit(params=u.params, lab=u.lab, amplitudes=tuple(float(a) for a in amps), source=source,
+                     simulator_unit=d)
 
 
 def draw_unit(rng: np.random.Generator, tolerances: dict | None = None) -> StudyUnit:

@@ -1,0 +1,118 @@
+"""Study building blocks: directions uniform in solid angle, per-block seeds, the reduction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from sail_rig.cli import main
+from sail_rig.optics import forward_peaks
+from sail_rig.ppe import crlb
+from sail_rig.study.directions import STREAM_DIRECTIONS, stream, uniform_directions
+from sail_rig.study.estimators import EstimatorStudy, run_block, run_estimator_study
+from sail_rig.study.reduce import BIN_RATIO, ErrorAccumulator, quantile_from_histogram
+from sail_rig.study.units import StudyUnit, draw_unit, study_units
+
+
+def test_directions_uniform_in_solid_angle():
+    s0 = uniform_directions(np.random.default_rng(1), 20000, 70.0)
+    assert np.allclose(np.linalg.norm(s0, axis=1), 1.0)
+    cz = -s0[:, 2]
+    assert cz.min() >= np.cos(np.radians(70.0)) - 1e-12 and cz.max() <= 1.0
+    # cos(zeta) uniform on [cos 70, 1], azimuth uniform on [0, 2 pi)
+    lo = np.cos(np.radians(70.0))
+    assert stats.kstest((cz - lo) / (1 - lo), "uniform").pvalue > 1e-3
+    az = np.mod(np.arctan2(-s0[:, 1], -s0[:, 0]), 2 * np.pi)
+    assert stats.kstest(az / (2 * np.pi), "uniform").pvalue > 1e-3
+    # ... and not uniform in zeta (that would crowd the boresight)
+    z = np.degrees(np.arccos(cz))
+    assert stats.kstest(z / 70.0, "uniform").pvalue < 1e-6
+
+
+def test_block_results_depend_on_block_index_not_on_the_number_of_blocks():
+    small = EstimatorStudy(n_directions=300, noise=(0.01,), methods=("peak", "nlsq"), block_size=100, seed=9)
+    big = EstimatorStudy(n_directions=900, noise=(0.01,), methods=("peak", "nlsq"), block_size=100, seed=9)
+    a, b = run_block(small, 2), run_block(big, 2)
+    np.testing.assert_array_equal(a.errors.sum, b.errors.sum)
+    np.testing.assert_array_equal(a.errors.hist, b.errors.hist)
+    c = run_block(big, 3)
+    assert not np.array_equal(a.errors.sum, c.errors.sum)  # another block, other directions
+
+
+def test_accumulator_matches_numpy_and_p99_within_a_bin():
+    rng = np.random.default_rng(3)
+    parts, all_e = [], []
+    for _ in range(5):
+        e = rng.lognormal(np.log(0.01), 0.8, 4000)
+        valid = rng.random(e.size) > 0.02
+        reason = np.where(valid, -1, 2)
+        acc = ErrorAccumulator.empty((1,), 4, 3)
+        acc.add(0, np.where(valid, e, np.nan), valid, reason, rng.integers(0, 3, e.size))
+        parts.append(acc)
+        all_e.append(e[valid])
+    tot = ErrorAccumulator.combine(parts)
+    e = np.concatenate(all_e)
+    assert tot.n_valid[0] == e.size and tot.n[0] == 20000
+    assert tot.reasons[0, 2] == 20000 - e.size
+    assert tot.mean[0] == pytest.approx(e.mean(), rel=1e-12)
+    assert tot.rms[0] == pytest.approx(np.sqrt(np.mean(e**2)), rel=1e-12)
+    assert tot.maximum[0] == e.max()
+    assert tot.mean_stderr[0] == pytest.approx(e.std(ddof=1) / np.sqrt(e.size), rel=1e-9)
+    for q in (0.5, 0.9, 0.99):
+        exact = np.quantile(e, q)
+        assert abs(np.log(tot.quantile(q)[0] / exact)) < np.log(BIN_RATIO), q
+    assert np.isnan(quantile_from_histogram(np.zeros((1, tot.hist.shape[-1]), dtype=int), 0.99)[0])
+
+
+def test_study_reduces_the_crlb_of_its_own_directions():
+    spec = EstimatorStudy(n_directions=250, noise=(0.005, 0.02), methods=("centroid",), block_size=100, seed=4)
+    res = run_estimator_study(spec, scheduler="loop", quiet=True)
+    s0 = np.concatenate([uniform_directions(stream(4, STREAM_DIRECTIONS, b), hi - lo, 70.0)
+                         for b, (lo, hi) in enumerate(spec.blocks)])
+    c = crlb(spec.units[0].params, s0, sigma_g=0.02)
+    ds = res.to_dataset()
+    assert ds["crlb_mean_error_deg"].sel(noise=0.02).item() == pytest.approx(np.degrees(c.angle_mean).mean(), rel=1e-9)
+    assert ds["crlb_rms_error_deg"].sel(noise=0.005).item() == pytest.approx(
+        0.25 * np.degrees(np.sqrt(np.mean(c.angle_rms**2))), rel=1e-9)
+    assert ds["valid_fraction"].sel({"method": "centroid"}).values.tolist() == [1.0, 1.0]
+    assert int(ds["n_valid_by_zeta"].sum()) == 2 * 250
+
+
+def test_drawn_units_are_reproducible_and_differ():
+    a, b = study_units(7, 3), study_units(7, 3)
+    assert a == b
+    assert len({u.params.h for u in a}) == 3
+    assert study_units(7, 0) == [StudyUnit()]
+    u = draw_unit(np.random.default_rng(0))
+    assert u.estimator_params().h == u.params.h and u.estimator_params().w == StudyUnit().params.w
+    # the drawn unit's peaks stay on the array over the field (a usable unit)
+    s0 = uniform_directions(np.random.default_rng(1), 500, 70.0)
+    m = forward_peaks(u.params, s0)
+    assert np.all(np.abs(m) < 128)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--noise", "0.01,abc"], "--noise: expected comma-separated numbers, got '0.01,abc'"),
+    (["--noise", "-0.01"], "noise level sigma_G -0.01 must be in [0, 1]"),
+    (["--noise", "0.01", "--methods", "nlsq,fancy"], "unknown method(s) fancy; choose from"),
+    (["--noise", "0.01", "--directions", "0"], "--directions must be >= 1, got 0"),
+    (["--noise", "0.01", "--zeta-max", "95"], "the field's limit must be in (0, 90) deg, got 95.0"),
+    (["--noise", "0.01", "--in-process", "--scheduler", "tcp://127.0.0.1:1"], "exclude each other"),
+])
+def test_bad_options_are_one_line_errors(argv, message, tmp_path, capsys):
+    base = ["study", "estimators", "--directions", "10", "--out", str(tmp_path / "s.nc")]
+    merged = base + argv if "--directions" not in argv else base[:2] + argv + ["--out", str(tmp_path / "s.nc")]
+    assert main(merged) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sail-rig study: error: ") and message in err, err
+    assert not (tmp_path / "s.nc").exists()
+
+
+def test_output_extension_chooses_the_format(tmp_path, capsys):
+    assert main(["study", "estimators", "--directions", "10", "--noise", "0.01", "--out",
+                 str(tmp_path / "s.csv")]) == 2
+    assert "FILE.nc (netCDF) or DIR.zarr (zarr)" in capsys.readouterr().err
+    assert main(["study", "estimators", "--directions", "10", "--noise", "0.01", "--out",
+                 str(tmp_path / "nowhere" / "s.nc")]) == 2
+    assert "does not exist" in capsys.readouterr().err
