@@ -121,6 +121,17 @@ def _fmt(seconds: float) -> str:
     return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
 
 
+def _print_prediction(plan) -> None:
+    """What a calibration from this plan should give (sail_rig.predicted_accuracy); never stops a survey."""
+    try:
+        from sail_rig.predicted_accuracy import predict_for_plan
+
+        for line in predict_for_plan(plan).lines():
+            print(line)
+    except Exception as exc:  # noqa: BLE001 - a forecast is advice, the survey is the job
+        print(f"predicted calibration: not available ({type(exc).__name__}: {exc})")
+
+
 def run(args) -> int:
     from sail_rig.config import load_config, sim_config
     from sail_rig.session import (RigOptions, Session, create_run, estimated_duration_s, make_engine,
@@ -181,6 +192,7 @@ def run(args) -> int:
     print(f"rig: {rig.description}")
     print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg; "
           f"estimated duration on the real rig {_fmt(real_rig)}")
+    _print_prediction(plan)
     progress = Progress(quiet=args.quiet)
     observers = [progress]
     if args.capture_log:
