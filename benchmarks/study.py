@@ -46,35 +46,46 @@ def load() -> str:
     return f"load average {a:.2f} {b:.2f} {c:.2f} on {os.cpu_count()} cores"
 
 
-def estimator_part(n: int, block: int, workers: list[int], seed: int, skip_loop: bool) -> dict:
+def estimator_part(n: int, block: int, workers: list[int], seed: int, skip_loop: bool, repeats: int) -> dict:
+    """Every configuration ``repeats`` times, interleaved (loop, 1 worker, 2 workers, loop, ...), so
+    that a load that comes and goes hits them alike; medians reported."""
     spec = EstimatorStudy(n_directions=n, noise=NOISE, methods=METHODS, block_size=block, seed=seed)
-    out = {"directions": n, "block_size": block, "blocks": len(spec.blocks), "runs": {}}
+    out = {"directions": n, "block_size": block, "blocks": len(spec.blocks), "repeats": repeats, "runs": {}}
     ref = None
-    runs = ([("loop", "loop", None)] if not skip_loop else []) + [(f"{w} worker(s)", None, w) for w in workers]
-    for label, where, w in runs:
-        print(f"  running {label} ... ({load()})", flush=True)
-        res = run_estimator_study(spec, scheduler=where, n_workers=w, quiet=True)
-        ds = res.to_dataset()
-        same = None
-        if ref is None:
-            ref = ds
-        else:
-            same = all(np.array_equal(ref[k].values, ds[k].values, equal_nan=True)
-                       for k in ("mean_error_deg", "rms_error_deg", "p99_error_deg", "error_histogram",
-                                 "crlb_mean_error_deg"))
-        out["runs"][label] = {"wall_s": res.info.wall_s, "directions_per_s": n / res.info.wall_s,
-                              "block_compute_s": res.block_seconds, "identical_to_first": same}
-        print(f"    {label:12s} {res.info.wall_s:8.1f} s  {n / res.info.wall_s:9.1f} directions/s"
-              + ("" if same is None else f"  identical to the first run: {same}"), flush=True)
+    configs = ([("loop", "loop", None)] if not skip_loop else []) + [(f"{w} worker(s)", None, w) for w in workers]
+    walls = {c[0]: [] for c in configs}
+    computes = {c[0]: [] for c in configs}
+    same = {c[0]: True for c in configs}
+    for r in range(repeats):
+        for label, where, w in configs:
+            print(f"  run {r + 1}/{repeats}: {label} ... ({load()})", flush=True)
+            res = run_estimator_study(spec, scheduler=where, n_workers=w, quiet=True)
+            ds = res.to_dataset()
+            if ref is None:
+                ref = ds
+            else:
+                same[label] &= all(np.array_equal(ref[k].values, ds[k].values, equal_nan=True)
+                                   for k in ("mean_error_deg", "rms_error_deg", "p99_error_deg",
+                                             "error_histogram", "crlb_mean_error_deg"))
+            walls[label].append(res.info.wall_s)
+            computes[label].append(res.block_seconds)
+            print(f"    {label:12s} {res.info.wall_s:8.1f} s  {n / res.info.wall_s:9.1f} directions/s  "
+                  f"(blocks' own compute {res.block_seconds:.1f} s)", flush=True)
+    for label, _, w in configs:
+        wall = float(np.median(walls[label]))
+        comp = float(np.median(computes[label]))
+        out["runs"][label] = {"wall_s": wall, "directions_per_s": n / wall, "block_compute_s": comp,
+                              "walls_s": walls[label], "identical_to_first": same[label],
+                              "busy_fraction": comp / ((w or 1) * wall)}
     out["table"] = res.table()
     nl = ref["mean_error_deg"].sel({"method": "nlsq", "noise": 0.01})
     se = ref["mean_error_stderr_deg"].sel({"method": "nlsq", "noise": 0.01})
     out["nlsq_1pct"] = {"mean_error_deg": float(nl), "stderr_deg": float(se)}
-    r = out["runs"]
-    if "1 worker(s)" in r and "2 worker(s)" in r:
-        out["scaling_2_vs_1"] = r["1 worker(s)"]["wall_s"] / r["2 worker(s)"]["wall_s"]
-    if "loop" in r and "1 worker(s)" in r:
-        out["overhead_1_worker_vs_loop"] = r["1 worker(s)"]["wall_s"] / r["loop"]["wall_s"] - 1
+    rr = out["runs"]
+    if "1 worker(s)" in rr and "2 worker(s)" in rr:
+        out["scaling_2_vs_1"] = rr["1 worker(s)"]["wall_s"] / rr["2 worker(s)"]["wall_s"]
+    if "loop" in rr and "1 worker(s)" in rr:
+        out["overhead_1_worker_vs_loop"] = rr["1 worker(s)"]["wall_s"] / rr["loop"]["wall_s"] - 1
     return out
 
 
@@ -90,6 +101,27 @@ def table3_part(study: dict, seeds: int) -> dict:
     return {"table3_mean_error_deg": t3["mean_error_deg"], "table3_stderr_deg": se3, "seeds": seeds,
             "study_mean_error_deg": st["mean_error_deg"], "study_stderr_deg": st["stderr_deg"],
             "difference_deg": diff, "difference_in_stderr": diff / comb if comb > 0 else float("nan")}
+
+
+def rotated_rings_part(surveys: int, seed: int = 100) -> dict:
+    """table3.py's estimate (400-point ring surveys, Eq. 50) with every ring rotated by a random
+    fraction of its azimuth step per survey: its spread over surveys then includes the ring
+    quadrature's own error, which table3.py's fixed two grids leave out of its standard error."""
+    from sail_rig.optics import SensorParams, angle_between, render
+    from sail_rig.optics.geometry import sun_from_angles
+    from sail_rig.ppe import estimate_batch
+    from sail_rig.survey import ring_grid, weighted_stats
+
+    p, rng, means = SensorParams(), np.random.default_rng(seed), []
+    for k in range(surveys):
+        g = ring_grid(400)
+        az = g.az + 2 * np.pi * rng.random(g.zeta_lo.size)[g.ring] / g.count[g.ring]
+        s0 = sun_from_angles(g.zeta, az)
+        r = estimate_batch(render(p, s0, np.random.default_rng(seed + 1 + k)), p, "nlsq")
+        e = np.degrees(angle_between(np.where(r.valid[:, None], r.sun_vector, s0), s0))
+        means.append(weighted_stats(e, g.weights, r.valid).mean)
+    m = np.array(means)
+    return {"surveys": surveys, "mean_error_deg": float(m.mean()), "stderr_deg": float(m.std(ddof=1) / np.sqrt(m.size))}
 
 
 def calibration_part(plans, units: int, workers: int, seed: int) -> dict:
@@ -113,7 +145,9 @@ def main():
     ap.add_argument("--block-size", type=int, default=4096)
     ap.add_argument("--workers", default="1,2", help="LocalCluster sizes to time")
     ap.add_argument("--skip-loop", action="store_true", help="no in-process reference loop (no overhead figure)")
+    ap.add_argument("--repeats", type=int, default=1, help="interleaved repeats of every configuration (medians)")
     ap.add_argument("--seeds", type=int, default=5, help="table3.py noise seeds")
+    ap.add_argument("--rotated-surveys", type=int, default=16, help="ring surveys with random ring rotations")
     ap.add_argument("--units", type=int, default=20, help="units per plan in the calibration study (0: skip)")
     ap.add_argument("--plans", nargs="+", default=list(DEFAULT_PLANS))
     ap.add_argument("--seed", type=int, default=0)
@@ -123,9 +157,10 @@ def main():
     print(f"study benchmark: {args.directions:,} directions x {len(METHODS)} methods x {len(NOISE)} noise levels; "
           f"{load()}", flush=True)
     res = {"load_before": load()}
-    est = estimator_part(args.directions, args.block_size, workers, args.seed, args.skip_loop)
+    est = estimator_part(args.directions, args.block_size, workers, args.seed, args.skip_loop, args.repeats)
     res["estimators"] = est
     res["table3"] = table3_part(est, args.seeds)
+    res["rotated_rings"] = rotated_rings_part(args.rotated_surveys)
     if args.units > 0:
         res["calibration"] = calibration_part(args.plans, args.units, max(workers), args.seed)
     res["load_after"] = load()
@@ -133,6 +168,11 @@ def main():
         print(json.dumps({k: v for k, v in res.items()}, indent=1, default=str))
         return
     print("\n" + est["table"])
+    print(f"\n{est['directions']:,} directions in {est['blocks']} blocks of {est['block_size']}, median of "
+          f"{est['repeats']} interleaved run(s):")
+    for label, r in est["runs"].items():
+        print(f"  {label:12s} {r['wall_s']:8.1f} s  {r['directions_per_s']:9.1f} directions/s; workers busy "
+              f"{100 * r['busy_fraction']:.0f} % of the wall time; identical numbers: {r['identical_to_first']}")
     if "scaling_2_vs_1" in est:
         s = est["scaling_2_vs_1"]
         print(f"\nscaling, 2 workers vs 1: {s:.2f}x (target >= 1.7x: {'PASS' if s >= 1.7 else 'FAIL'})")
@@ -146,6 +186,12 @@ def main():
           f"{t['table3_stderr_deg']:.5f}: difference {t['difference_in_stderr']:+.2f} combined standard errors "
           f"(within 1: {'PASS' if abs(t['difference_in_stderr']) <= 1 else 'FAIL'}; "
           f"within 2: {'PASS' if abs(t['difference_in_stderr']) <= 2 else 'FAIL'})")
+    rr, st = res["rotated_rings"], est["nlsq_1pct"]
+    d = (st["mean_error_deg"] - rr["mean_error_deg"]) / math.hypot(st["stderr_deg"], rr["stderr_deg"])
+    res["rotated_rings"]["difference_in_stderr"] = d
+    print(f"  the same ring surveys with each ring rotated at random ({rr['surveys']} surveys): "
+          f"{rr['mean_error_deg']:.5f} +- {rr['stderr_deg']:.5f}: difference {d:+.2f} combined standard errors "
+          f"(within 1: {'PASS' if abs(d) <= 1 else 'FAIL'}; within 2: {'PASS' if abs(d) <= 2 else 'FAIL'})")
     if "calibration" in res:
         c = res["calibration"]
         print("\n" + c["table"])

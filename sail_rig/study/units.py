@@ -41,7 +41,10 @@ class StudyUnit:
     def true_unit(self):
         """The unit as the simulated rig's ``TrueUnit`` (its realism effects with these slit amplitudes)."""
         from sim_backends.sensor_physics import Realism
-        from sim_backends.world import TrueUnit
+        try:
+            from sim_backends.unit import TrueUnit
+        except ImportError:
+            from sim_backends.world import TrueUnit
 
         if self.simulator_unit is not None:
             return TrueUnit.from_dict(self.simulator_unit)
@@ -67,16 +70,30 @@ class StudyUnit:
 
 
 def _simulator_draw():
-    """The simulator's public unit draw, if it has one (sim_backends, issue 13)."""
-    try:
-        from sim_backends import world
-    except ImportError:
-        return None
-    return getattr(world, "draw_unit", None)
+    """The simulator's public unit draw, if it has one (``draw_unit(rng)`` in sim_backends)."""
+    import importlib
+
+    for name in ("sim_backends.unit", "sim_backends.world"):
+        try:
+            mod = importlib.import_module(name)
+        except ImportError:
+            continue
+        fn = getattr(mod, "draw_unit", None)
+        if fn is not None:
+            return fn
+    return None
 
 
 def _from_true_unit(u, source: str) -> StudyUnit:
-    amps = getattr(getattr(u, "realism", None), "slit_amplitudes", (1.0, 1.0, 1.0, 1.0))
+    """A simulator unit for the fast renderer: its optics, mounting, and each slit's relative
+    peak (transmission times the width gain, where the simulator models slit widths)."""
+    realism = getattr(u, "realism", None)
+    amps = np.asarray(getattr(realism, "slit_amplitudes", (1.0, 1.0, 1.0, 1.0)), dtype=float)
+    try:
+        from sim_backends.unit import width_gains
+        amps = amps * np.asarray(width_gains(u.params, realism), dtype=float)
+    except (ImportError, AttributeError, TypeError):
+        pass
     d = u.as_dict() if hasattr(u, "as_dict") else None
     return StudyUnit(params=u.params, lab=u.lab, amplitudes=tuple(float(a) for a in amps), source=source,
                      simulator_unit=d)
@@ -86,7 +103,7 @@ def draw_unit(rng: np.random.Generator, tolerances: dict | None = None) -> Study
     """One unit drawn about the nominal one with ``tolerances`` (default ``TOLERANCES``)."""
     sim = _simulator_draw()
     if sim is not None and tolerances is None:
-        return _from_true_unit(sim(rng), "sim_backends.world.draw_unit")
+        return _from_true_unit(sim(rng), f"{sim.__module__}.draw_unit")
     tol = dict(TOLERANCES if tolerances is None else tolerances)
     unknown = set(tol) - set(TOLERANCES)
     if unknown:
