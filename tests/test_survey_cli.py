@@ -117,9 +117,12 @@ def test_ctrl_c_stops_the_table_closes_the_file_and_prints_the_resume_command(tm
     root = Path(__file__).resolve().parents[1]
     path = tmp_path / "run.h5"
     env = dict(os.environ, PYTHONPATH=str(root))
+    # SIGINT at its default in the child even when pytest itself was started in the background by
+    # a non-interactive shell (which leaves SIGINT ignored, and an ignored signal is inherited).
     proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "survey", "--sim", "--realtime", "--n", "60",
                              "--out", str(path), "--quiet"], cwd=root, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
