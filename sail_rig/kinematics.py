@@ -165,3 +165,94 @@ def _within_limits(theta, limits) -> np.ndarray:
         if ok:
             row[:] = min(ok, key=lambda c: float(np.sum(c**2)))
     return out
+
+
+def refine_joints(theta, s0, lab: LabParams = LabParams(), free=(1, 2), iterations: int = 8) -> np.ndarray:
+    """Gauss-Newton steps on the two joints ``free`` (the third held) until Eq. 51 gives ``s0``.
+
+    ``theta`` (..., 3) radians is the starting point (a nominal closed form); returns the
+    refined joints.  Rows that do not converge keep their last iterate (check the residual).
+    """
+    theta = np.array(theta, dtype=float, copy=True)
+    target = np.asarray(s0, dtype=float)
+    free = list(free)
+    eps = 1e-7
+    for _ in range(iterations):
+        f = sun_vector_from_joints(theta, lab)
+        r = f - target
+        if np.max(np.abs(r)) < 1e-14:
+            break
+        jac = np.empty(r.shape + (2,))
+        for col, k in enumerate(free):
+            d = np.zeros(3)
+            d[k] = eps
+            jac[..., col] = (sun_vector_from_joints(theta + d, lab) - f) / eps
+        jt = np.swapaxes(jac, -1, -2)
+        delta = np.linalg.solve(jt @ jac + 1e-18 * np.eye(2), jt @ (-r[..., None]))[..., 0]
+        theta[..., free] += delta
+    return theta
+
+
+def _wrap(a):
+    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def joint_candidates(s0, lab: LabParams = LabParams(), theta1=0.0, limits_rad=None,
+                     theta3_step: float = np.radians(30.0), tol: float = 1e-10) -> list[np.ndarray]:
+    """Every joint solution presenting each sun direction, within the limits: a list of (k_i, 3).
+
+    ``theta1`` held (a number, radians): the two tilt branches theta2 = -/+ acos(u_z / cos theta1)
+    with their theta3, each also at theta3 +/- 2 pi where the limits allow more than one turn.
+    ``theta1=None`` (free): besides those at theta1 = 0, the tip/tilt solutions with theta3 held
+    on a grid of ``theta3_step`` (theta1 = asin(w_y), theta2 = atan2(-w_x, w_z) for
+    w = R_3(-theta3) u).  Each candidate is refined for ``lab`` (Eq. 51) and kept only if it gives
+    s0 to ``tol`` and lies within ``limits_rad`` ((3, 2), default: no limits).  Candidate 0 of a
+    direction is ``joints_for_sun``'s solution (held theta1, first branch; theta3 wrapped to
+    [-pi, pi)) where it is within the limits.  A direction with none within the limits gets an empty (0, 3) array.
+    """
+    s0 = np.asarray(s0, dtype=float).reshape(-1, 3)
+    u = -s0
+    lim = None if limits_rad is None else np.asarray(limits_rad, dtype=float)
+    held = 0.0 if theta1 is None else float(theta1)
+    c1, s1 = np.cos(held), np.sin(held)
+    ratio = np.clip(u[:, 2] / c1, -1.0, 1.0)
+    az = np.arctan2(u[:, 1], u[:, 0])
+    on_axis = np.hypot(u[:, 0], u[:, 1]) < 1e-12
+    groups = []  # (n, 3) arrays of raw candidates, and which joints refine them
+    for sign in (-1.0, 1.0):
+        t2 = sign * np.arccos(ratio)
+        t3 = np.arctan2(np.broadcast_to(s1, t2.shape), -np.sin(t2) * c1) - az
+        t3 = np.where(on_axis & (abs(s1) < 1e-12), 0.0, _wrap(t3))
+        groups.append((np.stack([np.full_like(t2, held), t2, t3], axis=-1), (1, 2)))
+    if theta1 is None:
+        for t3h in np.arange(-np.pi, np.pi - 1e-12, theta3_step):
+            w = r3(-t3h) @ u[..., None]
+            w = w[..., 0]
+            t1 = np.arcsin(np.clip(w[:, 1], -1.0, 1.0))
+            t2 = np.arctan2(-w[:, 0], w[:, 2])
+            groups.append((np.stack([t1, t2, np.full_like(t1, t3h)], axis=-1), (0, 1)))
+    refined = []
+    for raw, free in groups:
+        th = refine_joints(raw, s0, lab, free)
+        if free == (1, 2):
+            th[:, 2] = _wrap(th[:, 2])
+        ok = np.max(np.abs(sun_vector_from_joints(th, lab) - s0), axis=-1) < tol
+        refined.append((th, ok))
+    turns = (0.0, -2 * np.pi, 2 * np.pi)
+    out = []
+    for i in range(s0.shape[0]):
+        cands: list[np.ndarray] = []
+        for th, ok in refined:
+            if not ok[i]:
+                continue
+            for k in turns:
+                c = th[i].copy()
+                c[2] += k
+                if lim is not None and (np.any(c < lim[:, 0] - 1e-9) or np.any(c > lim[:, 1] + 1e-9)):
+                    continue
+                if lim is None and k != 0.0:
+                    continue
+                if not any(np.max(np.abs(c - d)) < 1e-7 for d in cands):
+                    cands.append(c)
+        out.append(np.array(cands).reshape(-1, 3))
+    return out

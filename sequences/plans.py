@@ -14,10 +14,10 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from sail_rig.kinematics import LabParams, joints_for_sun
+from sail_rig.kinematics import LabParams, joint_candidates, joints_for_sun
 from sail_rig.survey import ring_grid
 
-from .ordering import order_points
+from .ordering import ORDERS, order_points, path_motion_s, solve_tour
 
 
 # ----------------------------------------------------------------------------- steps
@@ -85,6 +85,7 @@ class Plan:
     parameters: dict
     points: list[Point]
     rings: dict = field(default_factory=dict)  # zeta_lo_deg, zeta_hi_deg, count
+    order_info: dict = field(default_factory=dict)  # how the order was made (solver, planned motion)
 
     @property
     def n(self) -> int:
@@ -125,27 +126,69 @@ class Plan:
 
 # ----------------------------------------------------------------------------- plans
 def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_offset: float = 0.0,
-                settle_s: float = 0.2, theta1_deg: float = 0.0, lab: LabParams | None = None,
-                order: str = "serpentine", velocity_deg_s=(10.0, 10.0, 20.0), acceleration_deg_s2=(20.0, 20.0, 40.0),
-                name: str = "ring_survey") -> Plan:
+                settle_s: float = 0.2, theta1_deg: float | None = 0.0, lab: LabParams | None = None,
+                order: str = "tour", velocity_deg_s=(10.0, 10.0, 20.0), acceleration_deg_s2=(20.0, 20.0, 40.0),
+                name: str = "ring_survey", start_deg=(0.0, 0.0, 0.0), limits_deg=None, effort: int = 1,
+                stored: dict | None = None) -> Plan:
     """The CONVENTIONS ring survey, visiting order chosen to minimise motion time.
 
     Targets come from the inverse kinematics of Eq. 51 with ``lab`` (the nominal
-    mounting unless a calibration is given): theta1 held, theta2 tilting to the
-    ring, theta3 sweeping each ring.  ``order``: "serpentine" (default) or "grid".
+    mounting unless a calibration is given).  ``order``: "tour" (default: the
+    shortest open path from ``start_deg`` at the given speeds, choosing among every
+    joint solution within ``limits_deg`` ((3, 2) lo/hi per axis)), "serpentine"
+    (theta1 held, theta2 tilting to the ring, theta3 sweeping each ring, reversing
+    from ring to ring) or "grid".  ``theta1_deg=None`` frees theta1 for the tour
+    (tip/tilt solutions join the candidates).  ``stored`` (a run file's /plan: "order",
+    "targets_deg") rebuilds the same plan without solving again (``--resume``).
     """
+    if order not in ORDERS:
+        raise ValueError(f"unknown order {order!r} (use one of {', '.join(ORDERS)})")
     grid = ring_grid(n, zeta_max_deg, n_rings, az_offset)
-    joints = np.degrees(joints_for_sun(grid.sun_vectors, lab or LabParams(), theta1=np.radians(theta1_deg)))
-    pts = [Point(index=i, ring=int(grid.ring[i]), target_deg=tuple(float(x) for x in joints[i]),
+    lab_ = lab or LabParams()
+    held = 0.0 if theta1_deg is None else float(theta1_deg)
+    closed = np.degrees(joints_for_sun(grid.sun_vectors, lab_, theta1=np.radians(held)))
+    v = [float(x) for x in velocity_deg_s]
+    acc = [float(x) for x in acceleration_deg_s2]
+    start = tuple(float(x) for x in start_deg)
+    info: dict = {"order": order}
+    if stored is not None and _stored_fits(stored, grid.n):
+        targets = np.asarray(stored["targets_deg"], dtype=float)
+        visit = [int(i) for i in np.asarray(stored["order"])]
+        info.update(solver="stored in the run file")
+    elif order == "tour":
+        lim = None if limits_deg is None else np.radians(np.asarray(limits_deg, dtype=float))
+        cands = [np.degrees(c) for c in joint_candidates(
+            grid.sun_vectors, lab_, theta1=None if theta1_deg is None else np.radians(held), limits_rad=lim)]
+        # a direction with no solution within the limits keeps its closed form: the pre-flight names it
+        cands = [c if len(c) else closed[i:i + 1] for i, c in enumerate(cands)]
+        tour = solve_tour(cands, v, acc, start, effort=effort)
+        targets = tour.targets(cands)
+        visit = list(tour.order)
+        info.update(solver=tour.solver, solve_s=tour.solve_s, candidates=int(sum(len(c) for c in cands)))
+    else:
+        targets = closed
+        visit = None
+    pts = [Point(index=i, ring=int(grid.ring[i]), target_deg=tuple(float(x) for x in targets[i]),
                  zeta_deg=float(np.degrees(grid.zeta[i])), az_deg=float(np.degrees(grid.az[i])), settle_s=settle_s)
            for i in range(grid.n)]
-    ordered = order_points(pts, order, velocity_deg_s, acceleration_deg_s2)
+    ordered = [pts[i] for i in visit] if visit is not None else order_points(pts, order, v, acc, start)
     params = {"plan": name, "n": n, "zeta_max_deg": zeta_max_deg, "n_rings": n_rings, "az_offset": az_offset,
               "settle_s": settle_s, "theta1_deg": theta1_deg, "order": order,
               "lab": asdict(lab) if lab is not None else None,
-              "velocity_deg_s": list(velocity_deg_s), "acceleration_deg_s2": list(acceleration_deg_s2)}
+              "velocity_deg_s": v, "acceleration_deg_s2": acc, "start_deg": list(start),
+              "limits_deg": None if limits_deg is None else np.asarray(limits_deg, dtype=float).tolist()}
     rings = {"zeta_lo_deg": np.degrees(grid.zeta_lo), "zeta_hi_deg": np.degrees(grid.zeta_hi), "count": grid.count}
-    return Plan(name=name, parameters=params, points=ordered, rings=rings)
+    info["motion_s"] = path_motion_s([p.target_deg for p in ordered], v, acc, start)
+    return Plan(name=name, parameters=params, points=ordered, rings=rings, order_info=info)
+
+
+def _stored_fits(stored: dict, n: int) -> bool:
+    try:
+        order = np.asarray(stored["order"]).astype(int)
+        targets = np.asarray(stored["targets_deg"], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        return False
+    return targets.shape == (n, 3) and sorted(order.tolist()) == list(range(n)) and bool(np.all(np.isfinite(targets)))
 
 
 def evaluation_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, **kw) -> Plan:
@@ -170,8 +213,9 @@ def single_capture(target_deg=(0.0, 0.0, 0.0), settle_s: float = 0.2) -> Plan:
                 points=pts, rings={"zeta_lo_deg": [0.0], "zeta_hi_deg": [0.0], "count": [1]})
 
 
-def plan_from_parameters(params: dict) -> Plan:
-    """Rebuild a plan from the parameters stored in a run file (for ``--resume``)."""
+def plan_from_parameters(params: dict, stored: dict | None = None) -> Plan:
+    """Rebuild a plan from the parameters stored in a run file (for ``--resume``); ``stored``
+    (the file's /plan datasets) gives the visiting order and targets, so a tour is not solved again."""
     kind = params.get("plan")
     kw = {k: v for k, v in params.items() if k != "plan"}
     if kind in ("ring_survey", "evaluation_survey"):
@@ -179,7 +223,8 @@ def plan_from_parameters(params: dict) -> Plan:
         kw["lab"] = LabParams(**lab) if lab else None
         kw["velocity_deg_s"] = tuple(kw.get("velocity_deg_s", (10.0, 10.0, 20.0)))
         kw["acceleration_deg_s2"] = tuple(kw.get("acceleration_deg_s2", (20.0, 20.0, 40.0)))
-        return ring_survey(name=kind, **kw)
+        kw.setdefault("order", "serpentine")  # files from before the tour was the default
+        return ring_survey(name=kind, stored=stored, **kw)
     if kind == "dark_frames":
         return dark_frames(**kw)
     if kind == "single_capture":
