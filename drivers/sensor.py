@@ -2,7 +2,9 @@
 
 Implemented by the SS-330 driver (``drivers.ss330.SS330``), the in-process
 simulated sensor (``sim_backends.sim_sensor.SimSensor``) and the instant
-``MockSensor``.  Sequences know sensors only through :class:`SunSensor`.
+``MockSensor``.  Sequences know sensors only through :class:`SunSensor`, and,
+where a sensor holds its measured frame, :class:`HoldsFrame` (measure, then read:
+the readout can run while the table moves to the next point).
 """
 
 from __future__ import annotations
@@ -74,6 +76,21 @@ class Frame:
             self.sun_vector = np.asarray(self.sun_vector, dtype=float).reshape(3)
 
 
+@dataclass
+class Measurement:
+    """A measurement taken and held by the sensor, its data not yet read (see :class:`HoldsFrame`).
+
+    ``timestamp`` is POSIX seconds at the start of the measurement (the run file's time);
+    ``retries`` the re-sent requests so far; ``extras`` what the measurement step learned
+    (polls, timing); ``data`` whatever the sensor needs to read it back.
+    """
+
+    timestamp: float
+    retries: int = 0
+    extras: dict[str, Any] = field(default_factory=dict)
+    data: Any = None
+
+
 @runtime_checkable
 class SunSensor(Protocol):
     """A two-axis digital sun sensor delivering 256-pixel frames."""
@@ -95,6 +112,30 @@ class SunSensor(Protocol):
 
     def close(self) -> None:
         ...
+
+
+@runtime_checkable
+class HoldsFrame(Protocol):
+    """A sensor that holds a measured frame until it is read (the SS-330 does: the go code reads 0
+    when the measurement is done, and the image is read after).  ``capture()`` is
+    ``read(measure())``; a sequencer may move the table between the two (readout during the
+    next move).  ``holds_frame`` False (or a sensor without these methods) means: capture only."""
+
+    holds_frame: bool
+
+    def measure(self) -> Measurement:
+        """Start a measurement and return once it has ended (the data still in the sensor)."""
+        ...
+
+    def read(self, measurement: Measurement) -> Frame:
+        """Read back the data of ``measurement`` (the last one taken)."""
+        ...
+
+
+def can_overlap(sensor) -> bool:
+    """True if ``sensor`` holds a measured frame, so its readout may run during the next move."""
+    return bool(getattr(sensor, "holds_frame", False)) and callable(getattr(sensor, "measure", None)) \
+        and callable(getattr(sensor, "read", None))
 
 
 def check_setting_names(changes) -> None:

@@ -2,7 +2,7 @@
 
 One capture: APP_COMMAND go (channel 0 = 0x4F), poll the go code (first
 after ``poll_first_s``, then every ``poll_interval_s``, give up after
-``go_timeout_s``), then telemetry channels 2 (brightness, exposure), 14
+``go_timeout_s``): that is ``measure()``; then (``read()``) telemetry channels 2 (brightness, exposure), 14
 (temperature), 6 (sun vector) and the image, channel 4, in pieces of
 100 + 100 + 56 pixels.  Each request waits ``timeout_s`` for its reply and is
 re-sent up to ``retries`` times on a timeout or a corrupted reply; every
@@ -27,8 +27,8 @@ import numpy as np
 
 from drivers import nsp
 from drivers.nsp import CHANNELS, Cmd, NspCrcError, NspError, NspFrameError, NspNack, Packet
-from drivers.sensor import (Frame, SensorError, SensorGone, SensorSettings, SensorTimeout, check_setting_names,
-                            updated_settings)
+from drivers.sensor import (Frame, Measurement, SensorError, SensorGone, SensorSettings, SensorTimeout,
+                            check_setting_names, updated_settings)
 
 log = logging.getLogger(__name__)
 
@@ -251,34 +251,50 @@ class SS330:
                                     f"{self.poll.give_up_s:g} s (go code 0x{v['go_code']:02X})")
             self._sleep(self.poll.interval_s)
 
-    def capture(self) -> Frame:
+    holds_frame = True  # the measurement ends (go code 0) before its data is read, and stays until the next go
+
+    def measure(self) -> Measurement:
+        """Go, then poll the go code until 0: the measurement has ended, its data held in the sensor."""
         with self._lock:
             t0 = time.monotonic()
             retries = self.go()
             t_go = time.monotonic()
             timestamp = time.time()
             polls, r = self.wait_done(t_go)
-            retries += r
+            return Measurement(timestamp=timestamp, retries=retries + r,
+                               extras={"polls": polls, "measure_s": time.monotonic() - t0})
+
+    def read(self, measurement: Measurement) -> Frame:
+        """Telemetry channels 2, 14, 6 (and the extra ones) and the image, channel 4, of the
+        measurement held in the sensor (the last go's)."""
+        with self._lock:
+            t0 = time.monotonic()
+            retries = measurement.retries
             b, r = self.telemetry(nsp.CH_BRIGHTNESS)
             retries += r
             t, r = self.telemetry(nsp.CH_TEMPERATURE)
             retries += r
             sv, r = self.telemetry(nsp.CH_SUN_VECTOR)
             retries += r
-            extras: dict[str, Any] = {"fit_quality": sv["fit_quality"],
-                                      "geometry_quality": sv["geometry_quality"], "polls": polls}
+            extras: dict[str, Any] = {**measurement.extras, "fit_quality": sv["fit_quality"],
+                                      "geometry_quality": sv["geometry_quality"]}
             for ch in self.extra_channels:
                 v, r = self.telemetry(ch)
                 retries += r
                 extras.update(v)
             image, r = self.read_image()
             retries += r
-            extras["capture_s"] = time.monotonic() - t0
+            extras["read_s"] = time.monotonic() - t0
+            extras["capture_s"] = extras.get("measure_s", 0.0) + extras["read_s"]
             return Frame(image=image, exposure=b["exposure"], min_brightness=b["min_brightness"],
                          max_brightness=b["max_brightness"],
                          integrated_brightness=b["integrated_brightness"],
-                         temperature_c=float(t["temperature_c"]), timestamp=timestamp,
+                         temperature_c=float(t["temperature_c"]), timestamp=measurement.timestamp,
                          sun_vector=_sun_vector(sv), retries=retries, extras=extras)
+
+    def capture(self) -> Frame:
+        with self._lock:
+            return self.read(self.measure())
 
     def read_settings(self) -> SensorSettings:
         v, _ = self.telemetry(nsp.CH_SETTINGS)

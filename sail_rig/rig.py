@@ -133,7 +133,7 @@ def open_rig(config: RigConfig, *, wire: str | None = None, realtime: bool = Fal
     from sim_backends.link import PtyServer, TcpServer
 
     esp = world.esp301(stage_faults)
-    nsp_dev = world.nsp(sensor_faults, measurement_s=measurement_s)
+    nsp_dev = world.nsp(sensor_faults, measurement_s=measurement_s, baudrate=config.sensor.baudrate)
     make = (lambda d: PtyServer(d)) if wire == "pty" else (lambda d: TcpServer(d, "127.0.0.1", 0))
     servers = [make(esp).start(), make(nsp_dev).start()]
     try:

@@ -1,6 +1,12 @@
 """The sequencer: runs a plan's points step by step, with a durable record at every point.
 
 Per point: move, settle, capture, record (written and flushed), checkpoint.
+Where the sensor holds its measured frame (``drivers.sensor.HoldsFrame``) the
+capture is split: the move to the next point starts as soon as the measurement
+has ended, and the frame is read while the table moves (``overlap_readout``); a
+point is still recorded only once its image is in, with the joints and time of
+its measurement, so a crash during the readout loses only that point, which
+``--resume`` measures again (the table goes back to it).
 At a checkpoint a requested pause takes effect (the stage is stopped and the
 engine holds until resume or abort).  ``abort()`` stops the stage at once,
 from any thread.  Suspenders hold the plan while a condition is bad (a dark
@@ -28,6 +34,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 
 from drivers.errors import DeviceError, MoveCancelled
+from drivers.sensor import can_overlap
 
 from .plans import Capture, Move, Plan, Point, Record, Settle
 
@@ -131,6 +138,7 @@ class EngineSettings:
     suspend_poll_s: float = 2.0  # how often a suspended plan re-checks its condition
     suspend_timeout_s: float = 900.0  # give up (fail, resumable) after this long suspended
     move_timeout_s: float | None = None  # last-resort wait on a move; None: from the move's own estimate
+    overlap_readout: bool = True  # read a held frame while the table moves to the next point
 
 
 @dataclass
@@ -144,6 +152,8 @@ class RunSummary:
     retries: int
     suspensions: int
     message: str = ""
+    timing: dict = field(default_factory=dict)  # seconds spent per kind of step (engine clock)
+    overlapped: bool = False  # readout ran during the next move
 
 
 class Engine:
@@ -169,6 +179,11 @@ class Engine:
         self.retries = 0
         self.suspensions = 0
         self.current_point: Point | None = None
+        self.overlap = bool(self.settings.overlap_readout) and can_overlap(sensor)
+        # Where the time goes (engine clock): waiting for moves, settles, measurements, readouts
+        # (sequential, or during the next move: "read_overlapped_s"), recording.
+        self.timing = {k: 0.0 for k in ("move_s", "settle_s", "measure_s", "read_s", "read_overlapped_s",
+                                        "record_s")}
 
     # ------------------------------------------------------------- control (any thread)
     def pause(self) -> None:
@@ -228,15 +243,18 @@ class Engine:
         self._set_state(State.RUNNING)
         self._emit("run_started", todo=len(todo))
         message = ""
+        pending: tuple[Point, Any] | None = None  # the next point's move, started during a readout
         try:
-            for point in todo:
+            for k, point in enumerate(todo):
                 if self._abort.is_set():
                     break
                 self.current_point = point
-                self._run_point(point)
+                nxt = todo[k + 1] if self.overlap and k + 1 < len(todo) else None
+                pending = self._run_point(point, pending, nxt)
                 if self._abort.is_set():
                     break
-                self._checkpoint(point)
+                if self._checkpoint(point):
+                    pending = None  # the pause stopped the table: that move is made again
             state = State.ABORTED if self._abort.is_set() else State.FINISHED
             if state is State.ABORTED:
                 message = "aborted by the operator"
@@ -265,7 +283,8 @@ class Engine:
         summary = RunSummary(state=state, n_recorded=self.writer.n_samples, n_total=self.plan.n,
                              n_this_run=self.writer.n_samples - n_before, elapsed_s=time.monotonic() - t_wall,
                              modelled_s=self._now() - t_model, retries=self.retries,
-                             suspensions=self.suspensions, message=message)
+                             suspensions=self.suspensions, message=message, timing=dict(self.timing),
+                             overlapped=self.overlap)
         self._emit("run_finished", summary=summary)
         self.events.close()
         return summary
@@ -287,37 +306,129 @@ class Engine:
     def _stage_retries(self) -> int:
         return int(getattr(self.stage, "retry_count", 0) or 0)
 
-    def _run_point(self, point: Point) -> None:
+    def _run_point(self, point: Point, pending=None, nxt: Point | None = None):
+        """Move, settle, capture, record one point.  With ``nxt`` (readout overlap) the move to
+        ``nxt`` starts as soon as the measurement has ended and the image is read meanwhile;
+        returns that move, ``(nxt, status)``, for the next call to wait on (``pending``)."""
         self._emit("point_started", point, target_deg=point.target_deg, ring=point.ring)
         frame = None
         point_retries = 0
+        started = None
         stage_retries0 = self._stage_retries()
+        stage_retries = None
+        joints = commanded = None
         for step in point.steps():
             self._check_abort()
             if isinstance(step, Move):
-                self._move(point, step)
+                if pending is not None and pending[0] is point and self._wait_pending(point, pending[1]):
+                    pending = None
+                else:
+                    self._move(point, step)
             elif isinstance(step, Settle):
+                t0 = self._now()
                 self._sleep(step.seconds)
+                self.timing["settle_s"] += self._now() - t0
             elif isinstance(step, Capture):
-                frame, point_retries = self._capture(point)
+                if nxt is not None:
+                    frame, point_retries, joints, commanded, started, stage_retries = \
+                        self._capture_overlapped(point, nxt, stage_retries0)
+                else:
+                    frame, point_retries = self._capture(point)
             elif isinstance(step, Record):
                 self._check_abort()
-                stage_retries = self._stage_retries() - stage_retries0
+                if stage_retries is None:
+                    stage_retries = self._stage_retries() - stage_retries0
                 self.retries += stage_retries
-                self._record(point, frame, point_retries + stage_retries)
+                self._record(point, frame, point_retries + stage_retries, joints, commanded)
+        return started
 
-    def _move(self, point: Point, step: Move) -> None:
-        status = self.stage.move(step.target_deg)
-        self._emit("moving", point, target_deg=step.target_deg, expected_s=getattr(status, "expected_s", 0.0))
+    def _start_move(self, point: Point, target_deg):
+        status = self.stage.move(target_deg)
+        self._emit("moving", point, target_deg=target_deg, expected_s=getattr(status, "expected_s", 0.0))
+        return status
+
+    def _wait_move(self, status) -> None:
         timeout = self.settings.move_timeout_s
         if timeout is None:
             timeout = 3.0 * getattr(status, "expected_s", 10.0) + 30.0
+        t0 = self._now()
         try:
             status.wait(timeout)
         except MoveCancelled:
             if self._abort.is_set():
                 raise _Aborted() from None
             raise
+        finally:
+            self.timing["move_s"] += self._now() - t0
+
+    def _move(self, point: Point, step: Move) -> None:
+        self._wait_move(self._start_move(point, step.target_deg))
+
+    def _wait_pending(self, point: Point, status) -> bool:
+        """Wait for the move to ``point`` started during the last readout; False if it was
+        cancelled (a pause stopped the table) and must be made again."""
+        try:
+            self._wait_move(status)
+        except MoveCancelled:
+            return False
+        return True
+
+    def _capture_overlapped(self, point: Point, nxt: Point, stage_retries0: int):
+        """Measure here, start the move to ``nxt``, read the held frame while it runs.
+
+        Anything unusual (a device error, a suspender objecting to the frame) takes the
+        sequential path at this point: the move to ``nxt`` is let finish, the table comes
+        back, and ``_capture`` retries or holds as always.  Nothing is recorded here.
+        """
+        self._check_abort()
+        t0 = self._now()
+        try:
+            m = self.sensor.measure()
+        except DeviceError as exc:
+            self.retries += 1
+            self._emit("retry", point, reason=f"{type(exc).__name__}: {exc}", attempt=1)
+            frame, retries = self._capture(point)
+            return frame, retries + 1, None, None, None, None
+        finally:
+            self.timing["measure_s"] += self._now() - t0
+        # The table is still at the point: its joints are the measurement's.
+        joints = np.asarray(self.stage.actual_deg(), dtype=float)
+        commanded = np.asarray(self.stage.commanded_deg(), dtype=float)
+        stage_retries = self._stage_retries() - stage_retries0
+        self._check_abort()
+        status = self._start_move(nxt, nxt.target_deg)
+        t0 = self._now()
+        reason = None
+        try:
+            frame = self.sensor.read(m)
+        except DeviceError as exc:
+            frame = None
+            reason = f"{type(exc).__name__}: {exc}"
+            self.retries += 1
+            self._emit("retry", point, reason=reason, attempt=1)
+        finally:
+            self.timing["read_overlapped_s"] += self._now() - t0
+        if frame is not None:
+            for s in self.suspenders:
+                reason = s.check(frame, point)
+                if reason:
+                    break
+        if reason is None:
+            retries = int(getattr(frame, "retries", 0) or 0)
+            self.retries += retries
+            return frame, retries, joints, commanded, (nxt, status), stage_retries
+        # Back to this point, and capture it the sequential way (retries, suspension).
+        failed_read = frame is None
+        log.info("point %d: %s; capturing it again after the table returns", point.index, reason)
+        try:
+            self._wait_move(status)
+        except MoveCancelled:
+            pass
+        self._move(point, Move(point.target_deg))
+        if point.settle_s > 0:
+            self._sleep(point.settle_s)
+        frame, retries = self._capture(point)
+        return frame, retries + int(failed_read), None, None, None, None
 
     def _capture(self, point: Point):
         """Capture a frame, retrying device errors and holding while a suspender objects."""
@@ -327,7 +438,7 @@ class Engine:
         while True:
             self._check_abort()
             try:
-                frame = self.sensor.capture()
+                frame = self._capture_once()
             except DeviceError as exc:
                 frame = None
                 gone = "Gone" in type(exc).__name__ or isinstance(exc, TimeoutError)
@@ -365,6 +476,25 @@ class Engine:
                 raise SensorNotAnswering(f"suspended for {self.settings.suspend_timeout_s:.0f} s: {reason}")
             self._hold(self.settings.suspend_poll_s)
 
+    def _capture_once(self):
+        """One sequential capture (measure and read, timed apart where the sensor allows)."""
+        if not can_overlap(self.sensor):
+            t0 = self._now()
+            try:
+                return self.sensor.capture()
+            finally:
+                self.timing["measure_s"] += self._now() - t0
+        t0 = self._now()
+        try:
+            m = self.sensor.measure()
+        finally:
+            t1 = self._now()
+            self.timing["measure_s"] += t1 - t0
+        try:
+            return self.sensor.read(m)
+        finally:
+            self.timing["read_s"] += self._now() - t1
+
     def _hold(self, dt: float) -> None:
         """Wait while suspended: modelled time advances, and real time passes too, so that
         a condition cleared from outside (an operator, a test) is seen."""
@@ -373,9 +503,12 @@ class Engine:
             self._wake.wait(min(dt, 0.02))
             self._wake.clear()
 
-    def _record(self, point: Point, frame, retries: int) -> None:
-        actual = np.asarray(self.stage.actual_deg(), dtype=float)
-        commanded = np.asarray(self.stage.commanded_deg(), dtype=float)
+    def _record(self, point: Point, frame, retries: int, joints=None, commanded=None) -> None:
+        """Write the point (flushed) once its image is in; ``joints``/``commanded``: the table's
+        at the measurement (read before the next move started), else read now (at rest)."""
+        t0 = self._now()
+        actual = np.asarray(self.stage.actual_deg() if joints is None else joints, dtype=float)
+        commanded = np.asarray(self.stage.commanded_deg() if commanded is None else commanded, dtype=float)
         sv = getattr(frame, "sun_vector", None)
         sample = {
             "point": point.index, "ring": point.ring, "image": np.asarray(frame.image),
@@ -390,14 +523,16 @@ class Engine:
             "has_sensor_sun_vector": sv is not None,
             "retries": retries,
         }
-        truth = self.truth(frame)
+        truth = self.truth(frame)  # the simulator's truth of the last measurement: this point's
         self.writer.append(sample, truth=truth)
+        self.timing["record_s"] += self._now() - t0
         self._emit("recorded", point, joints_deg=actual.tolist(), image=np.asarray(frame.image).copy(),
                    retries=retries, ring=point.ring)
 
-    def _checkpoint(self, point: Point) -> None:
+    def _checkpoint(self, point: Point) -> bool:
+        """Hold here if a pause was asked for (True: the table was stopped)."""
         if not self._pause.is_set():
-            return
+            return False
         self._stop_stage()
         self._set_state(State.PAUSED, point)
         while self._pause.is_set() and not self._abort.is_set():
@@ -405,6 +540,7 @@ class Engine:
             self._wake.clear()
         if not self._abort.is_set():
             self._set_state(State.RUNNING, point)
+        return True
 
 
 class _Aborted(Exception):

@@ -54,3 +54,8 @@ class SimClock:
     def advance(self, dt: float) -> None:
         with self._lock:
             self._t += float(dt)
+
+    def advance_to(self, t: float) -> None:
+        """Time is at least ``t`` (two threads waiting for their own ends overlap, not add up)."""
+        with self._lock:
+            self._t = max(self._t, float(t))

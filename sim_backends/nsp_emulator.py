@@ -6,7 +6,10 @@ ASCII id), INIT (start address 0x00001000), APP_COMMAND go (channel 0 =
 0x4F; the go code reads 0 once ``measurement_s`` has passed) and settings
 (channel 1), and APP_TELEMETRY channels 0-9, 13, 14 (4 and 5 in pieces of at
 most 100 pixels).  Anything else is NACKed.  Images come from an injectable
-``ImageSource`` (default: the Gaussian-peaks STAND-IN).
+``ImageSource`` (default: the Gaussian-peaks STAND-IN).  With ``baudrate`` each
+reply is paced by the line time of its request and itself (10 bits a byte), as
+on a real RS-485 line (a pty or a loopback socket takes next to none).  The
+measured data stays until the next go: it can be read while the table moves.
 
 Faults (constructor ``faults=Faults(...)``, CLI flags, or forced per reply
 with ``inject(kind, n)``): ``crc`` (reply with a corrupted CRC), ``drop`` (no
@@ -67,10 +70,14 @@ class NspEmulator:
 
     def __init__(self, source: ImageSource | None = None, *, address: int = nsp.DEFAULT_SENSOR_ADDRESS,
                  measurement_s: float = 0.02, ident: str = "SS-330 sim (sail-rig NSP emulator)",
-                 faults: Faults | None = None, settings: SensorSettings | None = None):
+                 faults: Faults | None = None, settings: SensorSettings | None = None,
+                 baudrate: float | None = None):
         self.source = source if source is not None else StandInPeaksSource()
         self.address = address
         self.measurement_s = float(measurement_s)
+        # A real RS-485 line takes 10 bits a byte each way; a pty or loopback socket takes ~none.
+        # With a baud rate each reply leaves after the line time of its request and itself.
+        self.baudrate = float(baudrate) if baudrate else None
         self.ident = ident
         self.faults = faults or Faults()
         self.settings = settings or SensorSettings()
@@ -127,7 +134,7 @@ class NspEmulator:
             if not ans.ack:
                 self.stats.nacks += 1
             if req.poll:
-                self._send(ans, reply)
+                self._send(ans, reply, len(req.encode()))
             if req.code == Cmd.APP_COMMAND and ans.ack and req.data[:1] == b"\x00":
                 # measure after the ACK is out, as the sensor integrates
                 self._pending = self.source.measure()
@@ -237,7 +244,7 @@ class NspEmulator:
                 return kind
         return None
 
-    def _send(self, ans: Packet, reply: Reply) -> None:
+    def _send(self, ans: Packet, reply: Reply, request_bytes: int = 0) -> None:
         fault = self._pick_fault()
         if fault is not None:
             self.stats.injected[fault] += 1
@@ -250,6 +257,8 @@ class NspEmulator:
         if fault == "noise":
             wire = bytes(self._rng.randrange(256) for _ in range(self.faults.noise_bytes)) + wire
         self.stats.replies += 1
+        if self.baudrate:
+            time.sleep(10.0 * (request_bytes + len(wire)) / self.baudrate)
         if fault == "slow":
             t = threading.Timer(self.faults.slow_s, reply, (wire,))
             t.daemon = True

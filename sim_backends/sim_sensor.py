@@ -10,7 +10,7 @@
 from __future__ import annotations
 
 
-from drivers.sensor import Frame, SensorSettings, updated_settings
+from drivers.sensor import Frame, Measurement, SensorSettings, updated_settings
 from sim_backends.clock import Clock, RealClock, SimClock
 from sim_backends.image_source import ImageSource, SimMeasurement, StandInPeaksSource
 
@@ -54,14 +54,33 @@ class SimSensor:
     def identify(self) -> str:
         return self._ident
 
-    def capture(self) -> Frame:
+    holds_frame = True  # as the SS-330: the measured frame stays until it is read
+
+    def measure(self) -> Measurement:
+        """The measurement (``measurement_s``) at the scene as it is now; its data held."""
         t0 = self.clock.now()
         stamp = self.clock.wall() if hasattr(self.clock, "wall") else t0
         self.clock.sleep(self.measurement_s)
         m = self.source.measure()
-        self.clock.sleep(self.transfer_s)
         self.captures += 1
-        return frame_from_measurement(m, stamp, capture_s=self.clock.now() - t0)
+        return Measurement(timestamp=stamp, extras={"measure_s": self.clock.now() - t0}, data=m)
+
+    def read(self, measurement: Measurement) -> Frame:
+        """The line transfer (``transfer_s``) of the held frame.  On modelled time the clock is
+        advanced *to* the transfer's end, so a move running meanwhile on the same clock overlaps it."""
+        t0 = self.clock.now()
+        if self.transfer_s > 0:
+            advance_to = getattr(self.clock, "advance_to", None)
+            if advance_to is not None:
+                advance_to(t0 + self.transfer_s)
+            else:
+                self.clock.sleep(self.transfer_s)
+        read_s = self.clock.now() - t0
+        return frame_from_measurement(measurement.data, measurement.timestamp, **measurement.extras,
+                                      read_s=read_s, capture_s=measurement.extras.get("measure_s", 0.0) + read_s)
+
+    def capture(self) -> Frame:
+        return self.read(self.measure())
 
     def read_settings(self) -> SensorSettings:
         return self._settings

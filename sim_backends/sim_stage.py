@@ -65,7 +65,8 @@ class SimStage(PolledStage):
             t = self.model.clock.now()
             ahead = [d for d in (self.model.done_time(i) for i in range(self.model.n_axes)) if d > t]
             nxt = min(ahead, default=t + dt)
-            self.model.clock.sleep(max(min(nxt - t, dt), 1e-6))
+            # to an instant, not by an interval: a sensor readout meanwhile on the same clock overlaps
+            self.model.clock.advance_to(t + max(min(nxt - t, dt), 1e-6))
         else:
             self._cancel.wait(dt)
 
