@@ -63,20 +63,23 @@ class SimSensor:
         self.clock.sleep(self.measurement_s)
         m = self.source.measure()
         self.captures += 1
-        return Measurement(timestamp=stamp, extras={"measure_s": self.clock.now() - t0}, data=m)
+        t_end = self.clock.now()
+        return Measurement(timestamp=stamp, extras={"measure_s": t_end - t0}, data=(m, t_end))
 
     def read(self, measurement: Measurement) -> Frame:
-        """The line transfer (``transfer_s``) of the held frame.  On modelled time the clock is
-        advanced *to* the transfer's end, so a move running meanwhile on the same clock overlaps it."""
+        """The line transfer (``transfer_s``) of the held frame.  On modelled time the transfer
+        starts when the measurement ended and the clock is advanced *to* its end: a move started
+        meanwhile on the same clock (by another thread, which may run ahead) overlaps it."""
+        data, t_end = measurement.data
         t0 = self.clock.now()
         if self.transfer_s > 0:
             advance_to = getattr(self.clock, "advance_to", None)
             if advance_to is not None:
-                advance_to(t0 + self.transfer_s)
+                advance_to(t_end + self.transfer_s)
             else:
                 self.clock.sleep(self.transfer_s)
         read_s = self.clock.now() - t0
-        return frame_from_measurement(measurement.data, measurement.timestamp, **measurement.extras,
+        return frame_from_measurement(data, measurement.timestamp, **measurement.extras,
                                       read_s=read_s, capture_s=measurement.extras.get("measure_s", 0.0) + read_s)
 
     def capture(self) -> Frame:
