@@ -18,6 +18,7 @@ COMMANDS = [
     "sail_rig.commands.gui",
     "sail_rig.commands.report",
     "sail_rig.commands.survey",
+    "sail_rig.commands.plan",
     "sail_rig.commands.stage",
 ]
 

@@ -18,7 +18,7 @@ from sail_rig.config import AxisConfig, RigConfig, SensorConfig, SimConfig, Stag
 from sail_rig.rig import Rig, open_rig
 from sail_rig.runfile import RunFileError, RunWriter, read_run
 from sequences.engine import Engine, EngineSettings
-from sequences.ordering import motion_time
+from sequences.estimate import Estimate, PlanEta, RigTiming, estimate_points
 from sequences.plans import Plan, plan_from_parameters
 
 
@@ -70,12 +70,58 @@ def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None 
                     measurement_s=options.measurement_s, stage_faults=stage_faults, sensor_faults=sensor_faults)
 
 
-def estimated_duration_s(plan: Plan, config: RigConfig, capture_s: float = 0.2) -> float:
-    """Planned time on the real rig: motion (trapezoids at the configured speeds), settles, captures."""
-    axes = config.stage.axes
-    v = [a.velocity_deg_s for a in axes]
-    acc = [a.acceleration_deg_s2 for a in axes]
-    return motion_time(plan.points, v, acc) + capture_s * plan.n
+def rig_timing(config: RigConfig, options: RigOptions | None = None, *, overlap: bool = True,
+               velocity_deg_s: float | None = None, acceleration_deg_s2: float | None = None) -> RigTiming:
+    """The timing the estimate uses for ``config``: the table's speeds (``velocity_deg_s`` /
+    ``acceleration_deg_s2`` override every axis), the stage's settle, the sensor's measurement
+    and the transfer of a held frame (the NSP line time at the configured baud rate)."""
+    from drivers.ss330 import SS330
+    from sail_rig.rig import axis_speeds, sim_axis_params
+
+    options = options or RigOptions()
+    v, acc = axis_speeds(config)
+    n = len(v)
+    if velocity_deg_s is not None:
+        v = [float(velocity_deg_s)] * n
+    if acceleration_deg_s2 is not None:
+        acc = [float(acceleration_deg_s2)] * n
+    simulated = config.sensor.driver == "sim" and config.stage.driver == "sim"
+    settle = max((p.settle_s for p in sim_axis_params(config)) if simulated else
+                 (a.settle_s for a in config.stage.axes))
+    budget = SS330(port="-", baudrate=config.sensor.baudrate).transfer_budget()
+    line = budget.seconds(config.sensor.baudrate) / max(1, budget.total_bytes)  # seconds a byte
+    measure_bytes = sum(a + b for what, a, b in budget.frames if what in ("go", "poll"))
+    read_bytes = budget.total_bytes - measure_bytes
+    if config.sensor.driver == "sim" and not options.wire:
+        measurement, transfer = options.measurement_s, 0.06  # the in-process sensor's (World.sensor)
+    else:
+        first_poll = options.measurement_s if config.sensor.driver == "sim" else SS330(port="-").poll.first_s
+        measurement, transfer = first_poll + measure_bytes * line, read_bytes * line
+    return RigTiming(tuple(v), tuple(acc), stage_settle_s=float(settle), measurement_s=float(measurement),
+                     transfer_s=float(transfer), overlap=bool(overlap))
+
+
+def plan_estimate(plan: Plan, config: RigConfig, options: RigOptions | None = None, *, recorded: Iterable[int] = (),
+                  start_deg=None, timing: RigTiming | None = None, **timing_kw) -> Estimate:
+    """The plan's estimate for the points not yet ``recorded``, in visiting order, from ``start_deg``
+    (default: the plan's own start).  The one estimate behind ``sail-rig plan``, the survey and the ETA."""
+    if timing is None:
+        timing_kw.setdefault("overlap", bool(plan.parameters.get("overlap_readout", True)))
+        timing = rig_timing(config, options, **timing_kw)
+    start = start_deg if start_deg is not None else plan.parameters.get("start_deg", (0.0, 0.0, 0.0))
+    return estimate_points(plan.remaining(recorded), timing, start)
+
+
+def estimated_duration_s(plan: Plan, config: RigConfig, options: RigOptions | None = None, **kw) -> float:
+    """Estimated time of the plan on ``config``'s rig: moves, settles, measurements, transfers."""
+    return plan_estimate(plan, config, options, **kw).total_s
+
+
+def plan_eta(plan: Plan, config: RigConfig, options: RigOptions | None = None, *, recorded: Iterable[int] = (),
+             start_deg=None, overlap: bool | None = None) -> PlanEta:
+    """The ETA of a run of ``plan`` (the points not yet recorded), for a progress bar or window."""
+    kw = {} if overlap is None else {"overlap": overlap}
+    return PlanEta(plan_estimate(plan, config, options, recorded=recorded, start_deg=start_deg, **kw))
 
 
 def create_run(path, rig: Rig, plan: Plan, options: RigOptions, note: str = "", overwrite: bool = False) -> RunWriter:
@@ -85,7 +131,8 @@ def create_run(path, rig: Rig, plan: Plan, options: RigOptions, note: str = "", 
         sensor_id = f"(identify failed: {exc})"
     attrs = {"note": note, "rig_config": json.dumps(config_to_dict(rig.config)),
              "rig_options": json.dumps(options.as_dict()), "rig_description": rig.description,
-             "sensor_id": sensor_id, "simulated": bool(rig.simulated), "plan_name": plan.name}
+             "sensor_id": sensor_id, "simulated": bool(rig.simulated), "plan_name": plan.name,
+             "plan_order": json.dumps(plan.order_info, default=float)}
     return RunWriter.create(path, rings=plan.rings, plan=plan.parameters, plan_points=plan.plan_points(),
                             attrs=attrs, truth=rig.world.describe() if rig.simulated else None,
                             overwrite=overwrite)
@@ -110,7 +157,7 @@ def read_resume_info(path) -> Resumed:
     except (KeyError, TypeError, ValueError) as exc:
         raise RunFileError(path, f"holds no sail-rig plan and rig configuration to resume from ({exc})") from None
     try:
-        plan = plan_from_parameters(params)
+        plan = plan_from_parameters(params, stored=run.plan_points)  # the stored order: no new solve
     except (ValueError, TypeError) as exc:
         raise RunFileError(path, f"its plan cannot be rebuilt: {exc}") from None
     truth = run.truth.parameters if run.truth is not None else None
@@ -136,5 +183,7 @@ class Session:
 def make_engine(rig: Rig, plan: Plan, writer: RunWriter, observers: Iterable = (),
                 settings: EngineSettings | None = None) -> Engine:
     clock = rig.world.clock if rig.world is not None and not rig.world.realtime else None
+    if not plan.parameters.get("overlap_readout", True):
+        settings = dataclasses.replace(settings or EngineSettings(), overlap_readout=False)
     return Engine(plan, rig.stage, rig.sensor, writer, clock=clock, observers=observers, settings=settings,
                   truth=rig.truth if rig.simulated else None)

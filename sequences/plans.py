@@ -129,7 +129,7 @@ def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_
                 settle_s: float = 0.2, theta1_deg: float | None = 0.0, lab: LabParams | None = None,
                 order: str = "tour", velocity_deg_s=(10.0, 10.0, 20.0), acceleration_deg_s2=(20.0, 20.0, 40.0),
                 name: str = "ring_survey", start_deg=(0.0, 0.0, 0.0), limits_deg=None, effort: int = 1,
-                stored: dict | None = None) -> Plan:
+                overlap_readout: bool = True, stored: dict | None = None) -> Plan:
     """The CONVENTIONS ring survey, visiting order chosen to minimise motion time.
 
     Targets come from the inverse kinematics of Eq. 51 with ``lab`` (the nominal
@@ -140,6 +140,7 @@ def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_
     from ring to ring) or "grid".  ``theta1_deg=None`` frees theta1 for the tour
     (tip/tilt solutions join the candidates).  ``stored`` (a run file's /plan: "order",
     "targets_deg") rebuilds the same plan without solving again (``--resume``).
+    ``overlap_readout`` False: the engine reads each frame before the next move.
     """
     if order not in ORDERS:
         raise ValueError(f"unknown order {order!r} (use one of {', '.join(ORDERS)})")
@@ -176,7 +177,8 @@ def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_
               "settle_s": settle_s, "theta1_deg": theta1_deg, "order": order,
               "lab": asdict(lab) if lab is not None else None,
               "velocity_deg_s": v, "acceleration_deg_s2": acc, "start_deg": list(start),
-              "limits_deg": None if limits_deg is None else np.asarray(limits_deg, dtype=float).tolist()}
+              "limits_deg": None if limits_deg is None else np.asarray(limits_deg, dtype=float).tolist(),
+              "overlap_readout": bool(overlap_readout)}
     rings = {"zeta_lo_deg": np.degrees(grid.zeta_lo), "zeta_hi_deg": np.degrees(grid.zeta_hi), "count": grid.count}
     info["motion_s"] = path_motion_s([p.target_deg for p in ordered], v, acc, start)
     return Plan(name=name, parameters=params, points=ordered, rings=rings, order_info=info)

@@ -29,7 +29,9 @@ def add_arguments(p):
     p.add_argument("--az-offset", type=float, default=0.0, metavar="STEPS",
                    help="azimuth offset in steps of each ring (0.5: the evaluation survey)")
     p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
-    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine", help="visiting order")
+    add_plan_arguments(p)
+    p.add_argument("--no-overlap", action="store_true",
+                   help="read each image before the next move (default: during it, where the sensor holds a frame)")
     p.add_argument("--settle", type=float, default=0.05, metavar="S",
                    help="extra settle time after each move is reported done (default 0.05 s)")
     p.add_argument("--note", default="", help="operator's note stored in the run file")
@@ -44,12 +46,36 @@ def add_arguments(p):
     p.add_argument("--capture-log", metavar="FILE", help=argparse.SUPPRESS)  # reliability tests: point, sha1
 
 
-class Progress:
-    """Progress bar observer (runs on the engine's event thread)."""
+def add_plan_arguments(p) -> None:
+    """Options of the plan's visiting order (shared with ``sail-rig plan``)."""
+    p.add_argument("--order", choices=("tour", "serpentine", "grid"), default="tour",
+                   help="visiting order: tour (default: shortest in move time from the table's position), "
+                        "serpentine (Z sweeps each ring) or grid")
+    p.add_argument("--theta1", default="0", metavar="DEG|free",
+                   help="the X axis: held at DEG (default 0), or 'free' for the tour to choose per point")
 
-    def __init__(self, stream=sys.stderr, quiet: bool = False):
+
+def theta1_option(text: str):
+    """``--theta1``: a number of degrees or "free" (None)."""
+    if str(text).strip().lower() == "free":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise UserError(f"--theta1 must be a number of degrees or 'free', got {text!r}") from None
+    if not math.isfinite(v) or abs(v) >= 90:
+        raise UserError(f"--theta1 must be within (-90, 90) deg, got {text}")
+    return v
+
+
+class Progress:
+    """Progress bar observer (runs on the engine's event thread).  ``eta``: a ``PlanEta``
+    (the plan's estimate of what remains, corrected by actual over planned so far)."""
+
+    def __init__(self, stream=sys.stderr, quiet: bool = False, eta=None):
         self.stream = stream
         self.quiet = quiet
+        self.eta = eta
         self.tty = stream.isatty()
         self.t0 = time.monotonic()
         self.first_done = None
@@ -79,7 +105,10 @@ class Progress:
         elapsed = time.monotonic() - self.t0
         this_run = done - self.n_start
         rate = this_run / elapsed if elapsed > 0 else 0.0
-        eta = (total - done) / rate if rate > 0 else math.inf
+        if self.eta is not None:
+            eta = self.eta.eta_s(this_run, elapsed)
+        else:
+            eta = (total - done) / rate if rate > 0 else math.inf
         pct = int(100 * done / total) if total else 100
         width = 30
         fill = int(width * done / total) if total else width
@@ -123,11 +152,12 @@ def _fmt(seconds: float) -> str:
 
 def run(args) -> int:
     from sail_rig.config import load_config, sim_config
-    from sail_rig.session import (RigOptions, Session, create_run, estimated_duration_s, make_engine,
-                                  open_session_rig, read_resume_info)
+    from sail_rig.session import (RigOptions, Session, create_run, make_engine, open_session_rig, plan_estimate,
+                                  read_resume_info)
     from sail_rig.rig import axis_speeds
     from sail_rig.runfile import RunWriter
     from sequences.engine import State
+    from sequences.estimate import PlanEta
     from sequences.plans import ring_survey
 
     if args.resume:
@@ -155,13 +185,21 @@ def run(args) -> int:
             raise UserError(f"--fault-rate must be in [0, 0.5), got {args.fault_rate}")
         options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
                              fault_rate=args.fault_rate)
+        theta1 = theta1_option(args.theta1)
         v, acc = axis_speeds(config)
-        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
-                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
-                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
-                           name="evaluation_survey" if args.evaluation else "ring_survey")
         rig = open_session_rig(config, options)
         writer = None
+        try:  # the tour starts from where the table is, within its limits
+            start = [float(x) for x in rig.stage.actual_deg()]
+            limits = [[lim.lo_deg, lim.hi_deg] for lim in rig.stage.limits()]
+            plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
+                               az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
+                               order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc, theta1_deg=theta1,
+                               start_deg=start, limits_deg=limits, overlap_readout=not args.no_overlap,
+                               name="evaluation_survey" if args.evaluation else "ring_survey")
+        except BaseException:
+            rig.close()
+            raise
     try:
         bad = plan.preflight(rig.stage.limits(), [a.name for a in rig.config.stage.axes])
         if bad:
@@ -177,11 +215,17 @@ def run(args) -> int:
         rig.close()
         raise
 
-    real_rig = estimated_duration_s(plan, rig.config)
+    try:
+        here = [float(x) for x in rig.stage.actual_deg()]
+    except Exception:  # the estimate is advice: fall back to the plan's start
+        here = None
+    est = plan_estimate(plan, rig.config, options, recorded=writer.recorded_points(), start_deg=here)
     print(f"rig: {rig.description}")
-    print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg; "
-          f"estimated duration on the real rig {_fmt(real_rig)}")
-    progress = Progress(quiet=args.quiet)
+    order = plan.parameters.get("order", "?")
+    print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg, order {order}; "
+          f"estimated duration on the real rig {_fmt(est.total_s)} for {est.n} points "
+          f"(moves {_fmt(est.motion_s)})")
+    progress = Progress(quiet=args.quiet, eta=PlanEta(est))
     observers = [progress]
     if args.capture_log:
         observers.append(CaptureLog(args.capture_log))

@@ -58,6 +58,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._force_close = False
         self._closed = False
         self._run_t0 = None
+        self._eta = None  # sequences.estimate.PlanEta of the running survey
         self._run_n0 = 0
         self._n_done = 0
         self._n_total = 0
@@ -252,7 +253,7 @@ class MainWindow(QtWidgets.QMainWindow):
         done, total = self._n_done, self._n_total
         elapsed = time.time() - self._run_t0 if self._run_t0 else 0.0
         n_this = done - self._run_n0
-        eta = (total - done) * elapsed / n_this if n_this > 0 and self.survey_state == "running" else float("nan")
+        eta = survey_eta_s(self._eta, n_this, elapsed) if self.survey_state == "running" else float("nan")
         if self.runner is None or not self.runner.running:
             eta = 0.0 if done >= total else float("nan")
         self.survey_panel.set_progress(done, total, self.survey_state, eta, elapsed)
@@ -379,6 +380,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.skymap.set_plan([p.zeta_deg for p in pts], [p.az_deg for p in pts], plan.parameters["zeta_max_deg"])
         self.hub.point_results.clear()
         self._n_done, self._n_total, self._run_t0, self._run_n0 = 0, plan.n, time.time(), 0
+        self._eta = plan_eta_or_none(plan, self.rig, self.options)
         self.survey_state = "starting"
         self.survey_panel.set_state("starting")
         self.stage_panel.set_controls_enabled(False)
@@ -477,3 +479,20 @@ class MainWindow(QtWidgets.QMainWindow):
         self.rig.safe_stop()
         if self.owns_rig:
             self.rig.close()
+
+
+def plan_eta_or_none(plan, rig, options=None):
+    """The plan's ETA (``sail_rig.session.plan_eta``) for the survey panel, or None if unknown."""
+    try:
+        from sail_rig.session import plan_eta
+
+        return plan_eta(plan, rig.config, options)
+    except Exception:  # the ETA is advice: never stop a survey over it
+        return None
+
+
+def survey_eta_s(eta, n_this_run: int, elapsed_s: float) -> float:
+    """Seconds left: the plan's estimate corrected by actual over planned (NaN when unknown)."""
+    if eta is None:
+        return float("nan")
+    return eta.eta_s(n_this_run, elapsed_s)
