@@ -76,16 +76,21 @@ def estimate_points(points, timing: RigTiming, start_deg: Sequence[float] = (0.0
 
 class PlanEta:
     """ETA from the plan: the estimate of what remains, corrected by the measured ratio of
-    actual to planned time over the points done so far (one function for every progress view).
+    actual to planned time over the points done so far (one function for every progress view);
+    the ratio is (elapsed + prior) / (planned + prior), a prior of ``prior_points`` average points.
 
     ``estimate`` covers the points of this run in visiting order (``estimate_points`` of
     ``plan.remaining(...)``).  Call :meth:`eta_s` with the points done this run and the
     seconds elapsed since the run started.
     """
 
-    def __init__(self, estimate: Estimate):
+    def __init__(self, estimate: Estimate, prior_points: float = 5.0):
         self.estimate = estimate
         self._cum = np.concatenate([[0.0], np.cumsum(estimate.per_point_s)])
+        # The ratio starts from 1 with the weight of a few average points, so that the first
+        # point (start-up, a first move of nothing) does not swing the ETA by its own ratio.
+        mean = estimate.total_s / estimate.n if estimate.n else 0.0
+        self.prior_s = float(prior_points) * mean
 
     def planned_s(self, n_done: int) -> float:
         """Planned seconds of the first ``n_done`` points of this run."""
@@ -94,9 +99,9 @@ class PlanEta:
     def ratio(self, n_done: int, elapsed_s: float) -> float:
         """Actual over planned time so far (1 before any point is done)."""
         planned = self.planned_s(n_done)
-        if n_done <= 0 or planned <= 0 or not np.isfinite(elapsed_s) or elapsed_s <= 0:
+        if n_done <= 0 or not np.isfinite(elapsed_s) or elapsed_s <= 0 or planned + self.prior_s <= 0:
             return 1.0
-        return float(elapsed_s / planned)
+        return float((elapsed_s + self.prior_s) / (planned + self.prior_s))
 
     def eta_s(self, n_done: int, elapsed_s: float) -> float:
         remaining = self.estimate.remaining_s(n_done)

@@ -48,3 +48,17 @@ def test_plan_names_targets_outside_the_limits(tmp_path, capsys):
 def test_plan_refuses_bad_options(args, message, capsys):
     assert main(["plan", "--sim", "--n", "20", "--rings", "3", *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_plan_eta_is_the_remaining_estimate_times_actual_over_planned():
+    import numpy as np
+
+    from sequences.estimate import Estimate, PlanEta
+
+    est = Estimate(n=4, motion_s=0, settle_s=0, measurement_s=0, transfer_s=0,
+                   per_point_s=np.array([1.0, 2.0, 3.0, 4.0]))
+    eta = PlanEta(est, prior_points=0)
+    assert eta.eta_s(0, 0.0) == 10.0  # nothing done yet: the plan's own estimate
+    assert eta.eta_s(2, 4.5) == pytest.approx(7.0 * 1.5)  # 1.5x slower than planned so far
+    with_prior = PlanEta(est)  # five average points (12.5 s) of prior at ratio 1
+    assert with_prior.eta_s(1, 3.0) == pytest.approx(9.0 * (3.0 + 12.5) / (1.0 + 12.5))
