@@ -33,6 +33,10 @@ from sequences.plans import ring_survey
 
 
 def planned(v, a, settle, order, effort=1):
+    from sequences import ordering
+
+    ordering._memory.clear()  # solve times without the cache
+    os.environ["SAIL_RIG_CACHE_DIR"] = tempfile.mkdtemp(prefix="sail-rig-bench-tours-")
     t0 = time.perf_counter()
     p = ring_survey(settle_s=settle, velocity_deg_s=v, acceleration_deg_s2=a, order=order, effort=effort,
                     limits_deg=[[-180, 180]] * 3)
