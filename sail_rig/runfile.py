@@ -11,7 +11,10 @@ Layout (the CONVENTIONS minimum, then what sail-rig adds)::
     /samples/point        (n,) int32      plan point of the sample; written last, -1 = incomplete
     /samples/...          further per-sample fields (commanded joints, telemetry, retries)
     /rings/zeta_lo_deg, /rings/zeta_hi_deg (K,) float64, /rings/count (K,) int32
-    /plan/...             the plan's points (targets, rings, planned directions)
+    /plan/...             the plan's points by point index (targets_deg: the joint solution the
+                          tour chose, ring, zeta_deg, az_deg) and order (the visiting order, point
+                          indices; --resume continues it without solving again); root attr
+                          plan_order (JSON: order kind, solver, planned motion_s)
     /truth/...            simulated runs only: the simulator's truth per sample, and its parameters
 
 Every sample is written and flushed before the next move, in SWMR mode so that
