@@ -253,8 +253,8 @@ class Engine:
                 pending = self._run_point(point, pending, nxt)
                 if self._abort.is_set():
                     break
-                if self._checkpoint(point):
-                    pending = None  # the pause stopped the table: that move is made again
+                if self._checkpoint(point, pending):
+                    pending = None  # made again after the pause (a move of nothing, unless it was stopped)
             state = State.ABORTED if self._abort.is_set() else State.FINISHED
             if state is State.ABORTED:
                 message = "aborted by the operator"
@@ -529,10 +529,16 @@ class Engine:
         self._emit("recorded", point, joints_deg=actual.tolist(), image=np.asarray(frame.image).copy(),
                    retries=retries, ring=point.ring)
 
-    def _checkpoint(self, point: Point) -> bool:
-        """Hold here if a pause was asked for (True: the table was stopped)."""
+    def _checkpoint(self, point: Point, pending=None) -> bool:
+        """Hold here if a pause was asked for (True: it held).  A move to the next point started
+        during the readout is let finish first, so the table holds at rest at a point."""
         if not self._pause.is_set():
             return False
+        if pending is not None:
+            try:
+                self._wait_move(pending[1])
+            except MoveCancelled:
+                pass
         self._stop_stage()
         self._set_state(State.PAUSED, point)
         while self._pause.is_set() and not self._abort.is_set():

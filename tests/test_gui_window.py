@@ -215,6 +215,7 @@ def test_fault_does_not_freeze_or_close_the_window(make_window, qtbot):
         return orig()
 
     rig.sensor.capture = capture
+    rig.sensor.holds_frame = False  # the faults are injected into capture(): no split measure/read
     assert w.start_survey()
     qtbot.waitUntil(lambda: w.runner is None, timeout=LONG)
     levels = [lvl for lvl, _ in w.messages.lines]
