@@ -373,7 +373,7 @@ def write_report(ev: Evaluation, cal: Calibration, out_dir, run_name: str = "run
 
 def terminal_summary(ev: Evaluation, header: ReportHeader) -> str:
     """What ``sail-rig report`` prints: the header block and Table 3 with its legend."""
-    return "Report\n" + header.text() + "\n\n" + ev.table(legend=True)
+    return "Report\n" + header.text() + "\n\n" + ev.table(legend=True, warning=False)  # the header has it
 
 
 __all__ = ["PARAM_NAMES", "SECTIONS", "Section", "FigureSpec", "ReportContext", "ReportHeader", "build_sections",
