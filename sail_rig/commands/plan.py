@@ -12,18 +12,25 @@ HELP = ("Build the survey plan and print its points, visiting order, planned mot
 
 
 def add_arguments(p):
-    from sail_rig.commands.survey import add_plan_arguments
+    from sail_rig.commands.survey import MAX_POINTS, MAX_RINGS, MAX_SETTLE_S, add_plan_arguments
+
+    from ._common import input_file, integer, number
 
     src = p.add_mutually_exclusive_group()
     src.add_argument("--sim", action="store_true", help="the simulated rig (default)")
-    src.add_argument("--config", metavar="RIG.toml", help="the rig configuration (speeds, limits, sensor)")
-    p.add_argument("--n", type=int, default=400, help="number of points (default 400)")
-    p.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="largest boresight angle")
-    p.add_argument("--rings", type=int, default=13, help="number of rings")
-    p.add_argument("--az-offset", type=float, default=0.0, metavar="STEPS", help="azimuth offset in steps")
+    src.add_argument("--config", metavar="RIG.toml", type=input_file,
+                     help="the rig configuration (speeds, limits, sensor)")
+    p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points (default 400)")
+    p.add_argument("--zeta-max", type=number(0, 90, lo_open=True, hi_open=True, unit="deg",
+                                             why="the sun must be in front of the sensor"),
+                   default=70.0, metavar="DEG", help="largest boresight angle")
+    p.add_argument("--rings", type=integer(2, MAX_RINGS), default=13, help="number of rings")
+    p.add_argument("--az-offset", type=number(-1, 1, unit="steps"), default=0.0, metavar="STEPS",
+                   help="azimuth offset in steps")
     p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
     add_plan_arguments(p)
-    p.add_argument("--settle", type=float, default=0.05, metavar="S", help="extra settle after each move")
+    p.add_argument("--settle", type=number(0, MAX_SETTLE_S, unit="s"), default=0.05, metavar="S",
+                   help="extra settle after each move")
     p.add_argument("--velocity", type=float, metavar="DEG_S", help="speed of every axis for the plan and estimate")
     p.add_argument("--acceleration", type=float, metavar="DEG_S2", help="acceleration of every axis, likewise")
     p.add_argument("--start", metavar="X,Y,Z", default="0,0,0",
@@ -59,8 +66,8 @@ def build(args):
     from sail_rig.session import RigOptions, plan_estimate, rig_timing
     from sequences.plans import ring_survey
 
-    if args.n < 1 or args.rings < 2:
-        raise UserError(f"need --n >= 1 and --rings >= 2, got {args.n} and {args.rings}")
+    if args.rings > args.n:
+        raise UserError(f"--rings {args.rings} is more than --n {args.n} points: every ring needs at least one")
     config = load_config(args.config) if args.config else sim_config()
     velocity = _positive("--velocity", args.velocity)
     acceleration = _positive("--acceleration", args.acceleration)
@@ -79,7 +86,7 @@ def build(args):
                            overlap_readout=not args.no_overlap,
                            name="evaluation_survey" if args.evaluation else "ring_survey")
     except ValueError as exc:
-        raise UserError(str(exc)) from None
+        raise UserError(f"cannot plan this survey: {exc}") from None
     est = plan_estimate(plan, config, timing=timing)
     return plan, est, config, limits
 
