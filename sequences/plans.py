@@ -156,7 +156,7 @@ def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_
                 order: str = "tour", velocity_deg_s=(10.0, 10.0, 20.0), acceleration_deg_s2=(20.0, 20.0, 40.0),
                 name: str = "ring_survey", start_deg=(0.0, 0.0, 0.0), limits_deg=None, effort: int = 1,
                 overlap_readout: bool = True, stored: dict | None = None) -> Plan:
-    """The CONVENTIONS ring survey, visiting order chosen to minimise motion time.
+    """The ring survey of docs/conventions.md section 6, visiting order chosen to minimise motion time.
 
     Targets come from the inverse kinematics of Eq. 51 with ``lab`` (the nominal
     mounting unless a calibration is given).  ``order``: "tour" (default: the

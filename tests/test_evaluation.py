@@ -51,7 +51,7 @@ def test_image_fidelity():
 
 
 def _eq51_by_hand(joints_deg, lab):
-    """CONVENTIONS Eq. 51 written out here, independently of sail_rig.kinematics."""
+    """Eq. 51 (docs/conventions.md section 7) written out here, independently of sail_rig.kinematics."""
     def r1(a):
         c, s_ = np.cos(a), np.sin(a)
         return np.array([[1, 0, 0], [0, c, s_], [0, -s_, c]])
