@@ -17,10 +17,10 @@ def add_arguments(p):
     from ._common import input_file, integer, number
 
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--sim", action="store_true", help="the simulated rig (default)")
+    src.add_argument("--sim", action="store_true", help="the simulated rig (the default without --config)")
     src.add_argument("--config", metavar="RIG.toml", type=input_file,
                      help="the rig configuration (speeds, limits, sensor)")
-    p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points (default 400)")
+    p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points")
     p.add_argument("--zeta-max", type=number(0, 90, lo_open=True, hi_open=True, unit="deg",
                                              why="the sun must be in front of the sensor"),
                    default=70.0, metavar="DEG", help="largest boresight angle")
