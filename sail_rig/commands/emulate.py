@@ -55,6 +55,9 @@ def add_arguments(parser):
         g.add_argument("--tcp", metavar="HOST:PORT", type=host_port,
                        help="serve on TCP, e.g. 127.0.0.1:5020 (port 0: any free port; a host other than "
                             "loopback makes the emulator reachable from other machines)")
+        p.add_argument("--baudrate", type=int, default=None,
+                       help="line speed with --pty: a client opening the pty at another speed gets junk, as on a "
+                            "real line (default: the device's, 19200 for ESP301 and AZ, 115200 for SS-330)")
         mod.add_arguments(p)
         p.set_defaults(_emulator=mod)
 

@@ -66,6 +66,15 @@ def run(args) -> int:
         rig = open_session_rig(cfg, options)
     except DeviceError as exc:
         raise UserError(f"cannot open the rig: {exc}") from None
+    said = list(rig.notes)
+    if cfg.stage.enable_on_connect:  # the window starts with the motors on, and says so
+        try:
+            done = rig.enable_motors("[stage] enable_on_connect")
+        except DeviceError as exc:
+            rig.close()
+            raise UserError(f"cannot turn the motors on: {exc}") from None
+        if done:
+            said.append(done)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     from sail_rig.gui.main_window import MainWindow, tune_interpreter
 
@@ -88,6 +97,9 @@ def run(args) -> int:
     window.show()
     print(f"sail-rig gui: {rig.description}. Esc stops the stage, F12 or Ctrl+Shift+A aborts; "
           "Ctrl-C here closes the window.", flush=True)
+    for text in said:
+        print(f"sail-rig gui: {text}", flush=True)
+        window.hub.message("info", text)
     try:
         code = int(app.exec() or 0)
     finally:

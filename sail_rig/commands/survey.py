@@ -165,6 +165,8 @@ class Progress:
         if ev.kind == "run_started":
             self.t0 = time.monotonic()
             self.n_start = ev.n_done
+        elif ev.kind == "notice":
+            self._line(ev.data.get("message", ""))
         elif ev.kind in ("suspended", "unsuspended", "fault"):
             msg = ev.data.get("reason") or ev.data.get("message") or ""
             self._line(f"{ev.kind} at point {ev.point}: {msg}" if msg else f"{ev.kind} at point {ev.point}")
