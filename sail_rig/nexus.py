@@ -2,9 +2,9 @@
 
 Written by ``RunWriter.create`` with the file, before SWMR mode starts (SWMR
 forbids new groups and attributes afterwards).  It adds groups beside the
-CONVENTIONS layout and copies no data: every per-sample field is a *soft link*
-to its ``/samples`` dataset, so the view grows with the file and survives a
-copy of the file object by object (``recover``/``repair``)::
+layout of docs/conventions.md section 8 and copies no data: every per-sample
+field is a *soft link* to its ``/samples`` dataset, so the view grows with the
+file and survives a copy of the file object by object (``recover``/``repair``)::
 
     /                     @default = "entry"
     /entry                NXentry   @default = "data"; title, start_time, program_name

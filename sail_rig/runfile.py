@@ -1,9 +1,9 @@
 """The HDF5 run file: one survey's samples, written point by point (the only I/O of the core).
 
-Layout (the CONVENTIONS minimum, then what sail-rig adds)::
+Layout (docs/conventions.md section 8: the minimum, then what sail-rig adds)::
 
     /                     attrs format="sail-rig-run", format_version=1, software_version,
-                          created, note, plan (JSON), rig_config (TOML text), sensor_id, simulated
+                          created, note, plan (JSON), rig_config (JSON), sensor_id, simulated
     /samples/joints_deg   (n, 3) float64  measured joint angles at capture
     /samples/image        (n, 256) uint16 (or float32) the image as read
     /samples/ring         (n,) int32
@@ -12,7 +12,10 @@ Layout (the CONVENTIONS minimum, then what sail-rig adds)::
     /samples/index        (n,) int32      the row number (the NeXus view's sample axis)
     /samples/...          further per-sample fields (commanded joints, telemetry, retries)
     /rings/zeta_lo_deg, /rings/zeta_hi_deg (K,) float64, /rings/count (K,) int32
-    /plan/...             the plan's points (targets, rings, planned directions)
+    /plan/...             the plan's points by point index (targets_deg: the joint solution the
+                          tour chose, ring, zeta_deg, az_deg) and order (the visiting order, point
+                          indices; --resume continues it without solving again); root attr
+                          plan_order (JSON: order kind, solver, planned motion_s)
     /truth/...            simulated runs only: the simulator's truth per sample, and its parameters
     /entry/...            the NeXus view (root @default): soft links to the above, no copies
                           (see sail_rig.nexus)
@@ -45,7 +48,7 @@ import numpy as np
 from sail_rig import nexus
 from sail_rig.errors import RunFileError, RunFileLocked  # noqa: F401  (re-exported)
 from sail_rig.runlock import WriterLock, current_holder, stale_lock
-from sail_rig.runrepair import hdf5_lock_error
+from sail_rig.runrepair import hdf5_lock_error, open_h5
 
 FORMAT = "sail-rig-run"
 FORMAT_VERSION = 1
@@ -186,7 +189,7 @@ class RunWriter:
     @classmethod
     def _open_for_append(cls, path: Path, lock: WriterLock) -> "RunWriter":
         try:
-            f = h5py.File(path, "a", libver="latest")
+            f = open_h5(path, "a", libver="latest")  # waits out a reader's instant on HDF5's lock
         except OSError as exc:
             if hdf5_lock_error(exc):
                 raise RunFileError(path, "is open in another program that holds HDF5's file lock "
@@ -209,7 +212,7 @@ class RunWriter:
         lock = lock if lock is not None else WriterLock.acquire(path, "resume")
         try:
             repair(path, lock=lock)
-            with h5py.File(path, "r") as f:
+            with open_h5(path, "r") as f:
                 check_format(path, f)
                 if "samples" not in f or "point" not in f["samples"]:
                     raise RunFileError(path, "was not written by sail-rig's survey: it cannot be resumed")
@@ -396,7 +399,7 @@ def _open_for_read(path: Path) -> h5py.File:
     if path.is_dir():
         raise RunFileError(path, "is a directory, not a run file")
     try:
-        return h5py.File(path, "r")
+        return open_h5(path, "r", wait_s=1.0)
     except FileNotFoundError:
         raise RunFileError(path, "no such file") from None
     except OSError as exc:
@@ -408,14 +411,14 @@ def _open_for_read(path: Path) -> h5py.File:
             try:
                 report = repair(path)
                 log.warning("%s", report.line())
-                return h5py.File(path, "r")
+                return open_h5(path, "r")
             except RunFileLocked:
                 pass  # a writer has just started on it: read it as it grows
             except (RunFileError, OSError) as exc2:  # e.g. a read-only copy: read it as it is
                 log.warning("%s: not repaired (%s); reading it through a SWMR reader", path, exc2)
         if "already open for write" in str(exc) or hdf5_lock_error(exc):
             try:
-                return h5py.File(path, "r", swmr=True)  # being written by a survey, or crashed
+                return open_h5(path, "r", wait_s=1.0, swmr=True)  # being written by a survey, or crashed
             except OSError as exc2:
                 raise RunFileError(path, f"cannot be opened: {exc2}") from exc2
         raise RunFileError(path, f"is not an HDF5 file or is damaged: {exc}") from exc
@@ -428,7 +431,7 @@ def writer_of(path) -> str | None:
 
 
 def read_run(path) -> RunData:
-    """Read a run file (the CONVENTIONS minimum suffices); complete samples only."""
+    """Read a run file (the minimum layout of docs/conventions.md section 8 suffices); complete samples only."""
     path = Path(path)
     with _open_for_read(path) as f:
         check_format(path, f)
@@ -488,7 +491,7 @@ def read_run(path) -> RunData:
 
 
 def write_minimal_run(path, joints_deg, image, ring, time, zeta_lo_deg, zeta_hi_deg, count) -> None:
-    """Write exactly the CONVENTIONS minimum layout (what another tool would write)."""
+    """Write exactly the minimum layout of docs/conventions.md section 8 (what another tool would write)."""
     with h5py.File(path, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION

@@ -6,7 +6,10 @@ ASCII id), INIT (start address 0x00001000), APP_COMMAND go (channel 0 =
 0x4F; the go code reads 0 once ``measurement_s`` has passed) and settings
 (channel 1), and APP_TELEMETRY channels 0-9, 13, 14 (4 and 5 in pieces of at
 most 100 pixels).  Anything else is NACKed.  Images come from an injectable
-``ImageSource`` (default: the Gaussian-peaks STAND-IN).
+``ImageSource`` (default: the Gaussian-peaks STAND-IN).  With ``baudrate`` each
+reply is paced by the line time of its request and itself (10 bits a byte), as
+on a real RS-485 line (a pty or a loopback socket takes next to none).  The
+measured data stays until the next go: it can be read while the table moves.
 
 Faults (constructor ``faults=Faults(...)``, CLI flags, or forced per reply
 with ``inject(kind, n)``): ``crc`` (reply with a corrupted CRC), ``drop`` (no
@@ -67,10 +70,14 @@ class NspEmulator:
 
     def __init__(self, source: ImageSource | None = None, *, address: int = nsp.DEFAULT_SENSOR_ADDRESS,
                  measurement_s: float = 0.02, ident: str = "SS-330 sim (sail-rig NSP emulator)",
-                 faults: Faults | None = None, settings: SensorSettings | None = None):
+                 faults: Faults | None = None, settings: SensorSettings | None = None,
+                 baudrate: float | None = None):
         self.source = source if source is not None else StandInPeaksSource()
         self.address = address
         self.measurement_s = float(measurement_s)
+        # A real RS-485 line takes 10 bits a byte each way; a pty or loopback socket takes ~none.
+        # With a baud rate each reply leaves after the line time of its request and itself.
+        self.baudrate = float(baudrate) if baudrate else None
         self.ident = ident
         self.faults = faults or Faults()
         self.settings = settings or SensorSettings()
@@ -127,7 +134,7 @@ class NspEmulator:
             if not ans.ack:
                 self.stats.nacks += 1
             if req.poll:
-                self._send(ans, reply)
+                self._send(ans, reply, len(req.encode()))
             if req.code == Cmd.APP_COMMAND and ans.ack and req.data[:1] == b"\x00":
                 # measure after the ACK is out, as the sensor integrates
                 self._pending = self.source.measure()
@@ -237,7 +244,7 @@ class NspEmulator:
                 return kind
         return None
 
-    def _send(self, ans: Packet, reply: Reply) -> None:
+    def _send(self, ans: Packet, reply: Reply, request_bytes: int = 0) -> None:
         fault = self._pick_fault()
         if fault is not None:
             self.stats.injected[fault] += 1
@@ -250,6 +257,8 @@ class NspEmulator:
         if fault == "noise":
             wire = bytes(self._rng.randrange(256) for _ in range(self.faults.noise_bytes)) + wire
         self.stats.replies += 1
+        if self.baudrate:
+            time.sleep(10.0 * (request_bytes + len(wire)) / self.baudrate)
         if fault == "slow":
             t = threading.Timer(self.faults.slow_s, reply, (wire,))
             t.daemon = True
@@ -265,18 +274,20 @@ class NspEmulator:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("SS-330 emulator")
     g.add_argument("--address", type=lambda s: int(s, 0), default=nsp.DEFAULT_SENSOR_ADDRESS,
-                   help="NSP address of the sensor (default 0x39)")
-    g.add_argument("--measurement-ms", type=float, default=20.0, help="measurement time (20 ms)")
+                   metavar="ADDR", help="NSP address of the sensor (default 0x39)")
+    g.add_argument("--measurement-ms", type=float, default=20.0, metavar="MS",
+                   help="time from the go command until the go code reads 0, ms")
     f = parser.add_argument_group("faults (probabilities per reply)")
-    f.add_argument("--crc-error-p", type=float, default=0.0, help="reply with a corrupted CRC")
-    f.add_argument("--drop-p", type=float, default=0.0, help="drop the reply")
-    f.add_argument("--noise-p", type=float, default=0.0, help="random bytes before the reply")
-    f.add_argument("--noise-bytes", type=int, default=8, help="length of each noise burst")
-    f.add_argument("--slow-p", type=float, default=0.0, help="reply late, after --slow-s")
-    f.add_argument("--slow-s", type=float, default=4.0, help="delay of a slow reply (4 s)")
+    f.add_argument("--crc-error-p", type=float, default=0.0, metavar="P", help="reply with a corrupted CRC")
+    f.add_argument("--drop-p", type=float, default=0.0, metavar="P", help="drop the reply")
+    f.add_argument("--noise-p", type=float, default=0.0, metavar="P", help="random bytes before the reply")
+    f.add_argument("--noise-bytes", type=int, default=8, metavar="N", help="length of each noise burst, bytes")
+    f.add_argument("--slow-p", type=float, default=0.0, metavar="P", help="reply late, after --slow-s")
+    f.add_argument("--slow-s", type=float, default=4.0, metavar="S",
+                   help="delay of a slow reply, s (longer than the driver's 3 s reply timeout)")
     f.add_argument("--stop-after", type=int, default=None, metavar="N",
-                   help="stop answering after N replies")
-    f.add_argument("--seed", type=int, default=None, help="fault random seed")
+                   help="stop answering after N replies (default: never)")
+    f.add_argument("--seed", type=int, default=None, help="fault random seed (default: a new one each run)")
 
 
 def from_args(args) -> NspEmulator:
@@ -291,7 +302,8 @@ def serve(args, transport: str, host: str, port: int, announce) -> None:
     from sim_backends.link import PtyServer, TcpServer
 
     dev = from_args(args)
-    server = PtyServer(dev) if transport == "pty" else TcpServer(dev, host, port)
+    baud = getattr(args, "baudrate", None) or 115200
+    server = PtyServer(dev, baudrate=baud) if transport == "pty" else TcpServer(dev, host, port)
     server.start()
     if hasattr(signal, "SIGUSR1"):  # "stops answering on command": kill -USR1 / -USR2
         signal.signal(signal.SIGUSR1, lambda *_: dev.stop_answering())

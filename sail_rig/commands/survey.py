@@ -15,59 +15,165 @@ from sail_rig.cli import UserError
 
 NAME = "survey"
 HELP = "Run the 400-point ring survey (or continue one with --resume) and log it to a run file."
+DESCRIPTION = """\
+Run the ring survey: sun directions in rings about the boresight out to --zeta-max,
+each ring's share of the points proportional to its solid angle (Eqs. 48-50). The
+plan is checked against the software limits before anything moves. Every sample
+(image, measured and commanded joints, telemetry, retries) is written and flushed to
+the run file before the next move, so the file can be read while it grows and a
+survey stopped by Ctrl-C, a fault or a crash continues with --resume.
+
+  sail-rig survey --sim --out RUN.h5                # simulated rig, modelled time
+  sail-rig survey --config RIG.toml --out RUN.h5    # the real rig
+  sail-rig survey --config RIG.toml --evaluation --out EVAL.h5
+  sail-rig survey --resume RUN.h5                   # continue an interrupted survey
+
+The grid recipe, the run-file layout and the rig configuration: docs/conventions.md.
+"""
 
 
 def add_arguments(p):
+    from ._common import input_file, integer, number, output_file, seed, text_value
+
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--sim", action="store_true", help="the simulated rig")
-    src.add_argument("--config", metavar="RIG.toml", help="the rig configuration")
-    src.add_argument("--resume", metavar="RUN.h5", help="continue an interrupted survey")
-    p.add_argument("--out", metavar="RUN.h5", help="run file to write")
-    p.add_argument("--n", type=int, default=400, help="number of points (default 400)")
-    p.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="largest boresight angle")
-    p.add_argument("--rings", type=int, default=13, help="number of rings")
-    p.add_argument("--az-offset", type=float, default=0.0, metavar="STEPS",
-                   help="azimuth offset in steps of each ring (0.5: the evaluation survey)")
-    p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
-    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine", help="visiting order")
-    p.add_argument("--settle", type=float, default=0.05, metavar="S",
-                   help="extra settle time after each move is reported done (default 0.05 s)")
-    p.add_argument("--note", default="", help="operator's note stored in the run file")
-    p.add_argument("--wire", choices=("pty", "tcp"), help="simulated rig: real drivers against wire-level emulators")
+    src.add_argument("--sim", action="store_true",
+                     help="the simulated rig (in process, modelled time: a survey takes seconds)")
+    src.add_argument("--config", metavar="RIG.toml", type=input_file,
+                     help="the rig configuration (docs/conventions.md)")
+    src.add_argument("--resume", metavar="RUN.h5", type=input_file,
+                     help="continue an interrupted survey: the same plan and rig, from the file")
+    p.add_argument("--out", metavar="RUN.h5", type=output_file, help="run file to write (required unless --resume)")
+    p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points")
+    p.add_argument("--zeta-max", type=number(0, 90, lo_open=True, hi_open=True, unit="deg",
+                                             why="the sun must be in front of the sensor"),
+                   default=70.0, metavar="DEG", help="largest boresight angle, deg")
+    p.add_argument("--rings", type=integer(2, MAX_RINGS), default=13,
+                   help="number of rings, the first on the boresight")
+    p.add_argument("--az-offset", type=number(-1, 1, unit="steps"), default=0.0, metavar="STEPS",
+                   help="azimuth offset of every ring in steps of that ring; 0.5 is the evaluation survey")
+    p.add_argument("--evaluation", action="store_true",
+                   help="the evaluation survey: --az-offset 0.5, points the calibration survey never saw")
+    add_plan_arguments(p)
+    p.add_argument("--no-overlap", action="store_true",
+                   help="read each image before the next move (default: during it, where the sensor holds a frame)")
+    p.add_argument("--settle", type=number(0, MAX_SETTLE_S, unit="s"), default=0.05, metavar="S",
+                   help="extra settle time, s, after each move is reported done")
+    p.add_argument("--note", default="", type=text_value, help="operator's note stored in the run file")
+    p.add_argument("--wire", choices=("pty", "tcp"),
+                   help="simulated rig: run the real ESP301 and SS-330 drivers against their wire-level "
+                        "emulators (default: in process, no wire)")
     p.add_argument("--realtime", action="store_true", help="simulated rig: real time instead of modelled time")
-    p.add_argument("--seed", type=int, help="simulated rig: random seed")
-    p.add_argument("--fault-rate", type=float, default=0.0, metavar="P",
-                   help="with --wire: drop or corrupt this fraction of the emulators' replies (e.g. 0.01)")
+    p.add_argument("--seed", type=seed,
+                   help="simulated rig: random seed (default: the configuration's [sim] seed, 1)")
+    p.add_argument("--fault-rate", type=number(0, 0.5, hi_open=True), default=0.0, metavar="P",
+                   help="with --wire: the share of the emulators' replies dropped or corrupted, e.g. 0.01")
     p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--capture-log", metavar="FILE", help=argparse.SUPPRESS)  # reliability tests: point, sha1
 
 
-class Progress:
-    """Progress bar observer (runs on the engine's event thread)."""
+MAX_POINTS = 100_000
+MAX_RINGS = 1000
+MAX_SETTLE_S = 600.0
+# Options --resume checks against the run file: option dest -> name stored in the file (the plan's
+# parameters or the rig options).  The run continues as planned; a different value is refused.
+RESUME_CHECKED = {"n": "n", "zeta_max": "zeta_max_deg", "rings": "n_rings", "az_offset": "az_offset",
+                  "settle": "settle_s", "order": "order", "evaluation": "plan", "wire": "wire",
+                  "realtime": "realtime", "seed": "seed", "fault_rate": "fault_rate", "paper_model": "paper_model",
+                  "theta1": "theta1_deg", "no_overlap": "overlap_readout"}
+NOT_WITH_RESUME = ("out", "overwrite", "note")
 
-    def __init__(self, stream=sys.stderr, quiet: bool = False):
-        self.stream = stream
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def check_resume_options(args, path, info) -> None:
+    """Refuse options typed with --resume that cannot apply or differ from the run file's."""
+    from sail_rig.session import resume_conflicts
+
+    from ._common import given
+
+    typed = given(args)
+    wrong = [_flag(d) for d in NOT_WITH_RESUME if d in typed]
+    if wrong:
+        raise UserError(f"{' and '.join(wrong)} cannot be given with --resume: it continues {path} "
+                        "as it was started")
+    requested = {RESUME_CHECKED[d]: getattr(args, d) for d in RESUME_CHECKED if d in typed}
+    if "plan" in requested:
+        requested["plan"] = "evaluation_survey" if args.evaluation else "ring_survey"
+    if "theta1_deg" in requested:
+        requested["theta1_deg"] = theta1_option(args.theta1)
+    if "overlap_readout" in requested:
+        requested["overlap_readout"] = not args.no_overlap
+    differ = resume_conflicts(info, requested)
+    if differ:
+        back = {v: k for k, v in RESUME_CHECKED.items()}
+        parts = [f"{_flag(back[k])} {mine!r} (the file has {theirs!r})" if back[k] != "evaluation"
+                 else f"--evaluation (the file's plan is {theirs})" for k, (mine, theirs) in differ.items()]
+        raise UserError(f"{path}: {'; '.join(parts)}: --resume continues a run as it was planned; "
+                        "drop the option, or start a new run with --out")
+
+
+def add_plan_arguments(p) -> None:
+    """Options of the plan's visiting order (shared with ``sail-rig plan``)."""
+    p.add_argument("--order", choices=("tour", "serpentine", "grid"), default="tour",
+                   help="visiting order: tour (default: shortest in move time from the table's position), "
+                        "serpentine (Z sweeps each ring) or grid")
+    p.add_argument("--theta1", default="0", metavar="DEG|free",
+                   help="the X axis: held at DEG (default 0), or 'free' for the tour to choose per point")
+
+
+def theta1_option(text: str):
+    """``--theta1``: a number of degrees or "free" (None)."""
+    if str(text).strip().lower() == "free":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise UserError(f"--theta1 must be a number of degrees or 'free', got {text!r}") from None
+    if not math.isfinite(v) or abs(v) >= 90:
+        raise UserError(f"--theta1 must be within (-90, 90) deg, got {text}")
+    return v
+
+
+class Progress:
+    """Progress bar observer (runs on the engine's event thread).
+
+    The retry and suspension counts are the engine's running totals carried by every
+    event, so the bar shows the same figures the summary prints at the end.  ``eta``: a
+    ``PlanEta`` (the plan's estimate of what remains, corrected by actual over planned so far).
+    """
+
+    def __init__(self, stream=None, quiet: bool = False, eta=None):
+        self.stream = stream if stream is not None else sys.stderr  # the stderr of now, not of import time
         self.quiet = quiet
-        self.tty = stream.isatty()
+        self.eta = eta
+        self.tty = self.stream.isatty()
         self.t0 = time.monotonic()
         self.first_done = None
         self.n_start = 0
         self.retries = 0
+        self.suspensions = 0
         self.last_pct = -1
+        self._drawn = None  # (retries, suspensions) of the last bar drawn
 
     def __call__(self, ev) -> None:
+        self.retries = getattr(ev, "retries", self.retries)
+        self.suspensions = getattr(ev, "suspensions", self.suspensions)
         if ev.kind == "run_started":
             self.t0 = time.monotonic()
             self.n_start = ev.n_done
-        elif ev.kind == "retry":
-            self.retries += 1
+        elif ev.kind == "notice":
+            self._line(ev.data.get("message", ""))
         elif ev.kind in ("suspended", "unsuspended", "fault"):
             msg = ev.data.get("reason") or ev.data.get("message") or ""
             self._line(f"{ev.kind} at point {ev.point}: {msg}" if msg else f"{ev.kind} at point {ev.point}")
         elif ev.kind == "recorded" and not self.quiet:
             self._bar(ev.n_done, ev.n_total)
+        elif ev.kind == "run_finished" and not self.quiet and self._drawn != (self.retries, self.suspensions):
+            self._bar(ev.n_done, ev.n_total, force=True)  # counts changed after the last point
 
     def _line(self, text: str) -> None:
         if self.tty:
@@ -75,23 +181,27 @@ class Progress:
         self.stream.write(text + "\n")
         self.stream.flush()
 
-    def _bar(self, done: int, total: int) -> None:
+    def _bar(self, done: int, total: int, force: bool = False) -> None:
         elapsed = time.monotonic() - self.t0
         this_run = done - self.n_start
         rate = this_run / elapsed if elapsed > 0 else 0.0
-        eta = (total - done) / rate if rate > 0 else math.inf
+        if self.eta is not None:
+            eta = self.eta.eta_s(this_run, elapsed)
+        else:
+            eta = (total - done) / rate if rate > 0 else math.inf
         pct = int(100 * done / total) if total else 100
         width = 30
         fill = int(width * done / total) if total else width
         text = (f"[{'#' * fill}{'.' * (width - fill)}] {done}/{total} {pct:3d}%  {rate:6.1f} pt/s  "
-                f"ETA {_fmt(eta)}  retries {self.retries}")
+                f"ETA {_fmt(eta)}  retries {self.retries}  suspensions {self.suspensions}")
         if self.tty:
             self.stream.write("\r" + text)
             self.stream.flush()
-        elif pct // 10 != self.last_pct // 10 or done == total:
+        elif force or pct // 10 != self.last_pct // 10 or done == total:
             self.stream.write(text + "\n")
             self.stream.flush()
         self.last_pct = pct
+        self._drawn = (self.retries, self.suspensions)
 
 
 class CaptureLog:
@@ -146,23 +256,38 @@ def _new_run(args):
     if path.exists() and not args.overwrite:
         raise UserError(f"{path} exists already: continue it with --resume {path}, or give --overwrite")
     config = sim_config() if args.sim else load_config(args.config)
+    if args.rings > args.n:
+        raise UserError(f"--rings {args.rings} is more than --n {args.n} points: every ring needs at least one")
     if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
         raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
     if args.fault_rate and not args.wire:
         raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
-    if not 0 <= args.fault_rate < 0.5:
-        raise UserError(f"--fault-rate must be in [0, 0.5), got {args.fault_rate}")
     options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
                          fault_rate=args.fault_rate)
+    theta1 = theta1_option(args.theta1)
     v, acc = axis_speeds(config)
-    plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
-                       az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
-                       order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
-                       name="evaluation_survey" if args.evaluation else "ring_survey")
+    try:  # every value was checked above; this refuses a combination before anything is touched
+        ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings, az_offset=args.az_offset,
+                    settle_s=args.settle, order="grid", velocity_deg_s=v, acceleration_deg_s2=acc,
+                    theta1_deg=theta1)
+    except ValueError as exc:
+        raise UserError(f"cannot plan this survey: {exc}") from None
     lock = WriterLock.acquire(path, "survey")  # refused while another process writes the file
+    rig = None
     try:
-        return open_session_rig(config, options), plan, options, path, lock
+        rig = open_session_rig(config, options)
+        # the tour starts from where the table is, within its limits
+        start = [float(x) for x in rig.stage.actual_deg()]
+        limits = [[lim.lo_deg, lim.hi_deg] for lim in rig.stage.limits()]
+        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
+                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
+                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc, theta1_deg=theta1,
+                           start_deg=start, limits_deg=limits, overlap_readout=not args.no_overlap,
+                           name="evaluation_survey" if args.evaluation else "ring_survey")
+        return rig, plan, options, path, lock
     except BaseException:
+        if rig is not None:
+            rig.close()
         lock.release()
         raise
 
@@ -170,9 +295,9 @@ def _new_run(args):
 def run(args) -> int:
     from sail_rig.runfile import RunWriter, recover
     from sail_rig.runlock import WriterLock
-    from sail_rig.session import (Session, create_run, estimated_duration_s, make_engine, open_session_rig,
-                                  read_resume_info)
+    from sail_rig.session import Session, create_run, make_engine, open_session_rig, plan_estimate, read_resume_info
     from sequences.engine import State
+    from sequences.estimate import PlanEta
 
     lock = None
     rig = None
@@ -183,6 +308,7 @@ def run(args) -> int:
             # The writer lock first: a file another process writes is refused before the rig is touched.
             lock = WriterLock.acquire(path, "survey")
             info = read_resume_info(path)
+            check_resume_options(args, path, info)
             config, options, plan, truth = info.config, info.options, info.plan, info.truth
             if info.n_recorded >= plan.n:
                 recover(path, lock=lock)  # a run killed after its last point: leave it clean
@@ -219,12 +345,18 @@ def run(args) -> int:
         rig.close()
         raise
 
-    real_rig = estimated_duration_s(plan, rig.config)
+    try:
+        here = [float(x) for x in rig.stage.actual_deg()]
+    except Exception:  # the estimate is advice: fall back to the plan's start
+        here = None
+    est = plan_estimate(plan, rig.config, options, recorded=writer.recorded_points(), start_deg=here)
     print(f"rig: {rig.description}")
-    print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg; "
-          f"estimated duration on the real rig {_fmt(real_rig)}")
+    order = plan.parameters.get("order", "?")
+    print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg, order {order}; "
+          f"estimated duration on the real rig {_fmt(est.total_s)} for {est.n} points "
+          f"(moves {_fmt(est.motion_s)})")
     _print_prediction(plan)
-    progress = Progress(quiet=args.quiet)
+    progress = Progress(quiet=args.quiet, eta=PlanEta(est))
     observers = [progress]
     if args.capture_log:
         observers.append(CaptureLog(args.capture_log))
