@@ -93,18 +93,14 @@ def build(args):
 
 def _prediction(plan):
     """The calibration accuracy the plan should give (sail_rig.predicted_accuracy), or None."""
-    try:
-        from sail_rig.predicted_accuracy import predict_for_plan
-
-        return predict_for_plan(plan)
-    except (ValueError, ArithmeticError, np_linalg_error()):
-        return None
-
-
-def np_linalg_error():
     import numpy as np
 
-    return np.linalg.LinAlgError
+    from sail_rig.predicted_accuracy import predict_for_plan
+
+    try:
+        return predict_for_plan(plan)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+        return None
 
 
 def run(args) -> int:

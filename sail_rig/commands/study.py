@@ -75,6 +75,8 @@ def add_arguments(parser):
     c.add_argument("--method", default="nlsq", choices=METHODS, help="peak-position method of the calibration")
     c.add_argument("--field", type=float, default=70.0, metavar="DEG",
                    help="the field over which the model error is measured (default 70)")
+    c.add_argument("--config", metavar="RIG.toml", help="the rig whose table the planned times are estimated for "
+                                                         "(default: the simulated rig)")
     c.add_argument("--nominal-units", action="store_true",
                    help="every unit the simulator's default unit (no tolerance draws)")
     c.add_argument("--out", required=True, metavar="FILE.nc|DIR.zarr",
@@ -166,7 +168,10 @@ def _calibration(args, where) -> int:
     try:
         plans = tuple(parse_plan(p) for p in args.plans)
         spec = CalibrationStudy(plans=plans, n_units=args.units, seed=args.seed, method=args.method,
-                                field_deg=args.field, draw_units=not args.nominal_units)
+                                field_deg=args.field, draw_units=not args.nominal_units, timing_config=args.config)
+        if args.config:
+            from sail_rig.config import load_config
+            load_config(args.config)  # a bad file is a one-line error before any survey
     except ValueError as exc:
         raise UserError(str(exc)) from None
     print(f"calibration study: {len(plans)} plan(s) x {args.units} unit(s), peaks by {args.method}, "

@@ -140,7 +140,7 @@ def _pass_at_theta1(ps: PlanSpec, t1: float, v, acc):
 
 
 def planned_time_s(plan, config=None) -> float:
-    """The plan's estimated time on the real rig (the survey command's estimate)."""
+    """The plan's estimated time (``sail-rig plan``'s estimate) on ``config``'s rig (default: the simulated one)."""
     from sail_rig.config import sim_config
     from sail_rig.session import estimated_duration_s
 
@@ -155,6 +155,7 @@ class CalibrationStudy:
     method: str = "nlsq"
     field_deg: float = 70.0
     draw_units: bool = True
+    timing_config: str | None = None  # rig TOML whose table the planned times are for (None: the simulated one)
 
     def __post_init__(self):
         if not self.plans:
@@ -306,7 +307,8 @@ class CalibrationStudyResult:
         med, p90 = self.achieved()
         lines = [f"Calibration study: {self.spec.n_units} unit(s) per plan, peaks by {self.spec.method}; model error "
                  f"= angle from the true s0 of the calibrated sensor model, rms over the {self.spec.field_deg:g} deg "
-                 f"field; {self.info.describe()}, {self.info.wall_s:.0f} s",
+                 f"field; {self.info.describe()}, {self.info.wall_s:.0f} s; time = `sail-rig plan`'s estimate for """
+                 f"{self.spec.timing_config or 'the simulated rig'}",
                  f"  {'plan':38s} {'points':>6s} {'time':>7s} {'median':>8s} {'p90':>8s} {'predicted':>9s} "
                  f"{'ach/pred':>8s} {'(crlb)':>8s} {'err*sqrt(min)':>13s} {'failed':>6s}"]
         for k, ps in enumerate(self.spec.plans):
@@ -316,7 +318,7 @@ class CalibrationStudyResult:
             lines.append(f"  {ps.label:38s} {self.n_points[k]:6d} {mins:6.1f}m {med[k]:8.4f} {p90[k]:8.4f} "
                          f"{pred:9.4f} {med[k] / pred:8.2f} {self.predicted_crlb[k].model_rms_deg:8.4f} "
                          f"{med[k] * math.sqrt(mins):13.4f} {fails:6d}")
-        lines.append("  (deg; time = estimated on the real rig; predicted from the per-sample noise measured on the "
+        lines.append("  (deg; predicted from the per-sample noise measured on the "
                      "simulator's images: " + ", ".join(f"{x:.4f}" for x in self.noise_deg) + " deg)")
         for o in self.outcomes:
             if o.error:
@@ -360,7 +362,8 @@ class CalibrationStudyResult:
                                                                    else "the simulator's default unit"),
                    "model_error": "angle between the true s0 and the calibrated sensor model's s0 for the true "
                                   "noiseless peaks, rms over a ring grid of the field with Eq. 48 weights",
-                   "stderr_units": "SI (m, rad, lamp distances)", "run": self.info.describe(),
+                   "stderr_units": "SI (m, rad, lamp distances)",
+                   "planned_time": f"sail-rig plan's estimate for {spec.timing_config or 'the simulated rig'}", "run": self.info.describe(),
                    "wall_time_s": self.info.wall_s})
         for k in ds.data_vars:
             if k.endswith("_deg"):
@@ -370,8 +373,12 @@ class CalibrationStudyResult:
 
 def run_calibration_study(spec: CalibrationStudy, scheduler: str | None = None, n_workers: int | None = None,
                           quiet: bool = False) -> CalibrationStudyResult:
+    from sail_rig.config import load_config
+
+    timing = load_config(spec.timing_config) if spec.timing_config else None
     plans = [build_plan(p) for p in spec.plans]
-    planned = np.array([planned_time_s(p) for p in plans])
+    planned = np.array([planned_time_s(build_plan(ps, timing) if timing else p, timing)
+                        for ps, p in zip(spec.plans, plans)])
     noise = np.array([measured_noise_deg(p, spec.method, seed=spec.seed) for p in plans])
     predicted = [predict_for_plan(p, noise=float(s), field_deg=spec.field_deg) for p, s in zip(plans, noise)]
     predicted_crlb = [predict_for_plan(p, field_deg=spec.field_deg) for p in plans]
@@ -408,7 +415,7 @@ def plot_study(res: CalibrationStudyResult, path) -> None:
         ax.annotate(ps.label, (mins[k], med[k]), textcoords="offset points", xytext=(6, 6), fontsize=7)
     ax.set_yscale("log")
     ax.set_xlim(0, max(float(np.max(mins)), 1e-3) * 1.25)
-    ax.set_xlabel("planned survey time on the real rig (min)")
+    ax.set_xlabel(f"planned survey time (min), {res.spec.timing_config or 'simulated rig'}")
     ax.set_ylabel(f"model error, rms over {res.spec.field_deg:g} deg field (deg)")
     ax.set_title(f"Calibration accuracy per survey plan ({res.spec.n_units} simulated units, {res.spec.method})")
     ax.grid(alpha=0.3)
