@@ -23,6 +23,7 @@ COMMANDS = [
     "sail_rig.commands.demo",
     "sail_rig.commands.check",
     "sail_rig.commands.stage",
+    "sail_rig.commands.plan",
     "sail_rig.commands.survey",
     "sail_rig.commands.calibrate",
     "sail_rig.commands.evaluate",
@@ -31,6 +32,7 @@ COMMANDS = [
     "sail_rig.commands.repair",
     "sail_rig.commands.gui",
     "sail_rig.commands.emulate",
+    "sail_rig.commands.study",
 ]
 
 

@@ -12,7 +12,10 @@ Layout (docs/conventions.md section 8: the minimum, then what sail-rig adds)::
     /samples/index        (n,) int32      the row number (the NeXus view's sample axis)
     /samples/...          further per-sample fields (commanded joints, telemetry, retries)
     /rings/zeta_lo_deg, /rings/zeta_hi_deg (K,) float64, /rings/count (K,) int32
-    /plan/...             the plan's points (targets, rings, planned directions)
+    /plan/...             the plan's points by point index (targets_deg: the joint solution the
+                          tour chose, ring, zeta_deg, az_deg) and order (the visiting order, point
+                          indices; --resume continues it without solving again); root attr
+                          plan_order (JSON: order kind, solver, planned motion_s)
     /truth/...            simulated runs only: the simulator's truth per sample, and its parameters
     /entry/...            the NeXus view (root @default): soft links to the above, no copies
                           (see sail_rig.nexus)
