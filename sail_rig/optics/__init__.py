@@ -22,10 +22,10 @@ from .geometry import (
     sun_from_angles,
 )
 from .illumination import render_peaks_direct, slit_pattern, sun_bands, sun_scale
-from .params import CONSTRUCTION_FIELDS, SensorParams
+from .params import AMPLITUDE_FIELDS, CONSTRUCTION_FIELDS, IMAGE_MODEL_FIELDS, SensorParams
 
 __all__ = [
-    "CONSTRUCTION_FIELDS", "InvalidPeaks", "SensorParams", "SlitResponse", "add_noise",
+    "AMPLITUDE_FIELDS", "CONSTRUCTION_FIELDS", "IMAGE_MODEL_FIELDS", "InvalidPeaks", "SensorParams", "SlitResponse", "add_noise",
     "angle_between", "boresight_azimuth", "check_sun_vector", "forward_peaks", "forward_peaks_checked",
     "inverse_sun_vector", "peaks_on_array", "refract", "render", "render_peaks",
     "render_peaks_direct", "render_peaks_fast", "slit_pattern", "slit_response",
@@ -44,7 +44,10 @@ def add_noise(p: SensorParams, image, rng: np.random.Generator | None) -> np.nda
 
 
 def render_peaks(p: SensorParams, m, rng=None, amplitudes=None, method: str = "fast") -> np.ndarray:
-    """Image (..., N) of slits whose peaks sit at m (..., 4) pixels (paper model)."""
+    """Image (..., N) of slits whose peaks sit at m (..., 4) pixels.
+
+    The paper's model for Table 1 parameters; a calibrated ``p`` scales the slits by its
+    slit amplitudes (``amplitudes`` given: by those instead)."""
     if method == "fast":
         img = render_peaks_fast(p, m, amplitudes)
     elif method == "direct":
@@ -55,5 +58,7 @@ def render_peaks(p: SensorParams, m, rng=None, amplitudes=None, method: str = "f
 
 
 def render(p: SensorParams, s0, rng=None, method: str = "fast") -> np.ndarray:
-    """The paper-model image (..., 256) for sun vectors s0 (..., 3); noise only with ``rng``."""
+    """The model image (..., 256) for sun vectors s0 (..., 3); noise only with ``rng``.
+
+    With Table 1 (default) parameters this is the paper's model exactly."""
     return render_peaks(p, forward_peaks(p, s0), rng=rng, method=method)

@@ -15,8 +15,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy import fft as sfft
 
-from .illumination import pixel_indices, sun_pattern_unnormalised, sun_scale
+from .illumination import pixel_indices, slit_pattern, sun_bands, sun_scale
 from .params import SensorParams
 
 
@@ -55,6 +56,34 @@ class SlitResponse:
         return float(np.sqrt(np.sum(g * d[core] ** 2) / np.sum(g)))
 
 
+def continuous_pattern(p: SensorParams, x_px: np.ndarray, margin_px: float = 16.0) -> np.ndarray:
+    """Eq. 18 with V_S: the sun-broadened single-slit pattern at x_px = 0, step, 2 step, ... pixels.
+
+    The sum over the sun bands (Eq. 15: band b shifts the point-source pattern of Eq. 12 by
+    ``xi_b h / dT`` pixels) is a convolution: evaluated in the Fourier domain on a periodic grid
+    reaching ``margin_px`` beyond ``x_px`` (the shifts are below a pixel), where shifting a
+    pattern this finely sampled is exact (within 1e-15 of evaluating every band directly).
+    """
+    step = float(x_px[1] - x_px[0])
+    _, v = sun_bands(p.xi_max, p.p_max)
+    tau = p.xi_max / p.p_max * p.h / p.pixel_pitch  # band spacing in pixels; band b at (b - 1/2) tau
+    k = p.pixel_pitch / p.u_scale  # U per pixel
+    n = sfft.next_fast_len(2 * int(np.ceil((x_px[-1] + margin_px) / step)), real=True)
+    half = slit_pattern(step * np.arange(n // 2 + 1) * k, p.fresnel_number)  # the pattern is even
+    f = np.concatenate([half, half[1:(n + 1) // 2][::-1]])  # periodic grid, x = 0 at index 0
+    freq = sfft.rfftfreq(n, d=step)
+    # The bands are symmetric about the slit axis, so the kernel's transform is real:
+    # 2 sum_b V_b cos((b - 1/2) phi), phi = 2 pi f tau, by the Chebyshev recurrence in b.
+    phi = 2 * np.pi * freq * tau
+    c2 = 2 * np.cos(phi)
+    prev = cur = np.cos(0.5 * phi)
+    kernel = np.zeros(freq.size)
+    for vb in v[p.p_max:]:
+        kernel += 2 * vb * cur
+        prev, cur = cur, c2 * cur - prev
+    return sun_scale(p) * sfft.irfft(sfft.rfft(f) * kernel, n)[:x_px.size]
+
+
 def _build(p: SensorParams, substeps: int, half_range_px: float) -> SlitResponse:
     m = p.supersample
     step = 1.0 / (m * substeps)
@@ -64,8 +93,7 @@ def _build(p: SensorParams, substeps: int, half_range_px: float) -> SlitResponse
     # it is symmetric, so evaluate x >= 0 and mirror.
     n_ext = n_half + (m // 2) * substeps
     x_pos = step * np.arange(n_ext + 1)
-    k = p.pixel_pitch / p.u_scale  # U per pixel
-    cont_pos = sun_scale(p) * sun_pattern_unnormalised(p, x_pos * k)
+    cont_pos = continuous_pattern(p, x_pos)
     cont = np.concatenate([cont_pos[:0:-1], cont_pos])  # index n_ext is x = 0
     # Trapezoid over the pixel (Eqs. 21-22): samples at d + i/M, i = -M/2..M/2.
     size = 2 * n_half + 1
@@ -102,13 +130,19 @@ def slit_response(p: SensorParams, substeps: int = 16, half_range_px: float | No
 
 
 def render_peaks_fast(p: SensorParams, m, amplitudes=None, response: SlitResponse | None = None) -> np.ndarray:
-    """Noiseless image (..., N) for peaks m (..., 4) by table look-up; amplitudes (..., 4)."""
+    """Noiseless image (..., N) for peaks m (..., 4) by table look-up.
+
+    ``amplitudes`` (..., 4) scale the slits; by default ``p.slit_amplitudes`` (the paper's
+    1 for Table 1 parameters).
+    """
     m = np.asarray(m, dtype=float)
     resp = response or slit_response(p)
     n = pixel_indices(p).astype(float)
     d = n - m[..., :, None]  # (..., 4, N)
     g = resp(d)
     if amplitudes is None:
-        return g.sum(axis=-2)
+        if p.equal_slits:
+            return g.sum(axis=-2)
+        return np.einsum("...sn,s->...n", g, np.asarray(p.slit_amplitudes))
     a = np.asarray(amplitudes, dtype=float)
     return np.einsum("...sn,...s->...n", g, np.broadcast_to(a, m.shape))

@@ -64,10 +64,18 @@ def sun_pattern_unnormalised(p: SensorParams, u) -> np.ndarray:
 @lru_cache(maxsize=256)
 def _vs_cached(h, n_glass, w, lambda0, xi_max, p_max) -> float:
     p = SensorParams(h=h, n_glass=n_glass, w=w, lambda0=lambda0, xi_max=xi_max, p_max=p_max)
-    # The broadened pattern is symmetric with its maximum at U = 0; refine on a
-    # fine grid around it in case a wide slit gives a flat or double top.
-    u = np.linspace(-3.0, 3.0, 6001) * max(1.0, np.sqrt(p.fresnel_number))
-    return 1.0 / float(np.max(sun_pattern_unnormalised(p, u)))
+    # The broadened pattern is symmetric; for the narrow slits of this sensor its maximum is at
+    # U = 0.  A coarse look over the pattern confirms that (else, for a wide slit with a flat or
+    # double top, the maximum is refined on a fine grid about the coarse one's).
+    span = 3.0 * max(1.0, np.sqrt(p.fresnel_number))
+    top = float(sun_pattern_unnormalised(p, np.array([0.0]))[0])
+    u = np.linspace(-span, span, 601)
+    coarse = sun_pattern_unnormalised(p, u)
+    if coarse.max() > top * (1 + 1e-12):
+        i = int(np.argmax(coarse))
+        fine = np.linspace(u[max(i - 1, 0)], u[min(i + 1, u.size - 1)], 2001)
+        top = max(top, float(np.max(sun_pattern_unnormalised(p, fine))))
+    return 1.0 / top
 
 
 def sun_scale(p: SensorParams) -> float:
@@ -92,12 +100,14 @@ def pixel_indices(p: SensorParams) -> np.ndarray:
 def render_peaks_direct(p: SensorParams, m, amplitudes=None) -> np.ndarray:
     """Eqs. 19-22 evaluated directly: noiseless pixel image for peaks m (..., 4).
 
-    ``amplitudes`` (..., 4) scales each slit (1 in the paper's model).
+    ``amplitudes`` (..., 4) scales each slit (default: ``p.slit_amplitudes``, 1 in the
+    paper's model).
     """
     m = np.asarray(m, dtype=float)
     batch = m.shape[:-1]
     m2 = m.reshape(-1, 4)
-    amp = np.ones_like(m2) if amplitudes is None else np.broadcast_to(amplitudes, m.shape).reshape(-1, 4)
+    amp = (np.broadcast_to(np.asarray(p.slit_amplitudes), m2.shape) if amplitudes is None
+           else np.broadcast_to(amplitudes, m.shape).reshape(-1, 4))
     n = pixel_indices(p)
     off, wts = pixel_sample_offsets(p)
     shifts, v = _band_shifts_u(p)

@@ -9,6 +9,11 @@ from dataclasses import dataclass
 # The construction parameters that the calibration of Eq. 51 adjusts, in the
 # order of CONVENTIONS (the first five of the 12).
 CONSTRUCTION_FIELDS = ("h", "rho_x", "rho_y", "psi", "phi")
+# The optics an image-model calibration may fit (CONVENTIONS: extra keys of the calibration's
+# "params" object, under these names); the rest of SensorParams stays at Table 1 or as given.
+IMAGE_MODEL_FIELDS = ("w", "d_x", "d_y", "xi_max", "amp_x1", "amp_x2", "amp_y1", "amp_y2", "background")
+# The relative slit amplitudes, in the logical order x1, x2, y1, y2.
+AMPLITUDE_FIELDS = ("amp_x1", "amp_x2", "amp_y1", "amp_y2")
 
 
 @dataclass(frozen=True)
@@ -35,10 +40,21 @@ class SensorParams:
     p_max: int = 20  # half the number of sun-disk bands (Eq. 17)
     supersample: int = 16  # M of Eqs. 21-22
     sigma_g: float = 0.01  # Eq. 23 noise, in units of the peak
+    # Beyond the paper (defaults give its model exactly): the relative amplitude of each
+    # slit's pattern (mask transmission; the image-model calibration fits them) and the
+    # background pedestal, in units of the peak, that preparing raw counts (minimum
+    # subtracted, maximum scaled to 1) leaves under the peaks; float images are taken as
+    # the model's own units and get no pedestal.
+    amp_x1: float = 1.0
+    amp_x2: float = 1.0
+    amp_y1: float = 1.0
+    amp_y2: float = 1.0
+    background: float = 0.0
 
     def __post_init__(self):
         for name in ("h", "rho_x", "rho_y", "psi", "phi", "n_glass", "w", "lambda0",
-                     "pixel_pitch", "d_x", "d_y", "xi_max", "sigma_g"):
+                     "pixel_pitch", "d_x", "d_y", "xi_max", "sigma_g", "amp_x1", "amp_x2", "amp_y1",
+                     "amp_y2", "background"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"SensorParams.{name} must be a finite number, got {v!r}")
@@ -48,6 +64,12 @@ class SensorParams:
                 raise ValueError(f"SensorParams.{name} must be > 0, got {getattr(self, name)!r}")
         if self.n_glass < 1:
             raise ValueError(f"SensorParams.n_glass must be >= 1, got {self.n_glass!r}")
+        for name in AMPLITUDE_FIELDS:
+            if not 0.2 <= getattr(self, name) <= 5.0:
+                raise ValueError(f"SensorParams.{name} (relative slit amplitude) must be in [0.2, 5], "
+                                 f"got {getattr(self, name)!r}")
+        if abs(self.background) > 0.5:
+            raise ValueError(f"SensorParams.background must be within +-0.5 of the peak, got {self.background!r}")
         if self.sigma_g < 0:
             raise ValueError(f"SensorParams.sigma_g must be >= 0, got {self.sigma_g!r}")
         if abs(math.cos(self.psi)) < 1e-3 or abs(math.sin(self.psi)) < 1e-3:
@@ -63,6 +85,16 @@ class SensorParams:
         return dataclasses.replace(self, **changes)
 
     # Derived quantities ---------------------------------------------------
+    @property
+    def slit_amplitudes(self) -> tuple[float, float, float, float]:
+        """Relative amplitudes of slits x1, x2, y1, y2 (all 1 in the paper's model)."""
+        return (self.amp_x1, self.amp_x2, self.amp_y1, self.amp_y2)
+
+    @property
+    def equal_slits(self) -> bool:
+        """True when the slits are the paper's (equal amplitudes)."""
+        return self.slit_amplitudes == (1.0, 1.0, 1.0, 1.0)
+
     @property
     def lambda_r(self) -> float:
         """Refracted wavelength lambda0 / n_glass."""
