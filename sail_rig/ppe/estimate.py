@@ -68,7 +68,10 @@ def front_end(images, params: SensorParams, method: str = "nlsq", **options) -> 
     x = prepare_image(raw)
     reason = screen(raw, x)
     good = reason == ""
-    x = np.where(good[:, None], x, 0.0)
+    # A calibrated image model's pedestal (units of the peak; what preparing raw counts
+    # leaves under the peaks) is not part of any peak.  Float images carry none.
+    counts = np.issubdtype(raw.dtype, np.integer)
+    x = np.where(good[:, None], x - params.background if (params.background and counts) else x, 0.0)
     lo, _ = params.pixel_range
     tol_px = options.get("tol_px", _classify.TOL_PX)
 
@@ -141,7 +144,8 @@ def estimate_batch(images, params: SensorParams, method: str = "nlsq", **options
             else:
                 template = _nlsq.ModelTemplate(params)
             fit = _nlsq.gauss_newton(x[gi], np.arange(n, dtype=float) + lo, fe.start[gi],
-                                     cls[gi], spacing, template, iterations=options.get("iterations", _nlsq.ITERATIONS),
+                                     cls[gi], spacing, template, slit_amplitudes=params.slit_amplitudes,
+                                     iterations=options.get("iterations", _nlsq.ITERATIONS),
                                      tol=options.get("tol"), max_iter=options.get("max_iter", _nlsq.MAX_ITER),
                                      half_width=options.get("half_width", _nlsq.FIT_HALF_WIDTH))
             m1 = fit.m1

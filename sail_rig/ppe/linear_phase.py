@@ -75,6 +75,7 @@ def linear_phase(x: np.ndarray, coarse: np.ndarray, image_class: np.ndarray, par
     b, n = x.shape
     n_bins = int(min(max(1, n_bins), n // 2 - 1))
     resp = slit_response(params)
+    amp_all = np.asarray(params.slit_amplitudes, dtype=float)
     lo, _ = params.pixel_range
     k = np.arange(1, n_bins + 1)
     offs = np.arange(-half_window, half_window + 1)
@@ -84,6 +85,7 @@ def linear_phase(x: np.ndarray, coarse: np.ndarray, image_class: np.ndarray, par
     for (s1, s2), spacing in zip(((0, 1), (2, 3)), params.pair_spacing_px):
         off = np.array([-0.5 * spacing, 0.5 * spacing])
         u = use[:, [s1, s2]].astype(float)  # (B, 2)
+        ua = u * amp_all[[s1, s2]]  # the reference pair in its slits' calibrated amplitude ratio
         centre = np.sum(u * (coarse[:, [s1, s2]] - off), axis=1) / u.sum(axis=1)
         n0 = np.round(centre)  # the coarse integer shift
         ref_pos = n0[:, None] + off  # (B, 2) reference peaks
@@ -101,7 +103,7 @@ def linear_phase(x: np.ndarray, coarse: np.ndarray, image_class: np.ndarray, par
         s_sub = np.fft.rfft(sub, axis=1)[:, 1:n_bins + 1]
 
         def reference(pos):
-            vals = np.einsum("bjq,bj->bq", resp(wpf - pos[:, :, None]), u)  # at the window pixels
+            vals = np.einsum("bjq,bj->bq", resp(wpf - pos[:, :, None]), ua)  # at the window pixels
             ref = np.zeros((b, n + 1))
             np.put_along_axis(ref, idx, vals, axis=1)
             ref[:, n] = 0.0

@@ -8,7 +8,8 @@ pixels) or, beyond the paper, the tabulated pixel response of the
 illumination model itself (``optics.slit_response``).
 
 Table 2: in a three-peak image the two overlapping logical peaks share one
-amplitude, so H^T H stays full rank. Every class is solved as one (B, 6, 6)
+amplitude, so H^T H stays full rank (in the ratio of the calibrated slit
+amplitudes when an image-model calibration gave them; 1:1 in the paper). Every class is solved as one (B, 6, 6)
 system: the amplitudes are ``a = T alpha`` with a per-class tie matrix T, and
 a class with a tie pins its unused sixth parameter with a unit diagonal.
 
@@ -166,13 +167,36 @@ def fit_pixels(x: np.ndarray, pixels: np.ndarray, m_start: np.ndarray, half_widt
     return pixels[idx], np.take_along_axis(x, idx, axis=1) * mask, mask
 
 
+def tie_matrices(image_class: np.ndarray, slit_amplitudes=None) -> np.ndarray:
+    """T (B, 4, 4): slit amplitudes = T @ free amplitudes per Table 2 class.  A shared free
+    amplitude is that of the first slot using it; the other slot scales it by the ratio
+    of their ``slit_amplitudes`` (1 in the paper)."""
+    cls = np.clip(np.asarray(image_class, dtype=int), 0, 4)
+    t = _T[cls].copy()
+    if slit_amplitudes is None or tuple(slit_amplitudes) == (1.0, 1.0, 1.0, 1.0):
+        return t
+    amp = np.asarray(slit_amplitudes, dtype=float)
+    for c in range(1, 5):
+        hit = cls == c
+        if not hit.any():
+            continue
+        tc = _T[c].copy()
+        for f in range(4):
+            slots = np.flatnonzero(tc[:, f])
+            if slots.size > 1:
+                tc[slots, f] = amp[slots] / amp[slots[0]]
+        t[hit] = tc
+    return t
+
+
 def gauss_newton(x: np.ndarray, pixels: np.ndarray, m1: np.ndarray, image_class: np.ndarray,
-                 spacing: tuple[float, float], template, iterations: int | None = ITERATIONS,
+                 spacing: tuple[float, float], template, slit_amplitudes=None, iterations: int | None = ITERATIONS,
                  tol: float | None = None, max_iter: int = MAX_ITER,
                  step_max: float = STEP_MAX_PX, half_width: float | None = FIT_HALF_WIDTH) -> FitResult:
     """Fit Eq. 37 to images x (B, N) at pixel coordinates ``pixels`` (N,).
 
-    ``m1`` (B, 2) starts m_x1, m_y1; ``image_class`` (B,) picks the Table 2 ties.
+    ``m1`` (B, 2) starts m_x1, m_y1; ``image_class`` (B,) picks the Table 2 ties
+    (overlapping slits in the ratio of ``slit_amplitudes``, default 1:1).
     Give ``iterations`` for a fixed count, or ``tol`` (pixels) with ``max_iter``.
     The fit uses the pixels within ``half_width`` of a starting peak (None: all);
     the reported residual is the rms misfit over those pixels.
@@ -181,7 +205,7 @@ def gauss_newton(x: np.ndarray, pixels: np.ndarray, m1: np.ndarray, image_class:
     b = x.shape[0]
     sx, sy = spacing
     cls = np.clip(np.asarray(image_class, dtype=int), 0, 4)
-    t = _T[cls]  # (B, 4, 4)
+    t = tie_matrices(cls, slit_amplitudes)  # (B, 4, 4)
     tt = np.swapaxes(t, 1, 2)
     dummy = _DUMMY[cls]  # (B, 6)
     m1 = np.array(m1, dtype=float, copy=True)
