@@ -32,6 +32,7 @@ class RigOptions:
     paper_model: bool = False
     measurement_s: float = 0.02
     fault_rate: float = 0.0  # wire only: fraction of replies dropped or corrupted, on both links
+    unit_seed: int | None = None  # simulated unit drawn within the tolerances (None: the reference unit)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -51,12 +52,16 @@ def config_from_dict(d: dict) -> RigConfig:
 def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None = None) -> Rig:
     unit = None
     if config.sensor.driver == "sim":
-        from sim_backends.world import TrueUnit
+        import numpy as np
+
+        from sim_backends.world import TrueUnit, draw_unit
 
         if truth is not None and "sensor_params" in truth:
             unit = TrueUnit.from_dict(truth)
-        elif options.paper_model:
-            unit = TrueUnit.paper_model()
+        else:
+            unit = TrueUnit() if options.unit_seed is None else draw_unit(np.random.default_rng(options.unit_seed))
+            if options.paper_model:
+                unit = unit.as_paper_model()
     stage_faults = sensor_faults = None
     if options.fault_rate:
         from sim_backends.esp301_emulator import WireFaults

@@ -6,8 +6,12 @@ profile from velocity and acceleration, settle time, command resolution,
 repeatability noise (from an explicit ``numpy.random.Generator``), hard
 limits, and fault flags (stall, limit switch, drive alarm).
 
-Another layer (the sensor simulator) reads ``MotionModel.actual_deg(t)``
-at capture time.
+Two positions per axis.  ``actual_deg(t)`` is what the axis's encoder reads:
+what a controller reports and a survey logs.  ``true_deg(t)`` is where the
+table really is: the encoder reading plus the axis's ``EncoderError`` (a
+cyclic error per turn, backlash on reversal, and a repeatability the encoder
+does not see).  With no ``EncoderError`` (the default) the two are equal.
+The sensor simulator renders the sun at the true angles.
 """
 
 from __future__ import annotations
@@ -35,9 +39,35 @@ class AxisParams:
     acceleration_deg_s2: float = 1800.0
     settle_s: float = 0.03
     resolution_deg: float = 0.001
-    repeatability_deg: float = 0.002  # 1 sigma
+    repeatability_deg: float = 0.002  # 1 sigma scatter of where a move ends (the encoder sees it)
     hard_lo_deg: float = -190.0
     hard_hi_deg: float = 190.0
+
+
+@dataclass(frozen=True)
+class EncoderError:
+    """What one axis's encoder does not see (all zero: a perfect encoder).
+
+    true = encoder + cyclic_deg sin(encoder + cyclic_phase) + cyclic2_deg sin(2 encoder + cyclic2_phase)
+           - sign(last move) backlash_deg / 2 + e,   e ~ N(0, repeatability_deg) drawn per move.
+    """
+
+    cyclic_deg: float = 0.0  # amplitude of the once-per-turn error
+    cyclic_phase: float = 0.0  # rad
+    cyclic2_deg: float = 0.0  # amplitude of the twice-per-turn error
+    cyclic2_phase: float = 0.0
+    backlash_deg: float = 0.0  # lost motion: the load lags the encoder by half of it
+    repeatability_deg: float = 0.0  # 1 sigma per move, unseen by the encoder
+
+    @property
+    def perfect(self) -> bool:
+        return not (self.cyclic_deg or self.cyclic2_deg or self.backlash_deg or self.repeatability_deg)
+
+    def offset_deg(self, encoder_deg, direction: float, random_deg: float) -> np.ndarray:
+        """true - encoder (deg) at encoder readings ``encoder_deg``."""
+        a = np.radians(np.asarray(encoder_deg, dtype=float))
+        return (self.cyclic_deg * np.sin(a + self.cyclic_phase) + self.cyclic2_deg * np.sin(2 * a + self.cyclic2_phase)
+                - 0.5 * self.backlash_deg * direction + random_deg)
 
 
 class FaultKind:
@@ -68,6 +98,9 @@ class AxisState:
     alarm: int = 0  # drive alarm code, 0 none
     homed: bool = False
     faults: set = field(default_factory=set)  # armed FaultKind values
+    encoder: EncoderError = field(default_factory=EncoderError)
+    direction: float = 1.0  # sign of the last move (backlash)
+    random_deg: float = 0.0  # this move's unseen repeatability error
 
 
 def _trapezoid(t0: float, p0: float, p1: float, v: float, a: float) -> list[_Phase]:
@@ -120,11 +153,18 @@ class MotionModel:
         clock: Clock | None = None,
         rng: np.random.Generator | None = None,
         n_axes: int = 3,
+        encoders: Sequence[EncoderError] | None = None,
     ):
         params = list(params) if params is not None else [AxisParams() for _ in range(n_axes)]
         self.clock: Clock = clock if clock is not None else RealClock()
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.axes = [AxisState(p) for p in params]
+        if encoders is not None:
+            encoders = list(encoders)
+            if len(encoders) != len(self.axes):
+                raise ValueError(f"{len(encoders)} encoder errors for {len(self.axes)} axes")
+            for ax, e in zip(self.axes, encoders):
+                ax.encoder = e
         self.lock = threading.RLock()
 
     @property
@@ -137,10 +177,21 @@ class MotionModel:
         return _eval(ax.phases, ax.pos_deg, t)
 
     def actual_deg(self, t: float | None = None) -> np.ndarray:
-        """Actual joint angles (deg) at time t (default now), shape (n_axes,)."""
+        """Joint angles (deg) as the encoders read them at time t (default now), shape (n_axes,):
+        what the controllers report and a survey logs."""
         with self.lock:
             t = self.clock.now() if t is None else t
             return np.array([self._pos(i, t)[0] for i in range(self.n_axes)])
+
+    def true_deg(self, t: float | None = None) -> np.ndarray:
+        """Where the table really is (deg): the encoder reading plus each axis's EncoderError."""
+        with self.lock:
+            t = self.clock.now() if t is None else t
+            out = np.empty(self.n_axes)
+            for i, ax in enumerate(self.axes):
+                e = self._pos(i, t)[0]
+                out[i] = e if ax.encoder.perfect else e + float(ax.encoder.offset_deg(e, ax.direction, ax.random_deg))
+            return out
 
     def commanded_deg(self) -> np.ndarray:
         with self.lock:
@@ -232,6 +283,10 @@ class MotionModel:
                 ax.phases, ax.pos_deg, ax.stalled, ax.t_end = [], p0, True, t
                 return
             final = cmd + float(self.rng.normal(0.0, p.repeatability_deg))
+            if not ax.encoder.perfect:
+                if final != p0:
+                    ax.direction = 1.0 if final > p0 else -1.0
+                ax.random_deg = float(self.rng.normal(0.0, ax.encoder.repeatability_deg))
             trip = None
             if final > p.hard_hi_deg:
                 final, trip = p.hard_hi_deg, "+"

@@ -1,12 +1,15 @@
 """The simulated rig ("world"): lamp, true mounting, true unit, and the devices that share them.
 
-One ``World`` holds the truth: the unit's own construction parameters (which
-differ from Table 1: the calibration has to find them), its mounting on the
-table (Eq. 51's lab parameters), the lamp, and one ``MotionModel`` for the
-table.  Every simulated device is made from it, so that what the stage does
-and what the sensor sees agree, in process (``stage()``, ``sensor()``) and on
-the wire (``esp301()``, ``az_modbus()``, ``nsp()``): the sensor renders the
-sun direction that the table's *actual* joint angles give through Eq. 51.
+One ``World`` holds the truth (a ``TrueUnit``, see ``sim_backends.unit``): the
+unit's own construction parameters and optics (which differ from Table 1: the
+calibration has to find the first and cannot see the second directly), its
+mounting on the table (Eq. 51's lab parameters), the lamp, the table's encoder
+errors, and one ``MotionModel`` for the table.  Every simulated device is made
+from it, so that what the stage does and what the sensor sees agree, in
+process (``stage()``, ``sensor()``) and on the wire (``esp301()``,
+``az_modbus()``, ``nsp()``): the sensor renders the sun direction that the
+table's *true* joint angles give through Eq. 51, while the devices report the
+encoders' readings.
 """
 
 from __future__ import annotations
@@ -14,49 +17,15 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from sail_rig.kinematics import LabParams, sun_vector_from_joints
-from sail_rig.optics import SensorParams
+from sail_rig.kinematics import sun_vector_from_joints
 
 from .image_source import SimMeasurement
 from .motion import AxisParams, MotionModel, RealClock, SimClock
-from .sensor_physics import Realism, SensorPhysics
-
-
-def _true_params() -> SensorParams:
-    return SensorParams(h=4.32e-3, rho_x=35e-6, rho_y=-20e-6, psi=-0.785, phi=0.004)
-
-
-def _true_lab() -> LabParams:
-    return LabParams(eta1=math.radians(0.35), eta2=math.radians(-0.25), r1_x=0.003, r1_y=-0.002,
-                     r2_x=0.002, r2_y=-0.0015, r2_z=0.001)
-
-
-@dataclass(frozen=True)
-class TrueUnit:
-    """What the simulated rig really is (the calibration's unknowns)."""
-
-    params: SensorParams = field(default_factory=_true_params)
-    lab: LabParams = field(default_factory=_true_lab)
-    realism: Realism = field(default_factory=Realism)
-
-    @classmethod
-    def paper_model(cls) -> "TrueUnit":
-        """The same unit seen through the paper's image model (no realism effects)."""
-        return cls(realism=Realism.paper())
-
-    def as_dict(self) -> dict:
-        return {"sensor_params": asdict(self.params), "lab": asdict(self.lab), "realism": asdict(self.realism)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "TrueUnit":
-        """The inverse of ``as_dict`` (a run file's /truth parameters)."""
-        realism = dict(d["realism"])
-        realism["slit_amplitudes"] = tuple(realism["slit_amplitudes"])
-        return cls(params=SensorParams(**d["sensor_params"]), lab=LabParams(**d["lab"]), realism=Realism(**realism))
+from .sensor_physics import SensorPhysics
+from .unit import Lamp, Tolerances, TrueUnit, draw_unit  # noqa: F401  (re-exported)
 
 
 class World:
@@ -67,7 +36,8 @@ class World:
         self.unit = unit or TrueUnit()
         self.clock = clock if clock is not None else SimClock(start=time.time())
         self.seed = seed
-        self.motion = MotionModel(axis_params, clock=self.clock, rng=np.random.default_rng(seed))
+        self.motion = MotionModel(axis_params, clock=self.clock, rng=np.random.default_rng(seed),
+                                  encoders=self.unit.encoders)
         self.physics = SensorPhysics(self.unit.params, self.unit.realism)
         self._rng = np.random.default_rng(seed + 1000)
         self._lock = threading.Lock()
@@ -83,9 +53,9 @@ class World:
 
     # ------------------------------------------------------------------ truth
     def true_sun_vector(self, joints_deg=None) -> np.ndarray:
-        """Eq. 51 with the true mounting at the table's actual (or given) joint angles."""
+        """Eq. 51 with the true mounting at the table's true (or given) joint angles."""
         if joints_deg is None:
-            joints_deg = self.motion.actual_deg()
+            joints_deg = self.motion.true_deg()
         return sun_vector_from_joints(np.radians(np.asarray(joints_deg, dtype=float)), self.unit.lab)
 
     def schedule_lamp_outage(self, start_in_s: float, duration_s: float) -> None:
@@ -104,12 +74,14 @@ class World:
     def measure(self) -> SimMeasurement:
         """One measurement of the simulated SS-330 at the table's actual position now."""
         with self._lock:
-            joints = np.asarray(self.motion.actual_deg(), dtype=float)
+            joints = np.asarray(self.motion.true_deg(), dtype=float)
             s0 = self.true_sun_vector(joints)
             visible = bool(s0[2] < -1e-6)
             lamp = self.lamp_lit() and visible
             s_render = s0 if visible else np.array([0.0, 0.0, -1.0])
-            exp = self.physics.expose(s_render, self._rng, lamp_on=lamp, lamp_intensity=self.lamp_intensity)
+            gains = self.unit.lamp.slit_gains(self.unit.params, self.unit.lab, joints)
+            exp = self.physics.expose(s_render, self._rng, lamp_on=lamp, lamp_intensity=self.lamp_intensity,
+                                      slit_gains=gains)
             self.last_truth = {"sun_vector": s0, "joints_deg": joints, "lamp_on": lamp,
                                "peaks_px": exp.peaks_px, "peaks_on_array": exp.peaks_on_array}
             self.measurements += 1
@@ -119,7 +91,8 @@ class World:
                                   integrated_brightness=exp.integrated_brightness, fit_quality=-1)
 
     def truth_for_frame(self, frame) -> dict | None:
-        """The truth of the measurement just taken (captures are sequential)."""
+        """The truth of the measurement just taken (captures are sequential): the sun vector
+        and the table's true joint angles (the logged ones are the encoders')."""
         t = self.last_truth
         if t is None:
             return None

@@ -46,9 +46,13 @@ def test_survey_records_every_point_with_truth(rig, tmp_path):
     # Measured joints are within the stage's repeatability of the commanded targets.
     targets = plan.targets_deg()[run.extra["point"]]
     assert np.max(np.abs(run.joints_deg - targets)) < 0.02
-    # The simulator's truth is Eq. 51 at the measured joints with the true mounting.
-    s_true = sun_vector_from_joints(np.radians(run.joints_deg), rig.world.unit.lab)
+    # The simulator's truth is Eq. 51 at the table's true joints with the true mounting; the
+    # logged (encoder) joints differ from the true ones by the encoder errors (a few mdeg).
+    s_true = sun_vector_from_joints(np.radians(run.truth.joints_deg), rig.world.unit.lab)
     assert np.max(np.degrees(angle_between(s_true, run.truth.sun_vector))) < 1e-9
+    enc = np.abs(run.joints_deg - run.truth.joints_deg)
+    bound = [e.cyclic_deg + e.cyclic2_deg + e.backlash_deg / 2 + 5 * e.repeatability_deg for e in rig.world.unit.encoders]
+    assert np.all(enc <= np.array(bound)) and enc.max() > 1e-4
     assert run.image.dtype == np.uint16 and run.image.max() > 2000
     assert [e.kind for e in events].count("recorded") == 40
     assert summary.modelled_s > 10  # realistic motion time, though the test took well under that

@@ -10,7 +10,7 @@ from sim_backends.sensor_physics import Realism, SensorPhysics
 from sim_backends.world import TrueUnit, World
 
 
-def test_sensor_sees_the_stage_actual_angles_through_eq51():
+def test_sensor_sees_the_stage_true_angles_through_eq51():
     world = World(seed=4)
     stage, sensor = world.stage(), world.sensor()
     targets = [(0.0, -20.0, 30.0), (0.0, -45.0, -120.0), (0.0, -65.0, 170.0), (0.0, 0.0, 0.0)]
@@ -18,10 +18,13 @@ def test_sensor_sees_the_stage_actual_angles_through_eq51():
     for t in targets:
         stage.move(t).wait(30)
         frame = sensor.capture()
-        actual = stage.actual_deg()
-        s_true = sun_vector_from_joints(np.radians(actual), world.unit.lab)
+        actual = stage.actual_deg()  # the encoders' reading, as logged
+        true = world.motion.true_deg()
+        s_true = sun_vector_from_joints(np.radians(true), world.unit.lab)
         np.testing.assert_allclose(world.last_truth["sun_vector"], s_true, atol=1e-12)
+        np.testing.assert_array_equal(world.last_truth["joints_deg"], true)
         assert np.max(np.abs(actual - np.array(t))) < 0.02  # repeatability, not the target exactly
+        assert 1e-5 < np.max(np.abs(true - actual)) < 0.01  # the encoders do not see everything
         images.append(frame.image)
         truth.append(forward_peaks(world.unit.params, s_true))
     est = estimate_batch(np.array(images), world.unit.params, "nlsq")

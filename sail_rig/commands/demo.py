@@ -23,7 +23,9 @@ def add_arguments(parser):
     parser.add_argument("--n", type=int, default=400, help="points per survey (default 400)")
     parser.add_argument("--seed", type=int, default=1, help="simulator seed")
     parser.add_argument("--force", action="store_true", help="replace the output folder's earlier results")
-    parser.add_argument("--paper-model", action="store_true", help="simulated sensor with the paper's image model")
+    parser.add_argument("--paper-model", action="store_true", help="simulated rig with the paper's model")
+    parser.add_argument("--unit-seed", type=int, default=None, metavar="N",
+                        help="simulated unit N drawn within the tolerances (default: the reference unit)")
     parser.add_argument("--no-report", action="store_true", help="skip the PNG/HTML report")
 
 
@@ -38,6 +40,8 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cal_run, eval_run, cal = out / "calibration_survey.h5", out / "evaluation_survey.h5", out / "calibration.json"
     common = ["--sim", "--n", str(args.n), "--quiet"] + (["--paper-model"] if args.paper_model else [])
+    if args.unit_seed is not None:
+        common += ["--unit-seed", str(args.unit_seed)]
     steps = [
         ("calibration survey", ["survey", *common, "--seed", str(args.seed), "--out", str(cal_run)]),
         ("evaluation survey", ["survey", *common, "--evaluation", "--seed", str(args.seed + 1),

@@ -38,7 +38,10 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, help="simulated rig: random seed")
     p.add_argument("--fault-rate", type=float, default=0.0, metavar="P",
                    help="with --wire: drop or corrupt this fraction of the emulators' replies (e.g. 0.01)")
-    p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
+    p.add_argument("--paper-model", action="store_true",
+                   help="simulated rig: the paper's model (Table 1 optics, its image and noise, perfect encoders)")
+    p.add_argument("--unit-seed", type=int, default=None, metavar="N",
+                   help="simulated rig: draw unit N within the manufacturing tolerances (default: the reference unit)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--capture-log", metavar="FILE", help=argparse.SUPPRESS)  # reliability tests: point, sha1
@@ -147,14 +150,15 @@ def run(args) -> int:
         if path.exists() and not args.overwrite:
             raise UserError(f"{path} exists already: continue it with --resume {path}, or give --overwrite")
         config = sim_config() if args.sim else load_config(args.config)
-        if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
-            raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
+        if (args.wire or args.realtime or args.paper_model or args.unit_seed is not None) \
+                and config.sensor.driver != "sim":
+            raise UserError("--wire, --realtime, --paper-model and --unit-seed are for the simulated rig")
         if args.fault_rate and not args.wire:
             raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
         if not 0 <= args.fault_rate < 0.5:
             raise UserError(f"--fault-rate must be in [0, 0.5), got {args.fault_rate}")
         options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
-                             fault_rate=args.fault_rate)
+                             fault_rate=args.fault_rate, unit_seed=args.unit_seed)
         v, acc = axis_speeds(config)
         plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
                            az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,

@@ -1,0 +1,147 @@
+"""The simulated unit: the population draw, its tolerances, the truth round trip, the paper model,
+the encoder errors of the motion model and the lamp's non-uniformity."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sail_rig.kinematics import LabParams
+from sail_rig.optics import SensorParams
+from sim_backends.clock import SimClock
+from sim_backends.motion import AxisParams, EncoderError, MotionModel
+from sim_backends.sensor_physics import Realism, SensorPhysics
+from sim_backends.unit import Lamp, Tolerances, TrueUnit, draw_unit
+
+NOM = SensorParams()
+
+
+def test_draw_is_reproducible_and_units_differ():
+    a = draw_unit(np.random.default_rng(7))
+    b = draw_unit(np.random.default_rng(7))
+    c = draw_unit(np.random.default_rng(8))
+    assert a == b and a != c
+    assert TrueUnit.from_dict(a.as_dict()) == a  # the run file's truth rebuilds the same unit
+
+
+def test_population_within_tolerance():
+    tol = Tolerances()
+    rng = np.random.default_rng(1)
+    units = [draw_unit(rng, tol) for _ in range(200)]
+    p = np.array([[u.params.n_glass - NOM.n_glass, u.params.w / NOM.w - 1, u.params.d_x - NOM.d_x,
+                   u.params.d_y - NOM.d_y, u.params.pixel_pitch / NOM.pixel_pitch - 1] for u in units])
+    bound = np.array([tol.n_glass, tol.w_rel, tol.d_x, tol.d_y, tol.pixel_pitch_rel])
+    assert np.all(np.abs(p) <= bound)
+    # drawn across the whole tolerance, not a corner of it (uniform: |x| > 0.8 tol for ~20 %)
+    assert np.all(np.mean(np.abs(p) > 0.8 * bound, axis=0) > 0.1)
+    widths = np.array([u.realism.slit_widths for u in units])
+    amps = np.array([u.realism.slit_amplitudes for u in units])
+    assert np.all(np.abs(widths - 1) <= tol.slit_width_rel) and widths.std() > 0.3 * tol.slit_width_rel
+    assert np.all(np.abs(amps - 1) <= tol.slit_amplitude_rel)
+    enc = [e for u in units for e in u.encoders]
+    assert all(0 <= e.cyclic_deg <= tol.cyclic_deg and 0 <= e.backlash_deg <= tol.backlash_deg for e in enc)
+    assert all(e.repeatability_deg == tol.repeatability_deg for e in enc)
+    g = np.array([math.hypot(u.lamp.gradient_x_per_mm, u.lamp.gradient_y_per_mm) for u in units])
+    assert np.all(g <= tol.lamp_gradient_per_mm) and g.max() > 0.5 * tol.lamp_gradient_per_mm
+    # the lamp is not the sun, and every unit sees the same lab lamp
+    assert all(u.params.xi_max == pytest.approx(math.radians(tol.lamp_radius_deg)) for u in units)
+    assert tol.lamp_radius_deg != pytest.approx(math.degrees(NOM.xi_max))
+    # construction and mounting differ from unit to unit (the calibration has to find them)
+    h = np.array([u.params.h for u in units])
+    assert np.all(np.abs(h - NOM.h) <= tol.h) and h.std() > 0.3 * tol.h
+
+
+def test_zero_tolerances_draw_the_paper_unit():
+    u = draw_unit(np.random.default_rng(3), Tolerances.none(), realism=Realism.paper())
+    assert u.is_paper_model and u.params == NOM and u.lab == LabParams()
+
+
+def test_reference_unit_is_imperfect_and_its_paper_model_is_the_papers():
+    u = TrueUnit()
+    assert u.params.w == pytest.approx(NOM.w * 1.02) and u.params.n_glass == pytest.approx(NOM.n_glass + 2e-4)
+    assert abs(u.params.d_x - NOM.d_x) == pytest.approx(1e-6) and not u.is_paper_model
+    assert not any(e.perfect for e in u.encoders) and not u.lamp.uniform
+    p = u.as_paper_model()
+    assert p.is_paper_model and p.lab == u.lab and p.params.h == u.params.h and p.params.n_glass == NOM.n_glass
+    assert p.params.xi_max == NOM.xi_max and p.realism == Realism.paper()
+
+
+def test_run_files_written_before_encoder_errors_rebuild_the_same_unit():
+    old = TrueUnit().as_dict()
+    del old["encoders"], old["lamp"]
+    del old["realism"]["slit_widths"]
+    u = TrueUnit.from_dict(old)
+    assert all(e.perfect for e in u.encoders) and u.lamp.uniform and u.realism.slit_widths == (1.0,) * 4
+
+
+def test_bad_tolerances_are_refused():
+    with pytest.raises(ValueError, match="n_glass"):
+        Tolerances(n_glass=-1e-4)
+    with pytest.raises(ValueError, match="lamp_radius_deg"):
+        Tolerances(lamp_radius_deg=0.0)
+    with pytest.raises(TypeError, match="Generator"):
+        draw_unit(3)
+
+
+def test_noise_is_at_least_the_papers_sigma_g():
+    phys = SensorPhysics(NOM, Realism())
+    rng = np.random.default_rng(0)
+    s0 = np.array([0.0, 0.0, -1.0])
+    frames = np.array([phys.expose(s0, rng).image.astype(float) for _ in range(400)])
+    mean = frames.mean(axis=0)
+    peak = mean.max() - mean.min()
+    noise = frames.std(axis=0)
+    dark = mean < mean.min() + 0.05 * peak
+    # between the peaks 1 % of the peak (the read noise; std of 400 frames is good to 4 %),
+    # more under the peaks (shot noise)
+    assert np.median(noise[dark]) >= 0.0097 * peak
+    assert np.median(noise[mean > mean.min() + 0.8 * peak]) > 0.0112 * peak
+
+
+def _model(encoder):
+    clock = SimClock(start=0.0)
+    m = MotionModel([AxisParams(repeatability_deg=0.0)], clock=clock, rng=np.random.default_rng(0),
+                    encoders=[encoder], n_axes=1)
+    return m, clock
+
+
+def _go(m, clock, target):
+    m.move_to(0, target)
+    clock.sleep(m.done_time(0) - clock.now() + 1e-6)
+    return float(m.actual_deg()[0]), float(m.true_deg()[0])
+
+
+def test_encoder_reads_where_the_axis_is_not():
+    m, clock = _model(EncoderError())  # a perfect encoder: logged = true
+    assert _go(m, clock, 37.0) == (37.0, 37.0)
+    cyc = EncoderError(cyclic_deg=0.003, cyclic_phase=0.4)
+    m, clock = _model(cyc)
+    for target in (10.0, 100.0, -70.0):
+        enc, true = _go(m, clock, target)
+        assert enc == pytest.approx(target, abs=1e-12)
+        assert true - enc == pytest.approx(0.003 * math.sin(math.radians(target) + 0.4), abs=1e-12)
+
+
+def test_backlash_follows_the_direction_of_travel():
+    m, clock = _model(EncoderError(backlash_deg=0.004))
+    enc_up, true_up = _go(m, clock, 20.0)  # moving +
+    enc_dn, true_dn = _go(m, clock, 10.0)  # moving -
+    assert true_up - enc_up == pytest.approx(-0.002) and true_dn - enc_dn == pytest.approx(+0.002)
+
+
+def test_unseen_repeatability_is_drawn_per_move():
+    m, clock = _model(EncoderError(repeatability_deg=0.001))
+    off = np.array([np.subtract(*_go(m, clock, t))[()] for t in np.tile([5.0, 15.0], 100)])
+    assert 0.0007 < np.std(off) < 0.0013
+
+
+def test_lamp_gradient_lights_the_slits_differently_as_the_table_turns():
+    p = TrueUnit().params
+    lamp = Lamp(gradient_x_per_mm=0.003)
+    g0 = lamp.slit_gains(p, LabParams(), (0.0, 0.0, 0.0))
+    g90 = lamp.slit_gains(p, LabParams(), (0.0, 0.0, 90.0))
+    # the x slits lie along the sensor's x axis, 2 D_y = 0.5 mm apart: 0.15 % between them at theta3 = 0
+    assert g0[1] - g0[0] == pytest.approx(0.003 * 2e3 * p.d_y, rel=1e-6) and g0[2] == pytest.approx(g0[3])
+    # a quarter turn of Z puts the y pair (1.5 mm apart) along the gradient instead
+    assert abs(g90[3] - g90[2]) == pytest.approx(0.003 * 2e3 * p.d_x, rel=1e-6)
+    assert np.all(Lamp().slit_gains(p, LabParams(), (0.0, -30.0, 40.0)) == 1.0)
