@@ -41,7 +41,7 @@ import nlopt
 import numpy as np
 
 from .kinematics import LAB_FIELDS, LabParams, k_inverse
-from .optics import CONSTRUCTION_FIELDS, SensorParams, angle_between
+from .optics import CONSTRUCTION_FIELDS, IMAGE_MODEL_FIELDS, SensorParams, angle_between
 
 PARAM_NAMES = CONSTRUCTION_FIELDS + LAB_FIELDS  # the 12 of CONVENTIONS, in order
 N_PARAMS = len(PARAM_NAMES)
@@ -382,6 +382,8 @@ class Calibration:
     source: str = ""
     created: str = ""
     wall_time_s: float = float("nan")
+    image_model: dict | None = None  # the image-model fit's record (sail_rig.image_model), None when off
+    budget: dict | None = None  # error budget and identifiability (sail_rig.budget), None when not computed
     # The last round's data (not saved): peaks (n, 4), samples used (n,), residual angles (n,) rad.
     peaks: np.ndarray | None = field(default=None, repr=False, compare=False)
     used: np.ndarray | None = field(default=None, repr=False, compare=False)
@@ -393,7 +395,15 @@ class Calibration:
 
     @property
     def params(self) -> dict:
+        """The 12 parameters of Eq. 51 (SI), in CONVENTIONS order."""
         return dict(zip(PARAM_NAMES, (float(v) for v in self.vector)))
+
+    @property
+    def optics(self) -> dict:
+        """The optics the image model fitted (SensorParams names, SI); empty when it was off."""
+        if not self.image_model:
+            return {}
+        return {k: float(getattr(self.sensor, k)) for k in IMAGE_MODEL_FIELDS}
 
     @property
     def strong_pairs(self) -> list[tuple[str, str, float]]:
@@ -405,9 +415,9 @@ class Calibration:
         for f in CONSTRUCTION_FIELDS:
             base.pop(f)
         corr = [[None if not np.isfinite(c) else float(c) for c in row] for row in self.correlation]
-        return {
+        out = {
             "format": CAL_FORMAT, "format_version": CAL_FORMAT_VERSION,
-            "params": self.params,
+            "params": {**self.params, **self.optics},  # CONVENTIONS: fitted optics beside the 12
             "rms_error_deg": self.rms_error_deg, "max_error_deg": self.max_error_deg,
             "mean_error_deg": self.mean_error_deg,
             "n_used": self.n_used, "n_rejected": self.n_rejected, "rejected": dict(self.rejected),
@@ -422,6 +432,12 @@ class Calibration:
             "created": self.created, "wall_time_s": self.wall_time_s,
             "sensor_fixed": base,  # the optics the calibration did not adjust (SI)
         }
+        if self.image_model is not None:
+            out["image_model"] = self.image_model
+        if self.budget is not None:
+            out["error_budget"] = self.budget.get("error_budget")
+            out["identifiability"] = self.budget.get("identifiability")
+        return out
 
     @classmethod
     def from_dict(cls, d: dict, name: str = "calibration") -> "Calibration":
@@ -436,6 +452,12 @@ class Calibration:
         try:
             x = np.array([float(params[k]) for k in PARAM_NAMES])
             base = SensorParams(**(d.get("sensor_fixed") or {}))
+            # Optics in "params" under SensorParams names (CONVENTIONS) win over sensor_fixed.
+            known = {f.name for f in dataclasses.fields(SensorParams)} - set(CONSTRUCTION_FIELDS)
+            optics = {k: params[k] for k in params if k in known}
+            if optics:
+                base = base.replace(**{k: (int(v) if isinstance(getattr(base, k), int) else float(v))
+                                       for k, v in optics.items()})
             sensor, lab = split_vector(x, base)
         except (TypeError, ValueError) as exc:
             raise CalibrationError(f"{name}: bad parameter value ({exc})") from None
@@ -454,7 +476,10 @@ class Calibration:
                    iterations=int(d.get("iterations", 0)), method=str(d.get("method", "")),
                    gn_step_sigma=fnum("gn_step_sigma"),
                    zeta_max_deg=d.get("zeta_max_deg"), source=str(d.get("source", "")),
-                   created=str(d.get("created", "")), wall_time_s=fnum("wall_time_s"))
+                   created=str(d.get("created", "")), wall_time_s=fnum("wall_time_s"),
+                   image_model=d.get("image_model"),
+                   budget=({"error_budget": d.get("error_budget"), "identifiability": d.get("identifiability")}
+                           if d.get("error_budget") is not None or d.get("identifiability") is not None else None))
 
     def summary(self) -> str:
         """Human-readable table: parameters, standard errors, fit quality, strong pairs."""
@@ -488,7 +513,32 @@ class Calibration:
             i, j = np.unravel_index(np.argmax(c), c.shape)
             lines.append(f"  no pair correlated beyond |0.99| (largest {PARAM_NAMES[i]}/{PARAM_NAMES[j]} "
                          f"{self.correlation[i, j]:+.3f})")
+        lines.extend(self._image_model_lines())
+        if self.budget:
+            from .budget import summary_lines
+
+            lines.extend(summary_lines(self.budget))
         return "\n".join(lines)
+
+    def _image_model_lines(self) -> list[str]:
+        im = self.image_model
+        if im is None:
+            return ["  image model: off (optics as Table 1 / the prior)"]
+        if not im.get("fitted", True):
+            return [f"  image model: NOT fitted ({im.get('message', '')}); optics as the prior"]
+        o, se, nom = self.optics, im.get("stderr", {}), SensorParams()
+
+        def um(k):
+            return f"{k} {o[k] * 1e6:.3f} um (+-{se.get(k, 0.0) * 1e6:.3f}; Table 1 {getattr(nom, k) * 1e6:g})"
+
+        xi = (f"source radius {math.degrees(o['xi_max']):.4f} deg (+-{math.degrees(se.get('xi_max', 0.0)):.4f})"
+              if im.get("fit_sun_radius") else f"source radius {math.degrees(o['xi_max']):.4f} deg (held)")
+        return [f"  image model: {im.get('n_images', 0)} images with four separated peaks, rms misfit "
+                f"{100 * im.get('rms_residual', float('nan')):.2f}% of the peak, {im.get('rounds', 1)} round(s), "
+                f"{im.get('table_builds', 0)} response tables, {im.get('wall_time_s', 0.0):.2f} s",
+                f"    {um('w')}, {um('d_x')}, {um('d_y')}, {xi}",
+                f"    slit amplitudes x1 {o['amp_x1']:.3f} x2 {o['amp_x2']:.3f} y1 {o['amp_y1']:.3f} "
+                f"y2 {o['amp_y2']:.3f}; background {100 * o['background']:.2f}% of the peak"]
 
 
 def json_clean(obj):
@@ -614,23 +664,31 @@ def _weighted(values, weights):
 def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabParams = LabParams(),
               method: str = "nlsq", zeta_max_deg=None, fixed=(), weights=None,
               global_evals: int = 300, local_evals: int = 400, max_rounds: int = 4,
-              max_iterations: int = 4, name: str = "run") -> Calibration:
-    """Peaks by ``method`` for every image, then the 12 parameters; re-estimate the peaks
-    with the calibrated parameters (psi sets the pair spacing) and fit again until no
-    parameter moves by more than a tenth of its standard error.
+              max_iterations: int | None = None, name: str = "run", image_model: bool = True,
+              fit_sun_radius: bool = True, budget: bool = True) -> Calibration:
+    """Peaks by ``method`` for every image, then the 12 parameters; with ``image_model`` the
+    optics that shape the image (``sail_rig.image_model``: w, d_x, d_y, the source radius when
+    ``fit_sun_radius``, slit amplitudes, background) are fitted to the images at the calibrated
+    directions.  The peaks are re-estimated with the calibrated sensor (psi and the optics set
+    the pair spacing and the templates) and both fits repeated until no parameter moves by more
+    than a tenth of its standard error.
 
     ``joints_deg`` (n, 3) logged joint angles, ``images`` (n, N) as read; ``base`` and
     ``lab`` are the prior (and ``base`` holds the optics not calibrated); ``fixed`` names
     parameters held at the prior; ``zeta_max_deg`` keeps samples whose planned boresight
     angle is within it.  The fit minimises the plain rms angle over the samples used
-    (CONVENTIONS); ``weights`` (Eq. 48) only weight the reported mean.  Raises
-    CalibrationError (with ``name``) when the data cannot be calibrated; a fit that
-    stops short comes back with ``converged`` False and the reason in ``message``.
+    (CONVENTIONS); ``weights`` (Eq. 48) only weight the reported mean.  ``budget`` adds the
+    error budget and identifiability (``sail_rig.budget``).  Raises CalibrationError (with
+    ``name``) when the data cannot be calibrated; a fit that stops short comes back with
+    ``converged`` False and the reason in ``message``.
     """
-    from .estimation import TEMPLATE, estimate_peaks
     from .kinematics import sun_vector_from_joints
+    from .optics import forward_peaks
+    from .ppe import METHODS, estimate_batch
 
     t0 = time.perf_counter()
+    if method not in METHODS:
+        raise ValueError(f"unknown peak method {method!r} (choose from {', '.join(METHODS)})")
     joints_deg = np.asarray(joints_deg, dtype=float)
     images = np.asarray(images)
     n = joints_deg.shape[0]
@@ -638,23 +696,18 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         raise CalibrationError(f"{name}: joint angles have shape {joints_deg.shape}, expected (n, 3)")
     if images.shape != (n, base.n_pixels):
         raise CalibrationError(f"{name}: images have shape {images.shape}, expected ({n}, {base.n_pixels})")
+    if max_iterations is None:
+        max_iterations = 6 if image_model else 4
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+    finite_j = np.all(np.isfinite(joints_deg), axis=1)
     sensor, lab_cur = base, lab
-    x_prev, result, total = None, None, {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0,
-                                         "residual_sets": 0, "peak_estimates": 0}
-    settled, failed_round, kept_pk = False, "", None
+    x_prev, o_prev, result, total = None, None, None, {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0,
+                                                       "residual_sets": 0, "peak_estimates": 0}
+    settled, failed_round, kept_pk, optics_moved = False, "", None, False
+    im_fit, im_fail, family, im_rounds, im_time, im_builds = None, "", None, 0, 0.0, 0
     for it in range(1, max_iterations + 1):
-        prior = None
-        if method == TEMPLATE:
-            # Positions predicted by the prior (not by the fit so far, which may extrapolate
-            # badly beyond --zeta-max); the fit re-centres them, the pair spacing comes from
-            # the current psi.
-            from .optics import forward_peaks
-            finite = np.all(np.isfinite(joints_deg), axis=1)
-            s_kin = sun_vector_from_joints(np.radians(np.where(finite[:, None], joints_deg, 0.0)), lab)
-            prior = np.where(finite[:, None], forward_peaks(base, s_kin), np.nan)
         try:
-            pk = estimate_peaks(images, sensor, method, prior_peaks=prior)
+            pk = estimate_batch(images, sensor, method)
         except ValueError as exc:
             raise CalibrationError(f"{name}: {exc}") from None
         total["peak_estimates"] += n
@@ -662,9 +715,10 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         for r in pk.reason[~pk.valid]:
             key = str(r) or "invalid"
             rejected[key] = rejected.get(key, 0) + 1
+        peaks = np.where(pk.valid[:, None], pk.peaks, np.nan)
         try:
             fitted = calibrate_peaks(
-                pk.peaks, joints_deg, pk.valid, base=sensor, lab=lab_cur, zeta_max_deg=zeta_max_deg,
+                peaks, joints_deg, pk.valid, base=sensor, lab=lab_cur, zeta_max_deg=zeta_max_deg,
                 fixed=fixed, global_evals=global_evals if it == 1 else 0, local_evals=local_evals,
                 max_rounds=max_rounds, x0=None if x_prev is None else x_prev, rejected=rejected, name=name,
                 zeta_lab=lab)
@@ -679,14 +733,50 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         kept_pk = pk
         for k in result.evaluations:
             total[k] += result.evaluations[k]
-        sensor, lab_cur = split_vector(result.x, base)
-        if x_prev is not None:
+        sensor, lab_cur = split_vector(result.x, sensor)
+        if im_fit is not None:  # keep the pair spacings the images show under the new psi (Eq. 26)
+            from .image_model import separations
+
+            sensor = sensor.replace(**separations(im_fit.spacing_px, sensor))
+        if x_prev is not None and not optics_moved:
             se = np.where(result.free, result.stderr, np.inf)
             if np.all(np.abs(result.x - x_prev) <= 0.1 * np.maximum(se, 1e-300)):
-                settled = True
+                settled = True  # the peaks of this round came from optics that had settled too
                 break
         x_prev = result.x
+        optics_moved = False
+        if image_model and result.converged:  # (an unconverged fit's directions would seed it badly)
+            from .image_model import ImageModelError, fit_image_model
+
+            s_kin = sun_vector_from_joints(np.radians(np.where(finite_j[:, None], joints_deg, 0.0)), lab_cur)
+            visible = finite_j & (s_kin[:, 2] < 0)
+            seed = np.where(visible[:, None], forward_peaks(sensor, np.where(visible[:, None], s_kin, [0, 0, -1.0])),
+                            np.nan)
+            try:
+                im_new = fit_image_model(images, sensor, seed, fit_xi=fit_sun_radius, family=family)
+            except ImageModelError as exc:
+                im_fail = str(exc)
+                image_model = False  # the 12 parameters stand; the optics stay the last fitted (or the prior's)
+            else:
+                im_fit = im_new
+                family, im_rounds, im_time = im_fit.family, im_rounds + 1, im_time + im_fit.wall_time_s
+                im_builds += im_fit.table_builds
+                o_new = np.array([im_fit.w, *im_fit.spacing_px, im_fit.xi_max])
+                se_o = np.array([im_fit.stderr[k] for k in ("w", "spacing_x_px", "spacing_y_px", "xi_max")])
+                # (0.3 standard errors: the fitted pixels follow the seeds, which move a little per round)
+                optics_moved = o_prev is None or bool(
+                    np.any(np.abs(o_new - o_prev) > 0.3 * np.where(se_o > 0, se_o, np.inf)))
+                o_prev = o_new
+                sensor = im_fit.apply(sensor)
     pk = kept_pk
+    im_record = None
+    if im_fit is not None:
+        im_record = {"fitted": True, **im_fit.to_dict(), "rounds": im_rounds, "wall_time_s": im_time,
+                     "table_builds": im_builds}
+        if im_fail:
+            im_record["message"] += f"; a later round failed ({im_fail})"
+    elif im_fail:
+        im_record = {"fitted": False, "message": im_fail, "fit_sun_radius": fit_sun_radius}
     ang = result.angles[use]
     converged = bool(result.converged and settled)
     msg = result.message + ("" if settled else f"; peaks not settled after {it} rounds")
@@ -694,7 +784,7 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         msg += f"; round {it} with re-estimated peaks failed ({failed_round})"
     if not result.converged:
         msg += f"; Gauss-Newton step left {result.gn_step_sigma:.3g} standard errors"
-    return Calibration(
+    cal = Calibration(
         sensor=sensor, lab=lab_cur, stderr=dict(zip(PARAM_NAMES, map(float, result.stderr))),
         correlation=result.correlation, fixed=tuple(fixed), rms_error_deg=float(np.degrees(np.sqrt(np.mean(ang ** 2)))),
         max_error_deg=float(np.degrees(ang.max())), mean_error_deg=float(np.degrees(_weighted(ang, w[use]))),
@@ -702,4 +792,11 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         converged=converged, message=msg, iterations=it, gn_step_sigma=result.gn_step_sigma,
         method=method, zeta_max_deg=zeta_max_deg,
         source=name, created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        wall_time_s=time.perf_counter() - t0, peaks=pk.peaks, used=use, residual_angles=result.angles)
+        wall_time_s=float("nan"), peaks=np.where(pk.valid[:, None], pk.peaks, np.nan), used=use,
+        residual_angles=result.angles, image_model=im_record)
+    if budget and converged:
+        from .budget import error_budget
+
+        cal.budget = error_budget(cal, joints_deg, weights=w)
+    cal.wall_time_s = time.perf_counter() - t0
+    return cal

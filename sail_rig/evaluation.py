@@ -19,9 +19,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .calibration import Calibration, tangent_basis
-from .estimation import PPE_METHODS, TEMPLATE, estimate_peaks, ppe_available, prepare_images
 from .kinematics import sun_vector_from_joints
-from .optics import angle_between, boresight_azimuth, forward_peaks, render, solve_sun_vector
+from .optics import angle_between, boresight_azimuth, render, solve_sun_vector
+from .ppe import METHODS as PPE_METHODS
+from .ppe import estimate_batch, prepare_image
 from .survey import weighted_stats
 
 DEG = 180.0 / np.pi
@@ -34,11 +35,11 @@ PAPER_TABLE3 = {
 }
 PAPER_FIDELITY_PERCENT = 3.2  # Fig. 7: solid-angle-weighted mean rms image difference
 METHOD_LABELS = {"peak": "Peak detection", "centroid": "Centroiding", "linear_phase": "Linear phase",
-                 "nlsq": "NLSQ", "nlsq_model": "NLSQ (model template)", TEMPLATE: "Template (joint-seeded)"}
+                 "nlsq": "NLSQ", "nlsq_model": "NLSQ (model template)"}
 
 
 def default_methods() -> tuple[str, ...]:
-    return PPE_METHODS if ppe_available() else (TEMPLATE,)
+    return PPE_METHODS
 
 
 @dataclass
@@ -75,9 +76,9 @@ def error_vectors(s_est, s_ref) -> np.ndarray:
 
 
 def method_errors(images, s_ref, cal: Calibration, method: str, weights) -> MethodResult:
-    """Estimate peaks by ``method``, sun vectors with the calibrated sensor, errors to s_ref."""
-    prior = forward_peaks(cal.sensor, s_ref) if method == TEMPLATE else None
-    pk = estimate_peaks(images, cal.sensor, method, prior_peaks=prior)
+    """Estimate peaks by ``method`` with the calibrated sensor (its optics too), sun vectors
+    (Eqs. 4-8), errors to s_ref."""
+    pk = estimate_batch(np.asarray(images), cal.sensor, method)
     s_est, ok = solve_sun_vector(cal.sensor, np.where(pk.valid[:, None], pk.peaks, 0.0))
     ok &= pk.valid
     err = np.where(ok, angle_between(np.where(ok[:, None], s_est, s_ref), s_ref), np.nan) * DEG
@@ -89,18 +90,21 @@ def method_errors(images, s_ref, cal: Calibration, method: str, weights) -> Meth
 
 def image_fidelity(images, s_ref, cal: Calibration) -> np.ndarray:
     """RMS difference (fraction of the peak) between each prepared image and the noise-free
-    paper-model image for the same direction (Fig. 7).
+    model image for the same direction (Fig. 7): the paper's model, or the calibrated image
+    model when the calibration fitted one.
 
     Raw (integer) images are prepared as the paper does (minimum subtracted, maximum
     scaled to 1); the simulated image then gets the same normalisation, so that the
     comparison is of shapes, not of the unknown gain.  Float images are taken as
     normalised already and compared with the simulation as it is.
     """
-    real = prepare_images(images)
+    real = prepare_image(np.asarray(images))
     sim = render(cal.sensor, s_ref)
     if np.issubdtype(np.asarray(images).dtype, np.integer):
         sim = sim - sim.min(axis=-1, keepdims=True)
         sim = sim / sim.max(axis=-1, keepdims=True)
+        b = cal.sensor.background  # the pedestal a prepared image keeps under its peaks
+        sim = b + (1.0 - b) * sim
     return np.sqrt(np.mean((real - sim) ** 2, axis=-1))
 
 
@@ -214,9 +218,6 @@ def evaluate(joints_deg, images, cal: Calibration, ring, weights, zeta_hi_deg, m
     zeta, az = boresight_azimuth(s_ref)
     methods = tuple(methods or default_methods())
     unavailable = {}
-    if not ppe_available():
-        for m in PPE_METHODS:
-            unavailable[m] = "sail_rig.ppe not installed"
     run_methods = [m for m in methods if m not in unavailable]
     syn_images = render(cal.sensor, s_ref, rng=np.random.default_rng(seed)) if synthetic else None
     real, syn, truth = {}, {}, {}

@@ -142,19 +142,3 @@ def test_strong_pairs_reported_for_narrow_field(cal_survey, fitted):
     # Over the full 70 deg field no pair is that strongly correlated.
     _, res70, _, _ = fitted
     assert C.strong_pairs(res70.correlation) == []
-
-
-def test_template_fit_recovers_rendered_peaks():
-    from sail_rig.estimation import estimate_peaks
-    from sail_rig.optics import render
-
-    s = survey(0.0, seed=5, n=120)
-    img = render(TRUE_SENSOR, s.sun_vector, rng=s.rng)
-    truth = forward_peaks(TRUE_SENSOR, s.sun_vector)
-    prior = truth + s.rng.uniform(-1.0, 1.0, (120, 1)) + s.rng.normal(0, 0.05, (120, 4))
-    pk = estimate_peaks(img, TRUE_SENSOR, "template", prior_peaks=prior)
-    assert pk.valid.sum() >= 118
-    err = np.abs(pk.peaks - truth)[pk.valid]
-    assert np.sqrt(np.mean(err ** 2)) < 0.02 and err.max() < 0.15
-    with pytest.raises(ValueError, match="needs prior peak positions"):
-        estimate_peaks(img, TRUE_SENSOR, "template")

@@ -8,15 +8,14 @@ import pytest
 
 from sail_rig.calibration import PARAM_NAMES, load
 from sail_rig.cli import main
-from sail_rig.estimation import TEMPLATE, estimate_peaks, ppe_available
-from sail_rig.optics import angle_between, forward_peaks, solve_sun_vector
-from sail_rig.kinematics import sun_vector_from_joints
+from sail_rig.optics import IMAGE_MODEL_FIELDS, SensorParams, angle_between, solve_sun_vector
+from sail_rig.ppe import estimate_batch
 from sail_rig.runfile import read_run
 from sail_rig.survey import weighted_stats
 
 from _calib_data import survey, write_run
 
-METHOD = "nlsq" if ppe_available() else TEMPLATE
+METHOD = "nlsq"
 
 
 @pytest.fixture(scope="module")
@@ -50,20 +49,28 @@ def test_minimal_run_calibrates_with_conventions_json(calibrated):
     cal_file, (rc, out, err) = calibrated
     assert rc == 0, err
     d = json.loads(out)
-    assert set(d["params"]) == set(PARAM_NAMES) and len(d["params"]) == 12
+    # The 12 of Eq. 51, and the optics the image model fitted under their SensorParams names.
+    assert set(d["params"]) == set(PARAM_NAMES) | set(IMAGE_MODEL_FIELDS)
+    assert all(isinstance(v, float) for v in d["params"].values())
+    nominal = SensorParams()  # a Table 1 unit: the fitted optics are Table 1's
+    assert d["params"]["w"] == pytest.approx(nominal.w, rel=0.005)
+    assert d["params"]["d_x"] == pytest.approx(nominal.d_x, abs=0.1e-6)
+    assert d["params"]["d_y"] == pytest.approx(nominal.d_y, abs=0.1e-6)
+    assert d["params"]["xi_max"] == pytest.approx(nominal.xi_max, rel=0.05)
+    assert set(d["error_budget"]) == {"n_glass", "pixel_pitch"} and d["identifiability"]["singular_values"]
     assert isinstance(d["rms_error_deg"], float) and d["rms_error_deg"] < 0.02
     assert d["n_used"] >= 390 and d["n_used"] + d["n_rejected"] == 400
     assert d["converged"] is True and d["evaluations"]["global"] > 0 and d["evaluations"]["local"] > 0
     cal = load(cal_file)
-    assert cal.params == pytest.approx(d["params"], rel=0, abs=0)
+    assert {**cal.params, **cal.optics} == pytest.approx(d["params"], rel=0, abs=0)
+    assert cal.sensor.w == d["params"]["w"] and cal.sensor.amp_y2 == d["params"]["amp_y2"]
 
 
 def test_calibrated_model_matches_truth_on_another_survey(calibrated, runs):
     cal = load(calibrated[0])
     _, _, ev_run, ev = runs
     run = read_run(ev_run)  # the evaluation survey's images, as written
-    prior = forward_peaks(cal.sensor, sun_vector_from_joints(np.radians(run.joints_deg), cal.lab))
-    pk = estimate_peaks(run.image, cal.sensor, METHOD, prior_peaks=prior if METHOD == TEMPLATE else None)
+    pk = estimate_batch(run.image, cal.sensor, METHOD)
     s_est, ok = solve_sun_vector(cal.sensor, np.where(pk.valid[:, None], pk.peaks, 0.0))
     st = weighted_stats(np.degrees(angle_between(s_est, ev.sun_vector)), run.weights, ok & pk.valid)
     assert st.n_valid >= 395
@@ -79,10 +86,6 @@ def test_evaluate_json_has_conventions_keys(calibrated, runs):
     for m in ("peak", "centroid", "linear_phase", "nlsq"):
         assert {"mean_error_deg", "rms_error_deg", "max_error_deg", "n_valid"} <= set(d["methods"][m])
     assert 0.5 < d["fidelity"]["weighted_mean_percent"] < 2.0  # sigma_g = 1% noise, same model
-    if not ppe_available():
-        assert d["methods"]["nlsq"]["available"] is False
-        t = d["methods"][TEMPLATE]
-        assert t["n_valid"] >= 395 and t["rms_error_deg"] < 0.02 and t["synthetic"]["rms_error_deg"] < 0.02
 
 
 def test_zeta_max_and_fix_options(runs, tmp_path):

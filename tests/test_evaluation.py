@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sail_rig.calibration import Calibration, N_PARAMS
-from sail_rig.estimation import PPE_METHODS, TEMPLATE, ppe_available
+from sail_rig.ppe import METHODS as PPE_METHODS
 from sail_rig.evaluation import (cumulative_error, error_vectors, evaluate, image_fidelity,
                                  reference_sun_vectors)
 from sail_rig.optics import angle_between, render, sun_from_angles
@@ -54,7 +54,7 @@ def test_evaluate_table_against_known_truth():
     cal = _true_cal()
     s = survey(0.5, seed=4, n=400)
     images = s.images()
-    methods = (TEMPLATE,) + (("nlsq", "peak") if ppe_available() else ())
+    methods = ("nlsq", "peak")
     ev = evaluate(s.joints_deg, images, cal, s.grid.ring, s.grid.weights, np.degrees(s.grid.zeta_hi),
                   methods=methods, truth_sun_vectors=s.sun_vector)
     for m in methods:
@@ -62,17 +62,16 @@ def test_evaluate_table_against_known_truth():
         st = weighted_stats(r.errors_deg, s.grid.weights, r.valid)
         assert r.stats == st and st.n_valid >= 395
         assert ev.truth[m].stats.n_valid == st.n_valid
-    t = ev.real[TEMPLATE].stats
+    t = ev.real["nlsq"].stats
     # Errors are measured against Eq. 51 with the logged joints: 0.002 deg joint noise
     # plus the peak estimates (paper-model noise sigma_g).
-    assert 0.001 < t.rms < 0.02 and ev.synthetic[TEMPLATE].stats.rms < 0.02
+    assert 0.001 < t.rms < 0.02 and ev.synthetic["nlsq"].stats.rms < 0.02
     d = ev.to_dict()
     assert d["n"] == 400 and set(PPE_METHODS) <= set(d["methods"])
-    cum = ev.cumulative("real")[TEMPLATE]
+    cum = ev.cumulative("real")["nlsq"]
     assert cum["mean_deg"][-1] == pytest.approx(t.mean)
     assert 0.8 < d["fidelity"]["weighted_mean_percent"] < 1.2
-    if not ppe_available():
-        assert all(d["methods"][m]["available"] is False for m in PPE_METHODS)
-        assert "unavailable" in ev.table()
-    else:
-        assert d["methods"]["peak"]["performance_index"] == pytest.approx(1.0)
+    assert d["methods"]["peak"]["performance_index"] == pytest.approx(1.0)
+    assert {"mean_error_deg", "rms_error_deg", "max_error_deg", "n_valid"} <= set(d["methods"]["nlsq"])
+    # A method not run is listed as such, never silently dropped.
+    assert d["methods"]["linear_phase"]["available"] is False and "not run" in d["methods"]["linear_phase"]["reason"]

@@ -18,15 +18,15 @@ def add_arguments(parser):
 
 def run(args) -> int:
     from sail_rig.cli import UserError
-    from sail_rig.estimation import PPE_METHODS, TEMPLATE
     from sail_rig.evaluation import evaluate_run
+    from sail_rig.ppe import METHODS
 
     from ._common import dumps, load_calibration, load_run
 
     methods = None
     if args.methods:
         methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-        bad = [m for m in methods if m not in PPE_METHODS + (TEMPLATE,)]
+        bad = [m for m in methods if m not in METHODS]
         if bad:
             raise UserError(f"--methods: unknown method(s) {', '.join(bad)}")
     cal = load_calibration(args.cal)

@@ -1,0 +1,229 @@
+"""Error budget and identifiability of a calibration (issue 13).
+
+Error budget.  The calibration of Eq. 51 holds some optics fixed (the glass index
+and the pixel pitch always; with the image model off also the slit half-width,
+the slit separations and the source radius).  A unit whose fixed optic is off by
+its stated tolerance shows other peaks for the same sun directions; the
+calibration then absorbs what it can into the 12 parameters and leaves a model
+error.  For each fixed optic this module computes, at the calibration's own
+optimum and survey:
+
+1. the peaks such a unit would show (``dm``): the geometry of Eqs. 1-3 for n_glass
+   and the pixel pitch; for the optics that shape the image or set the pair spacing
+   the estimators assume (w, xi_max, d_x, d_y) the change of the calibration's own
+   peak estimates on noiseless images rendered with the optic moved (the template
+   or the tied spacing no longer fits);
+2. the re-calibration, linearised: ``dx = -(J^T J)^-1 J^T dr`` with J the
+   Jacobian of the residuals in the 12 parameters and ``dr`` the residual change
+   the moved peaks cause at the optimum;
+3. the model error over the surveyed field: the angle between the sun vector the
+   re-calibrated model gives for the moved peaks and the true one, per sample;
+   reported as the solid-angle-weighted rms and the max (deg), with the
+   parameters that absorbed it (their shift in standard errors) and how much of it
+   still shows in the residuals.
+
+Identifiability.  The Jacobian of the residuals in the 12 parameters and the fixed
+optics together, whitened (residuals by their noise, each parameter by its prior
+scale: the global stage's half-width for the 12, the tolerance for an optic): its
+singular values are the information along each combination (right singular
+vector), 1/s the combination's standard error in prior scales.  A combination with
+1/s near or above 1 is one the survey cannot separate; the report names its
+largest members.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .calibration import HALF_WIDTH, PARAM_NAMES, SCALE, Calibration, Problem
+from .optics import SensorParams, angle_between, forward_peaks, render_peaks, solve_sun_vector
+
+DEG = 180.0 / math.pi
+NOMINAL = SensorParams()
+# Stated manufacturing tolerances (SI, +-): the simulator draws its units within them
+# (sim_backends.unit.Tolerances) and the budget moves each optic by them.
+OPTICS_TOLERANCES = {
+    "n_glass": 2e-4,
+    "pixel_pitch": NOMINAL.pixel_pitch * 2e-4,
+    "w": NOMINAL.w * 0.02,
+    "d_x": 1e-6,
+    "d_y": 1e-6,
+    "xi_max": math.radians(0.03),  # a lamp's apparent radius, set by an iris (about 10 %)
+}
+GEOMETRIC = ("n_glass", "pixel_pitch")  # move the pair means (Eqs. 1-3)
+SHAPE = ("w", "xi_max", "d_x", "d_y")  # act through the estimators (template shape, tied pair spacing)
+UNSEPARABLE_SIGMA = 0.5  # a combination known no better than this many prior scales is "not separable"
+ABSORB_SIGMA = 1.0  # a parameter moved by more standard errors than this "absorbs" the optic
+
+
+def fixed_optics(cal: Calibration) -> tuple[str, ...]:
+    """The optics the calibration held fixed (the image model, when it ran, fitted the rest)."""
+    im = cal.image_model
+    if im and im.get("fitted", True):
+        return ("n_glass", "pixel_pitch") + (() if im.get("fit_sun_radius") else ("xi_max",))
+    return ("n_glass", "pixel_pitch", "w", "d_x", "d_y", "xi_max")
+
+
+def _moved_peaks_geometric(sensor: SensorParams, s_true, name: str, delta: float):
+    return forward_peaks(sensor.replace(**{name: getattr(sensor, name) + delta}), s_true)
+
+
+def _moved_peaks_shape(sensor: SensorParams, s_true, peaks, name: str, delta: float, method: str, cache: dict):
+    """The calibration's peaks moved by the change of their estimates when the images are
+    rendered with the optic moved (at the peaks a unit with it would show)."""
+    from .ppe import estimate_batch
+
+    moved = sensor.replace(**{name: getattr(sensor, name) + delta})
+    if "est0" not in cache:
+        cache["est0"] = estimate_batch(render_peaks(sensor, forward_peaks(sensor, s_true)), sensor, method)
+    est0 = cache["est0"]
+    est1 = estimate_batch(render_peaks(moved, forward_peaks(moved, s_true)), sensor, method)
+    ok = est0.valid & est1.valid
+    dm = np.where(ok[:, None], est1.peaks - est0.peaks, 0.0)
+    return peaks + dm, ok
+
+
+def error_budget(cal: Calibration, joints_deg, weights=None, optics=None, tolerances=None) -> dict:
+    """{"error_budget": {optic: {...}}, "identifiability": {...}} for a calibration with its peaks."""
+    if cal.peaks is None or cal.used is None:
+        raise ValueError("the error budget needs the calibration's peaks and samples (a fresh calibrate())")
+    tol = dict(OPTICS_TOLERANCES, **(tolerances or {}))
+    optics = tuple(optics) if optics is not None else fixed_optics(cal)
+    use = np.asarray(cal.used, dtype=bool)
+    peaks = np.asarray(cal.peaks, dtype=float)[use]
+    joints = np.radians(np.asarray(joints_deg, dtype=float)[use])
+    w = np.ones(use.sum()) if weights is None else np.asarray(weights, dtype=float)[use]
+    sensor = cal.sensor
+    x = cal.vector
+    free = np.array([k not in cal.fixed for k in PARAM_NAMES])
+    prob = Problem(peaks, joints, sensor)
+    r0, jac = prob.jacobian(x, free)  # per SCALE unit
+    jtj_inv = np.linalg.pinv(jac.T @ jac)
+    s_true, ok_true = solve_sun_vector(sensor, peaks)  # the calibrated model's directions: the truth here
+    se = np.array([cal.stderr.get(k, 0.0) for k in PARAM_NAMES])
+    budget = {}
+    d_res = {}
+    s_safe = np.where(ok_true[:, None], s_true, [0.0, 0.0, -1.0])
+    cache: dict = {}
+    for name in optics:
+        delta = tol[name]
+        if name in GEOMETRIC:
+            moved, ok = _moved_peaks_geometric(sensor, s_safe, name, delta), ok_true
+        else:
+            moved, ok = _moved_peaks_shape(sensor, s_safe, peaks, name, delta, cal.method or "nlsq", cache)
+            ok = ok & ok_true
+        moved = np.where(ok[:, None], moved, peaks)
+        pm = Problem(moved, joints, sensor)
+        dr = pm.residuals(x)[0] - r0
+        d_res[name] = dr
+        dz = -jtj_inv @ (jac.T @ dr)
+        dx = np.zeros(len(PARAM_NAMES))
+        dx[free] = dz * SCALE[free]
+        s_cal, ok_cal = solve_sun_vector(sensor.with_construction((x + dx)[:5]), moved)
+        good = ok & ok_cal
+        err = np.where(good, angle_between(np.where(good[:, None], s_cal, s_true),
+                                           np.where(good[:, None], s_true, s_cal)), np.nan) * DEG
+        ww = w[good]
+        rms = float(np.sqrt(np.sum(ww * err[good] ** 2) / np.sum(ww))) if good.any() else float("nan")
+        mx = float(np.nanmax(err)) if good.any() else float("nan")
+        shift_se = np.where(se > 0, dx / np.where(se > 0, se, 1.0), 0.0)
+        order = np.argsort(-np.abs(shift_se))
+        absorbed = [{"param": PARAM_NAMES[i], "shift": float(dx[i]), "shift_stderr": float(shift_se[i])}
+                    for i in order[:4] if abs(shift_se[i]) >= ABSORB_SIGMA]
+        r_new = pm.residuals(x + dx)[0]
+        res_rms = float(np.degrees(np.sqrt(np.sum(r_new ** 2))))
+        res_rms0 = float(np.degrees(np.sqrt(np.sum(r0 ** 2))))
+        budget[name] = {"tolerance": delta, "model_error_rms_deg": rms, "model_error_max_deg": mx,
+                        "absorbed_by": absorbed, "residual_rms_change_deg": res_rms - res_rms0,
+                        "n": int(good.sum()), "route": "geometry" if name in GEOMETRIC else "image shape"}
+    ident = identifiability(cal, jac, r0, d_res, free, tol)
+    return {"error_budget": budget, "identifiability": ident}
+
+
+def identifiability(cal: Calibration, jac, r0, d_res: dict, free, tol: dict) -> dict:
+    """Singular values of the whitened Jacobian of the free parameters and the fixed optics.
+
+    Whitening: residuals by their noise; each of the 12 by its prior scale (the global stage's
+    half-width), each optic by its tolerance.  Also, per optic, its standard error (in
+    tolerances) and strongest correlations were it fitted beside the 12 alone.
+    """
+    names12 = [k for k, f in zip(PARAM_NAMES, free) if f]
+    optics = list(d_res)
+    names = names12 + optics
+    dof = max(r0.size - len(names), 1)
+    noise = math.sqrt(float(np.sum(r0 ** 2)) / dof) if np.any(r0) else 1e-12
+    prior = np.concatenate([HALF_WIDTH[free] / SCALE[free], np.ones(len(optics))])
+    cols = np.concatenate([jac] + [d_res[k][:, None] for k in optics], axis=1) if optics else jac
+    jw = cols * prior[None, :] / max(noise, 1e-300)
+    _, s, vt = np.linalg.svd(jw, full_matrices=False)
+    sigma = 1.0 / np.maximum(s, 1e-300)
+    combos = []
+    for k in np.argsort(s)[:3]:
+        v = vt[k] * np.sign(vt[k][np.argmax(np.abs(vt[k]))])
+        members = [(names[i], float(v[i])) for i in np.argsort(-np.abs(v)) if abs(v[i]) >= 0.05][:5]
+        combos.append({"sigma_prior_scales": float(sigma[k]), "separable": bool(sigma[k] < UNSEPARABLE_SIGMA),
+                       "members": [{"param": a, "weight": b} for a, b in members]})
+    per_optic = {}
+    p12 = len(names12)
+    for j, k in enumerate(optics):
+        sub = jw[:, list(range(p12)) + [p12 + j]]
+        cov = np.linalg.pinv(sub.T @ sub)
+        d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        c = cov[-1, :-1] / (d[-1] * d[:-1])
+        top = np.argsort(-np.abs(c))[:2]
+        se_tol = float(d[-1])
+        per_optic[k] = {"stderr_tolerances": se_tol, "separable": bool(se_tol < UNSEPARABLE_SIGMA),
+                        "correlations": [{"param": names12[i], "r": float(c[i])} for i in top]}
+    return {"parameters": names,
+            "prior_scales": {k: float(v) for k, v in zip(names, np.concatenate([HALF_WIDTH[free], [tol[k] for k in optics]]))},
+            "singular_values": [float(v) for v in np.sort(s)[::-1]], "weakest": combos, "optics": per_optic,
+            "note": ("Whitened: residuals by their noise, parameters by their prior scale (the global stage's "
+                     "half-width for the 12, the tolerance for a fixed optic); 1/s is a combination's standard "
+                     f"error in prior scales, and one above {UNSEPARABLE_SIGMA} is not separated by this survey. "
+                     "Per optic: its standard error (in tolerances) were it fitted beside the 12, and the "
+                     "parameters it is most correlated with.")}
+
+
+def _fmt_shift(a: dict) -> str:
+    k, v, z = a["param"], a["shift"], a["shift_stderr"]
+    unit, f = {"h": ("um", 1e6), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("urad", 1e6),
+               "phi": ("urad", 1e6), "eta1": ("mdeg", 1e3 * DEG), "eta2": ("mdeg", 1e3 * DEG)}.get(k, ("1e-6", 1e6))
+    return f"{k} {v * f:+.3g} {unit} ({z:+.1f} se)"
+
+
+def summary_lines(b: dict) -> list[str]:
+    """The budget and identifiability for ``Calibration.summary``."""
+    out = []
+    eb = b.get("error_budget") or {}
+    if eb:
+        out.append("  error budget: model error over the surveyed field after re-calibration, each fixed optic "
+                   "moved by its tolerance")
+        units = {"n_glass": ("", 1.0), "pixel_pitch": ("um", 1e6), "w": ("um", 1e6), "d_x": ("um", 1e6),
+                 "d_y": ("um", 1e6), "xi_max": ("deg", DEG)}
+        for k, e in eb.items():
+            u, f = units.get(k, ("", 1.0))
+            ab = ", ".join(_fmt_shift(a) for a in e["absorbed_by"]) or "nothing (not absorbed)"
+            out.append(f"    {k:11s} +-{e['tolerance'] * f:.3g}{(' ' + u) if u else ''}: rms {e['model_error_rms_deg']:.4f} deg, "
+                       f"max {e['model_error_max_deg']:.4f} deg; absorbed by {ab}; residual rms "
+                       f"{e['residual_rms_change_deg']:+.5f} deg")
+    ident = b.get("identifiability") or {}
+    if ident:
+        sv = ident.get("singular_values", [])
+        out.append("  identifiability (whitened Jacobian, 1/s = standard error in prior scales): smallest singular "
+                   "values " + ", ".join(f"{v:.3g}" for v in sv[-3:][::-1]))
+        for c in ident.get("weakest", []):
+            mem = " ".join(f"{m['weight']:+.2f} {m['param']}" for m in c["members"])
+            tag = "separable" if c["separable"] else "NOT separable by this survey"
+            out.append(f"    {mem}: 1/s = {c['sigma_prior_scales']:.3g} ({tag})")
+        for k, o in (ident.get("optics") or {}).items():
+            cor = ", ".join(f"{c['param']} {c['r']:+.3f}" for c in o["correlations"])
+            e = eb.get(k, {})
+            harmless = e and e.get("model_error_rms_deg", 1.0) < 1e-5
+            verdict = ("separable" if o["separable"] else
+                       "not separable, and harmless: the 12 absorb it exactly" if harmless else
+                       "NOT separable: its model error stays hidden in the residuals")
+            out.append(f"    {k} fitted beside the 12: standard error {o['stderr_tolerances']:.3g} tolerances "
+                       f"(correlated with {cor}): {verdict}")
+    return out
