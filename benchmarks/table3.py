@@ -1,14 +1,26 @@
-"""Benchmark: the paper's Table 3 (synthetic column) beside this implementation, with the CRLB.
+"""Benchmark: the paper's Table 3 (synthetic column): the paper's algorithms as it describes them,
+beside this implementation's enhanced ones, with the CRLB.
 
-On 400-point ring surveys (Eqs. 48-50) of paper-model images (Table 1,
-sigma_G = 0.01, several noise seeds), prints for every PPE method the
-solid-angle-weighted mean angle error, its rms and the max over all seeds,
-the valid count, and the Cramer-Rao bound of the same surveys.
+On 400-point ring surveys (Eqs. 48-50) of paper-model images (Table 1, sigma_G = 0.01,
+several noise seeds), for every algorithm: the solid-angle-weighted mean angle error, its rms,
+the max over all seeds and the valid count.
 
-Targets: peak detection and centroiding within 15% of the paper's 0.260 and
-0.085 deg; linear phase and Gaussian NLSQ <= 0.015 deg; model-template NLSQ
-<= 1.15 x CRLB; no valid LP/NLSQ result off by more than 0.1 deg, none of
-peak/centroid by more than 2 deg; every image valid.
+The paper's algorithms, as written (labelled "paper"):
+  * linear phase: one pass of Eq. 31 (no refinement), overlapping peaks ignored in three-peak
+    images only (no setting-aside of partial overlaps in four-peak images);
+  * NLSQ: the Gaussian of Eq. 39 with the width "determined empirically" -- the least-squares
+    Gaussian to the model's pixel response -- fitted (Eqs. 42-47) to the whole image for a fixed
+    number of Gauss-Newton iterations from the centroid starts.
+The enhanced ones (labelled "enhanced", the project's defaults): linear phase refined three times
+with partial overlaps set aside; NLSQ with the Gaussian width that removes the pixel-phase bias,
+fitted within 5 pixels of each peak; and the model-template NLSQ (the illumination model's own
+pixel response as template), which the paper does not have.
+
+Targets: peak detection and centroiding within 15% of the paper's 0.260 and 0.085 deg; the
+enhanced linear phase and Gaussian NLSQ <= 0.015 deg; model-template NLSQ <= 1.15 x CRLB; no
+valid LP/NLSQ result off by more than 0.1 deg, none of peak/centroid by more than 2 deg; every
+image valid.  The paper's variants are reported against the paper's 0.021 / 0.025 (no target:
+what they show is how much of the paper's figure its own algorithms explain).
 
     python benchmarks/table3.py [--seeds 5] [--json]
 """
@@ -25,29 +37,43 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from sail_rig.optics import SensorParams, angle_between, render  # noqa: E402
-from sail_rig.ppe import METHODS, crlb, estimate_batch  # noqa: E402
+from sail_rig.ppe import crlb, estimate_batch  # noqa: E402
+from sail_rig.ppe.nlsq import gaussian_sigma  # noqa: E402
 from sail_rig.survey import ring_grid, weighted_stats  # noqa: E402
 
-PAPER = {"peak": 0.260, "centroid": 0.085, "linear_phase": 0.021, "nlsq": 0.025, "nlsq_model": None}
-LABEL = {"peak": "Peak detection", "centroid": "Centroiding", "linear_phase": "Linear phase",
-         "nlsq": "NLSQ (Gaussian)", "nlsq_model": "NLSQ (model template)"}
-GROSS = {"peak": 2.0, "centroid": 2.0, "linear_phase": 0.1, "nlsq": 0.1, "nlsq_model": 0.1}
+PAPER = {"peak": 0.260, "centroid": 0.085, "linear_phase": 0.021, "nlsq": 0.025}
+
+
+def variants(p: SensorParams) -> dict:
+    """name -> (method, options, label, paper figure, gross-error limit (None: the paper's own))."""
+    return {
+        "peak": ("peak", {}, "Peak detection", 0.260, 2.0),
+        "centroid": ("centroid", {}, "Centroiding", 0.085, 2.0),
+        "linear_phase_paper": ("linear_phase", {"iterations": 1, "exclude_px": 0.0},
+                               "Linear phase (paper: 1 pass)", 0.021, None),
+        "linear_phase": ("linear_phase", {}, "Linear phase (enhanced)", 0.021, 0.1),
+        "nlsq_paper": ("nlsq", {"sigma": gaussian_sigma(p, how="fit"), "half_width": None, "iterations": 4},
+                       "NLSQ (paper: fitted sigma)", 0.025, None),
+        "nlsq": ("nlsq", {}, "NLSQ (enhanced)", 0.025, 0.1),
+        "nlsq_model": ("nlsq_model", {}, "NLSQ (model template)", None, 0.1),
+    }
 
 
 def run(seeds: int, first_seed: int = 1):
     p = SensorParams()
+    table = variants(p)
     grids = [ring_grid(400, az_offset=0.5 * (k % 2)) for k in range(seeds)]
-    out = {m: {"mean": [], "rms2": [], "max": 0.0, "n_valid": 0, "n": 0} for m in METHODS}
+    out = {k: {"mean": [], "rms2": [], "max": 0.0, "n_valid": 0, "n": 0} for k in table}
     bound = {"mean": [], "rms2": []}
     known = {"mean": [], "rms2": []}
     for k, g in enumerate(grids):
         s0, w = g.sun_vectors, g.weights
         imgs = render(p, s0, np.random.default_rng(first_seed + k))
-        for m in METHODS:
-            r = estimate_batch(imgs, p, m)
+        for name, (method, opts, *_rest) in table.items():
+            r = estimate_batch(imgs, p, method, **opts)
             err = np.degrees(angle_between(np.where(r.valid[:, None], r.sun_vector, s0), s0))
             st = weighted_stats(err, w, r.valid)
-            o = out[m]
+            o = out[name]
             o["mean"].append(st.mean)
             o["rms2"].append(st.rms**2)
             o["max"] = max(o["max"], st.max)
@@ -59,35 +85,84 @@ def run(seeds: int, first_seed: int = 1):
         ck = crlb(p, s0, amplitudes="known")
         known["mean"].append(weighted_stats(np.degrees(ck.angle_mean), w).mean)
         known["rms2"].append(weighted_stats(np.degrees(ck.angle_rms), w).rms ** 2)
-    res = {m: {"mean_error_deg": float(np.mean(o["mean"])), "rms_error_deg": float(np.sqrt(np.mean(o["rms2"]))),
+    res = {k: {"mean_error_deg": float(np.mean(o["mean"])), "rms_error_deg": float(np.sqrt(np.mean(o["rms2"]))),
                "max_error_deg": float(o["max"]), "n_valid": o["n_valid"], "n": o["n"],
-               "mean_error_deg_per_seed": [float(v) for v in o["mean"]]}
-           for m, o in out.items()}
+               "mean_error_deg_per_seed": [float(v) for v in o["mean"]], "label": table[k][2],
+               "paper_mean_error_deg": table[k][3], "options": {a: b for a, b in table[k][1].items()}}
+           for k, o in out.items()}
     res["crlb"] = {"mean_error_deg": float(np.mean(bound["mean"])), "rms_error_deg": float(np.sqrt(np.mean(bound["rms2"])))}
     res["crlb_known_amplitudes"] = {"mean_error_deg": float(np.mean(known["mean"])),
                                     "rms_error_deg": float(np.sqrt(np.mean(known["rms2"])))}
+    res["paper_sigma_px"] = float(gaussian_sigma(p, how="fit"))
+    res["enhanced_sigma_px"] = float(gaussian_sigma(p))
+    res["ablation"] = ablation(p, grids[0], first_seed)
     return res
+
+
+SIGMA_FACTORS = (0.8, 1.0, 1.25, 1.5, 1.65, 1.8, 2.0)
+
+
+def ablation(p: SensorParams, grid, seed: int) -> dict:
+    """On one survey: the paper's NLSQ against the Gaussian's width, and linear phase with and
+    without the enhanced variant's two changes (refinement passes, partial overlaps set aside)."""
+    s0, w = grid.sun_vectors, grid.weights
+    imgs = render(p, s0, np.random.default_rng(seed))
+
+    def mean(method, **opts):
+        r = estimate_batch(imgs, p, method, **opts)
+        err = np.degrees(angle_between(np.where(r.valid[:, None], r.sun_vector, s0), s0))
+        st = weighted_stats(err, w, r.valid)
+        return {"mean_error_deg": st.mean, "median_error_deg": float(np.median(err[r.valid])),
+                "max_error_deg": st.max}
+
+    sf = gaussian_sigma(p, how="fit")
+    out = {"nlsq_paper_sigma_factor": {f"{f:g}": mean("nlsq", sigma=sf * f, half_width=None, iterations=4)
+                                       for f in SIGMA_FACTORS}}
+    out["linear_phase"] = {f"passes {it}, partial overlaps {'set aside' if ex else 'kept'}":
+                           mean("linear_phase", iterations=it, **({} if ex else {"exclude_px": 0.0}))
+                           for it in (1, 3) for ex in (False, True)}
+    return out
 
 
 def verdicts(res):
     cr = res["crlb"]["mean_error_deg"]
     v = {}
-    for m in METHODS:
-        r = res[m]
+    for name in variants(SensorParams()):
+        r = res[name]
         mean = r["mean_error_deg"]
-        if m in ("peak", "centroid"):
-            ok = abs(mean / PAPER[m] - 1) <= 0.15
-            t = f"within 15% of {PAPER[m]:.3f}"
-        elif m in ("linear_phase", "nlsq"):
-            ok = mean <= 0.015
-            t = "<= 0.015"
+        gross_limit = variants(SensorParams())[name][4]
+        if name in ("peak", "centroid"):
+            ok, t = abs(mean / PAPER[name] - 1) <= 0.15, f"within 15% of {PAPER[name]:.3f}"
+        elif name in ("linear_phase", "nlsq"):
+            ok, t = mean <= 0.015, "<= 0.015"
+        elif name == "nlsq_model":
+            ok, t = mean <= 1.15 * cr, f"<= 1.15 x CRLB ({mean / cr:.3f} x)"
         else:
-            ok = mean <= 1.15 * cr
-            t = f"<= 1.15 x CRLB ({mean / cr:.3f} x)"
-        gross = r["max_error_deg"] <= GROSS[m]
-        allv = r["n_valid"] == r["n"]
-        v[m] = {"target": t, "mean_ok": bool(ok), "max_ok": bool(gross), "all_valid": bool(allv)}
+            ok, t = True, f"(no target) {mean / r['paper_mean_error_deg']:.2f} x the paper's"
+        v[name] = {"target": t, "mean_ok": bool(ok),
+                   "max_ok": bool(gross_limit is None or r["max_error_deg"] <= gross_limit),
+                   "all_valid": bool(r["n_valid"] == r["n"])}
     return v
+
+
+EXPLANATION = """\
+What separates the paper's 0.021 (LP) and 0.025 (NLSQ) from this implementation (see the
+ablation above, on the first survey):
+  * Linear phase: the mean is dominated by a few gross errors in four-peak images whose peaks of the
+    two axes partly overlap: the paper's LP (which ignores overlapping peaks only when detection
+    merged them into three) keeps such a peak in its sub-image.  Setting those peaks aside is what
+    brings the mean down; the refinement passes change little.  With them kept, the paper's own
+    algorithm gives {lp_paper:.4f} deg here against its 0.021: most of the paper's figure is explained.
+  * NLSQ: the Gaussian's width "determined empirically".  With the least-squares Gaussian to the
+    model's pixel response (sigma {ps:.3f} px; the enhanced NLSQ uses {es:.3f} px, the width without a
+    pixel-phase bias) the paper's NLSQ gives {nl_paper:.4f} deg, far below 0.025.  The error grows fast
+    with a wrong width: narrower, every image is biased (median = mean: the centre swings with the
+    pixel phase); wider, the median stays near 0.01 deg and a growing number of gross errors where
+    peaks overlap lift the mean.  The paper's 0.025 corresponds to a Gaussian about {f25:.2f} times the
+    least-squares width ({f25px:.2f} px), as one measured on real images (broader than the model's, the
+    paper's Section II.C.5) would be.  That is our reading: the paper does not give its sigma.
+The peak-detection and centroiding columns match the paper's within a few %: those algorithms are
+fully specified by it."""
 
 
 def main():
@@ -102,19 +177,38 @@ def main():
         return
     print(f"Table 3, synthetic images: {args.seeds} x 400-point ring surveys, sigma_G = 0.01, Table 1 parameters")
     print("solid-angle-weighted (Eq. 50), mean over seeds; rms pooled; max over all images\n")
-    print(f"{'method':24s} {'paper':>7s} {'mean':>8s} {'rms':>8s} {'max':>8s} {'valid':>10s}  target")
-    for m in METHODS:
-        r = res[m]
-        paper = f"{PAPER[m]:.3f}" if PAPER[m] else "-"
-        ok = v[m]
+    print(f"{'algorithm':30s} {'paper':>7s} {'mean':>8s} {'rms':>8s} {'max':>8s} {'valid':>10s}  target")
+    for name in variants(SensorParams()):
+        r = res[name]
+        paper = f"{r['paper_mean_error_deg']:.3f}" if r["paper_mean_error_deg"] else "-"
+        ok = v[name]
         flag = "PASS" if ok["mean_ok"] and ok["max_ok"] and ok["all_valid"] else "FAIL"
-        print(f"{LABEL[m]:24s} {paper:>7s} {r['mean_error_deg']:8.4f} {r['rms_error_deg']:8.4f} "
+        flag = "" if name.endswith("_paper") else flag
+        print(f"{r['label']:30s} {paper:>7s} {r['mean_error_deg']:8.4f} {r['rms_error_deg']:8.4f} "
               f"{r['max_error_deg']:8.4f} {r['n_valid']:>5d}/{r['n']:<4d}  {ok['target']} {flag}")
     c = res["crlb"]
-    print(f"{'CRLB (amplitudes free)':24s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['rms_error_deg']:8.4f}")
+    print(f"{'CRLB (amplitudes free)':30s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['rms_error_deg']:8.4f}")
     c = res["crlb_known_amplitudes"]
-    print(f"{'CRLB (amplitudes known)':24s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['rms_error_deg']:8.4f}")
-    print("\n(deg; CRLB mean = expected mean angle error of the bound's 2-D Gaussian, rms = sqrt(trace))")
+    print(f"{'CRLB (amplitudes known)':30s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['rms_error_deg']:8.4f}")
+    print("\n(deg; CRLB mean = expected mean angle error of the bound's 2-D Gaussian, rms = sqrt(trace))\n")
+    ab = res["ablation"]
+    print("Ablation (first survey): the paper's NLSQ against the Gaussian width (x the least-squares sigma)")
+    for f, r in ab["nlsq_paper_sigma_factor"].items():
+        print(f"  sigma x {f:5s} ({float(f) * res['paper_sigma_px']:.3f} px): mean {r['mean_error_deg']:.4f} deg, "
+              f"median {r['median_error_deg']:.4f}, max {r['max_error_deg']:.3f}")
+    print("Ablation (first survey): linear phase")
+    for k, r in ab["linear_phase"].items():
+        print(f"  {k:40s} mean {r['mean_error_deg']:.4f} deg, median {r['median_error_deg']:.4f}, "
+              f"max {r['max_error_deg']:.3f}")
+    sweep = ab["nlsq_paper_sigma_factor"]
+    fs = np.array([float(f) for f in sweep if float(f) >= 1])
+    ms = np.array([sweep[f]["mean_error_deg"] for f in sweep if float(f) >= 1])
+    f25 = float(np.interp(0.025, ms, fs))  # the error rises with the width beyond the fit
+    print()
+    print(EXPLANATION.format(ps=res["paper_sigma_px"], es=res["enhanced_sigma_px"],
+                             lp_paper=res["linear_phase_paper"]["mean_error_deg"],
+                             nl_paper=res["nlsq_paper"]["mean_error_deg"], f25=f25,
+                             f25px=f25 * res["paper_sigma_px"]))
 
 
 if __name__ == "__main__":
