@@ -264,7 +264,7 @@ def test_report_folder_is_self_contained_and_pdf_holds_the_same(tmp_path):
     cal = _cal()
     s = survey(0.5, seed=4, n=60)
     g = s.grid
-    ev = evaluate(s.joints_deg, s.images(), cal, g.ring, g.weights, np.degrees(g.zeta_hi), methods=("template",))
+    ev = evaluate(s.joints_deg, s.images(), cal, g.ring, g.weights, np.degrees(g.zeta_hi), methods=("nlsq",))
     out = tmp_path / "rep"
     files = write_report(ev, cal, out, run_name="eval.h5", cal_name="unit.cal.json", pdf=True)
     names = sorted(Path(f).name for f in files)
@@ -302,13 +302,13 @@ def test_report_command_prints_header_once_and_table_unless_told(tmp_path):
         return rc, out.getvalue(), err.getvalue()
 
     rc, out, err = call(["report", str(run), "--cal", str(cal_file), "--out", str(tmp_path / "r1"),
-                         "--methods", "template", "--pdf", str(tmp_path / "one.pdf")])
+                         "--methods", "nlsq", "--pdf", str(tmp_path / "one.pdf")])
     assert rc == 0, err
     assert out.count("Table 3 (") == 1 and out.count("report date:") == 1 and "noise floor" in out
     assert "simulated or real not recorded" in out  # a minimal file does not say
     assert (tmp_path / "one.pdf").read_bytes()[:5] == b"%PDF-"
     rc, out, err = call(["report", str(run), "--cal", str(cal_file), "--out", str(tmp_path / "r2"),
-                         "--methods", "template", "--no-table"])
+                         "--methods", "nlsq", "--no-table"])
     assert rc == 0, err
     assert "Table 3 (" not in out and "report date:" in out
     rc, _, err = call(["report", str(run), "--cal", str(cal_file), "--out", str(tmp_path / "r3"),
