@@ -187,43 +187,55 @@ def identifiability(cal: Calibration, jac, r0, d_res: dict, free, tol: dict) -> 
 
 
 def _fmt_shift(a: dict) -> str:
+    from .calibration import display_unit
+
     k, v, z = a["param"], a["shift"], a["shift_stderr"]
-    unit, f = {"h": ("um", 1e6), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("urad", 1e6),
-               "phi": ("urad", 1e6), "eta1": ("mdeg", 1e3 * DEG), "eta2": ("mdeg", 1e3 * DEG)}.get(k, ("1e-6", 1e6))
+    unit, f = display_unit(k)
     return f"{k} {v * f:+.3g} {unit} ({z:+.1f} se)"
+
+
+def budget_lines(eb: dict) -> list[str]:
+    """The error budget, one line per optic."""
+    if not eb:
+        return []
+    out = ["  error budget: model error over the surveyed field after re-calibration, each fixed optic "
+           "moved by its tolerance"]
+    units = {"n_glass": ("", 1.0), "pixel_pitch": ("um", 1e6), "w": ("um", 1e6), "d_x": ("um", 1e6),
+             "d_y": ("um", 1e6), "xi_max": ("deg", DEG)}
+    for k, e in eb.items():
+        u, f = units.get(k, ("", 1.0))
+        ab = ", ".join(_fmt_shift(a) for a in e["absorbed_by"]) or "nothing (not absorbed)"
+        out.append(f"    {k:11s} +-{e['tolerance'] * f:.3g}{(' ' + u) if u else ''}: rms {e['model_error_rms_deg']:.4f} deg, "
+                   f"max {e['model_error_max_deg']:.4f} deg; absorbed by {ab}; residual rms "
+                   f"{e['residual_rms_change_deg']:+.5f} deg")
+    return out
+
+
+def identifiability_lines(ident: dict, eb: dict | None = None) -> list[str]:
+    """The smallest singular values, the weakest combinations, and each fixed optic's verdict."""
+    if not ident:
+        return []
+    eb = eb or {}
+    sv = ident.get("singular_values", [])
+    out = ["  identifiability (whitened Jacobian, 1/s = standard error in prior scales): smallest singular "
+           "values " + ", ".join(f"{v:.3g}" for v in sv[-3:][::-1])]
+    for c in ident.get("weakest", []):
+        mem = " ".join(f"{m['weight']:+.2f} {m['param']}" for m in c["members"])
+        tag = "separable" if c["separable"] else "NOT separable by this survey"
+        out.append(f"    {mem}: 1/s = {c['sigma_prior_scales']:.3g} ({tag})")
+    for k, o in (ident.get("optics") or {}).items():
+        cor = ", ".join(f"{c['param']} {c['r']:+.3f}" for c in o["correlations"])
+        e = eb.get(k, {})
+        harmless = bool(e) and e.get("model_error_rms_deg", 1.0) < 1e-5
+        verdict = ("separable" if o["separable"] else
+                   "not separable, and harmless: the 12 absorb it exactly" if harmless else
+                   "NOT separable: its model error stays hidden in the residuals")
+        out.append(f"    {k} fitted beside the 12: standard error {o['stderr_tolerances']:.3g} tolerances "
+                   f"(correlated with {cor}): {verdict}")
+    return out
 
 
 def summary_lines(b: dict) -> list[str]:
     """The budget and identifiability for ``Calibration.summary``."""
-    out = []
     eb = b.get("error_budget") or {}
-    if eb:
-        out.append("  error budget: model error over the surveyed field after re-calibration, each fixed optic "
-                   "moved by its tolerance")
-        units = {"n_glass": ("", 1.0), "pixel_pitch": ("um", 1e6), "w": ("um", 1e6), "d_x": ("um", 1e6),
-                 "d_y": ("um", 1e6), "xi_max": ("deg", DEG)}
-        for k, e in eb.items():
-            u, f = units.get(k, ("", 1.0))
-            ab = ", ".join(_fmt_shift(a) for a in e["absorbed_by"]) or "nothing (not absorbed)"
-            out.append(f"    {k:11s} +-{e['tolerance'] * f:.3g}{(' ' + u) if u else ''}: rms {e['model_error_rms_deg']:.4f} deg, "
-                       f"max {e['model_error_max_deg']:.4f} deg; absorbed by {ab}; residual rms "
-                       f"{e['residual_rms_change_deg']:+.5f} deg")
-    ident = b.get("identifiability") or {}
-    if ident:
-        sv = ident.get("singular_values", [])
-        out.append("  identifiability (whitened Jacobian, 1/s = standard error in prior scales): smallest singular "
-                   "values " + ", ".join(f"{v:.3g}" for v in sv[-3:][::-1]))
-        for c in ident.get("weakest", []):
-            mem = " ".join(f"{m['weight']:+.2f} {m['param']}" for m in c["members"])
-            tag = "separable" if c["separable"] else "NOT separable by this survey"
-            out.append(f"    {mem}: 1/s = {c['sigma_prior_scales']:.3g} ({tag})")
-        for k, o in (ident.get("optics") or {}).items():
-            cor = ", ".join(f"{c['param']} {c['r']:+.3f}" for c in o["correlations"])
-            e = eb.get(k, {})
-            harmless = e and e.get("model_error_rms_deg", 1.0) < 1e-5
-            verdict = ("separable" if o["separable"] else
-                       "not separable, and harmless: the 12 absorb it exactly" if harmless else
-                       "NOT separable: its model error stays hidden in the residuals")
-            out.append(f"    {k} fitted beside the 12: standard error {o['stderr_tolerances']:.3g} tolerances "
-                       f"(correlated with {cor}): {verdict}")
-    return out
+    return budget_lines(eb) + identifiability_lines(b.get("identifiability") or {}, eb)

@@ -263,8 +263,14 @@ def params_section(ctx: ReportContext) -> Section:
     return Section("Calibrated parameters", body, text)
 
 
+def _optics_section(ctx: ReportContext) -> Section | None:
+    from .report_optics import optics_section  # the image model and error budget (issue 13)
+
+    return optics_section(ctx)
+
+
 SECTIONS: list[Callable[[ReportContext], Section | None]] = [
-    header_section, table3_section, fidelity_section, figures_section, params_section,
+    header_section, table3_section, fidelity_section, figures_section, params_section, _optics_section,
 ]
 
 

@@ -126,6 +126,8 @@ def test_report_writes_pngs_and_html(calibrated, runs, tmp_path):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
     page = (out_dir / "index.html").read_text()
     assert all(n in page for n in pngs) and "r2_z" in page and "Table 3" in page
+    # the optics section: the fitted image model, the error budget and identifiability
+    assert "Error budget" in page and "Identifiability" in page and "n_glass" in page and "amp_y1" in page
     rc, _, err = _run_main(["report", str(runs[2]), "--cal", str(calibrated[0]), "--out", str(out_dir)])
     assert rc == 2 and "--force" in err
 
