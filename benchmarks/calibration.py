@@ -15,9 +15,16 @@ survey (image model on), and evaluated on the second against the truth:
   the model-template NLSQ) with the calibrated sensor, weighted mean error against the truth.
 
 Twice per unit: the unit seen through the paper's model (``as_paper_model``: Table 1 optics, the
-paper's noise, perfect encoders, the sun) and the imperfect unit itself; for the imperfect unit
-also with ``--image-model off`` (unless ``--no-off``), the project's behaviour before it.
-Prints median, 90th percentile and worst, and the share of fits that did not converge.
+paper's noise, perfect encoders, the sun) and the imperfect unit itself; each also with
+``--image-model off`` (unless ``--no-off``), the project's behaviour before it.  Prints median,
+90th percentile and worst, and the share of fits that did not converge.
+
+Reference unit (``TrueUnit()``, issue 13's example: w +2 %, separations 1 um off, glass +2e-4),
+over ``--ref-seeds`` pairs of surveys: the mean errors of linear phase, Gaussian NLSQ and the
+model-template NLSQ on the second survey against the truth, calibrated with the image model,
+without it, with the unit's true optics given (the image model off, the 12 calibrated), and with
+everything true (no calibration: the estimators' floor); and the wall time with a scipy
+cross-check of the optimum.
 
 Targets (issue 13), imperfect units: model error median <= 0.010 deg, 90th percentile
 <= 0.015 deg; non-converged share 0.  (The end-to-end figures are printed against the same
@@ -70,10 +77,10 @@ def one_unit(k: int, seed: int, method: str, with_off: bool) -> dict:
     res = {}
     cases = [("paper", unit.as_paper_model(), True), ("imperfect", unit, True)]
     if with_off:
-        cases.append(("imperfect_off", unit, False))
+        cases += [("paper_off", unit.as_paper_model(), False), ("imperfect_off", unit, False)]
     surveys = {}
     for label, u, image_model in cases:
-        key = "paper" if label == "paper" else "imperfect"
+        key = "paper" if label.startswith("paper") else "imperfect"
         if key not in surveys:
             surveys[key] = (simulate_survey(u, seed=10_000 + 2 * k), simulate_survey(u, az_offset=0.5, seed=10_001 + 2 * k))
         cs, ev = surveys[key]
@@ -96,13 +103,39 @@ def summary(rows: list[dict], label: str, key: str) -> dict:
             "n": int(vals.size)}
 
 
-def reference_unit_check(method: str) -> dict:
-    """The reference unit: wall time, evaluations, and an independent scipy minimisation."""
+def _means(sensor, ev) -> dict:
+    out = {}
+    for m in ("linear_phase", "nlsq", "nlsq_model"):
+        r = estimate_batch(ev.images, sensor, m)
+        e = np.degrees(angle_between(np.where(r.valid[:, None], r.sun_vector, ev.sun_vector), ev.sun_vector))
+        out[m] = weighted_stats(e, ev.weights, r.valid).mean
+    return out
+
+
+def reference_unit_check(method: str, seeds: int) -> dict:
+    """The reference unit: accuracy with and without the image model, against the true optics and
+    the estimators' floor (means over survey seeds); wall time; an independent scipy minimisation."""
     unit = TrueUnit()
-    cs = simulate_survey(unit, seed=11)
-    t0 = time.perf_counter()
-    cal = C.calibrate(cs.joints_deg, cs.images, method=method, weights=cs.weights)
-    wall = time.perf_counter() - t0
+    rows = {k: [] for k in ("image_model", "off", "true_optics", "all_true")}
+    wall = []
+    for k in range(seeds):
+        cs, ev = simulate_survey(unit, seed=11 + 2 * k), simulate_survey(unit, az_offset=0.5, seed=12 + 2 * k)
+        t0 = time.perf_counter()
+        cal = C.calibrate(cs.joints_deg, cs.images, method=method, weights=cs.weights)
+        wall.append(time.perf_counter() - t0)
+        if k == 0:
+            first, first_cs = cal, cs
+        off = C.calibrate(cs.joints_deg, cs.images, method=method, weights=cs.weights, image_model=False,
+                          budget=False)
+        true_cal = C.calibrate(cs.joints_deg, cs.images, method=method, weights=cs.weights,
+                               base=unit.true_optics(), image_model=False, budget=False)
+        rows["image_model"].append(_means(cal.sensor, ev))
+        rows["off"].append(_means(off.sensor, ev))
+        rows["true_optics"].append(_means(true_cal.sensor, ev))
+        rows["all_true"].append(_means(unit.true_optics(), ev))
+    accuracy = {k: {m: float(np.mean([r[m] for r in v])) for m in v[0]} for k, v in rows.items()}
+    accuracy_per_seed = {k: v for k, v in rows.items()}
+    cal, cs = first, first_cs
     prob = C.Problem(cal.peaks[cal.used], np.radians(cs.joints_deg[cal.used]), cal.sensor)
     x_prior = C.params_vector(C.SensorParams(), C.LabParams())
     t1 = time.perf_counter()
@@ -111,10 +144,15 @@ def reference_unit_check(method: str) -> dict:
     t_ls = time.perf_counter() - t1
     se = np.array([cal.stderr[k] for k in C.PARAM_NAMES])
     dev = np.abs(x_prior + ls.x * C.SCALE - cal.vector) / se
-    return {"wall_s": wall, "image_model_s": cal.image_model["wall_time_s"], "rounds": cal.iterations,
-            "evaluations": cal.evaluations, "converged": cal.converged, "rms_deg": cal.rms_error_deg,
-            "scipy_dev_stderr": float(dev.max()), "scipy_nfev": int(ls.nfev), "scipy_s": t_ls,
-            "table_builds": cal.image_model["table_builds"]}
+    return {"wall_s": float(np.median(wall)), "image_model_s": cal.image_model["wall_time_s"],
+            "rounds": cal.iterations, "evaluations": cal.evaluations, "converged": cal.converged,
+            "rms_deg": cal.rms_error_deg, "scipy_dev_stderr": float(dev.max()), "scipy_nfev": int(ls.nfev),
+            "scipy_s": t_ls, "table_builds": cal.image_model["table_builds"], "accuracy": accuracy,
+            "accuracy_per_seed": accuracy_per_seed, "seeds": seeds}
+
+
+# issue 13's targets on the reference unit (mean deg on the second survey; and <= 1.1 x the true optics)
+REF_TARGETS = {"linear_phase": 0.013, "nlsq": 0.0105, "nlsq_model": 0.0092}
 
 
 def main():
@@ -123,10 +161,27 @@ def main():
     ap.add_argument("--seed", type=int, default=1, help="first unit seed")
     ap.add_argument("--method", default="nlsq", choices=METHODS, help="peak method of the calibration")
     ap.add_argument("--no-off", action="store_true", help="skip the image-model-off calibrations")
+    ap.add_argument("--ref-seeds", type=int, default=3, help="survey pairs of the reference unit (default 3)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    ref = reference_unit_check(args.method)
+    ref = reference_unit_check(args.method, args.ref_seeds)
     if not args.json:
+        acc = ref["accuracy"]
+        print(f"reference unit (TrueUnit(): w +2 %, d_x/d_y 1 um off, n_glass +2e-4, ...), second survey against "
+              f"the truth, mean deg over {ref['seeds']} survey pairs:")
+        print(f"  {'calibration':34s} {'linear phase':>12s} {'NLSQ':>8s} {'NLSQ model':>10s}")
+        labels = {"image_model": "image model (default)", "off": "image model off (Table 1 optics)",
+                  "true_optics": "the unit's true optics given", "all_true": "all true (no calibration)"}
+        for k, lab in labels.items():
+            a = acc[k]
+            print(f"  {lab:34s} {a['linear_phase']:12.4f} {a['nlsq']:8.4f} {a['nlsq_model']:10.4f}")
+        for base in ("true_optics", "all_true"):
+            r = {m: acc["image_model"][m] / acc[base][m] for m in REF_TARGETS}
+            print(f"  image model / {labels[base]:28s} " + " ".join(f"{m} {v:.2f}x" for m, v in r.items())
+                  + f"  (target <= 1.1x: {'PASS' if max(r.values()) <= 1.1 else 'FAIL'})")
+        print("  targets (issue 13, its unit's noise): " + ", ".join(
+            f"{m} <= {t} ({acc['image_model'][m]:.4f}: {'PASS' if acc['image_model'][m] <= t else 'FAIL'})"
+            for m, t in REF_TARGETS.items()))
         print(f"reference unit (TrueUnit()): calibration {ref['wall_s']:.2f} s wall ({ref['rounds']} peak rounds, "
               f"image model {ref['image_model_s']:.2f} s, {ref['table_builds']} response tables; limit 10 s: "
               f"{'PASS' if ref['wall_s'] <= 10 else 'FAIL'}), rms residual {ref['rms_deg']:.4f} deg, "
@@ -136,7 +191,8 @@ def main():
         print(f"population: {args.units} units from draw_unit (seeds {args.seed}..{args.seed + args.units - 1}), "
               f"peak method {args.method}; each calibrated on one survey, evaluated on another against the truth")
         print(f"{'unit':>4s}  {'model':^19s} {'model rms / ' + args.method + ' mean (deg)':^44s}")
-        print(f"{'':4s}  {'paper':>9s}  {'':9s} {'imperfect':>10s}  {'':8s} {'image model off':>18s}")
+        print(f"{'':4s}  {'paper':>9s}  {'':9s} {'imperfect':>10s}  {'':8s} {'paper, off':>12s} {'':8s} "
+              f"{'imperfect, off':>14s}")
     rows = []
     t0 = time.perf_counter()
     for k in range(args.units):
@@ -151,9 +207,10 @@ def main():
                     return f"{'FAILED':>20s}"
                 flag = "" if x["converged"] else "*"
                 return f"{x['model_rms_deg']:8.4f} / {x[args.method + '_mean_deg']:.4f}{flag:1s}"
-            print(f"{args.seed + k:4d}  {cell('paper')}  {cell('imperfect')}  {cell('imperfect_off')}", flush=True)
+            print(f"{args.seed + k:4d}  {cell('paper')}  {cell('imperfect')}  {cell('paper_off')}  "
+                  f"{cell('imperfect_off')}", flush=True)
     elapsed = time.perf_counter() - t0
-    labels = ["paper", "imperfect"] + ([] if args.no_off else ["imperfect_off"])
+    labels = ["paper", "imperfect"] + ([] if args.no_off else ["paper_off", "imperfect_off"])
     keys = ["model_rms_deg", "model_max_deg", f"{args.method}_mean_deg", "nlsq_model_mean_deg", "calibration_rms_deg",
             "wall_s"]
     table = {lbl: {k: summary(rows, lbl, k) for k in keys} for lbl in labels}

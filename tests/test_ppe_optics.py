@@ -59,6 +59,8 @@ def test_pedestal_is_removed_from_raw_counts_only():
     r_q, r_p = estimate(counts, q, "centroid"), estimate(counts, P, "centroid")
     truth = forward_peaks(P, s0)
     assert np.abs(r_q.peaks - truth).max() <= np.abs(r_p.peaks - truth).max() + 1e-12
+    # the Gaussian NLSQ keeps it (its template is no model of the pattern; see ppe.estimate)
+    np.testing.assert_array_equal(estimate(counts, q, "nlsq").peaks, estimate(counts, P, "nlsq").peaks)
     # a float image is taken as the model's own units: the pedestal is not subtracted from it
     f_q, f_p = estimate(clean, q, "nlsq"), estimate(clean, P, "nlsq")
     np.testing.assert_array_equal(f_q.peaks, f_p.peaks)

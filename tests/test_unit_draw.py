@@ -24,6 +24,21 @@ def test_draw_is_reproducible_and_units_differ():
     assert TrueUnit.from_dict(a.as_dict()) == a  # the run file's truth rebuilds the same unit
 
 
+def test_resume_rebuilds_the_same_unit_from_the_run_files_truth():
+    from sail_rig.config import sim_config
+    from sail_rig.session import RigOptions, open_session_rig
+
+    with open_session_rig(sim_config(), RigOptions(unit_seed=5)) as rig:
+        truth = rig.world.describe()  # what create_run stores in /truth
+        unit = rig.world.unit
+    assert unit == draw_unit(np.random.default_rng(5))
+    with open_session_rig(sim_config(), RigOptions(), truth) as again:  # as --resume does
+        assert again.world.unit == unit
+        assert [ax.encoder for ax in again.world.motion.axes] == list(unit.encoders)
+    with open_session_rig(sim_config(), RigOptions(paper_model=True)) as paper:
+        assert paper.world.unit.is_paper_model and paper.world.unit.lab == TrueUnit().lab
+
+
 def test_population_within_tolerance():
     tol = Tolerances()
     rng = np.random.default_rng(1)

@@ -69,9 +69,14 @@ def front_end(images, params: SensorParams, method: str = "nlsq", **options) -> 
     reason = screen(raw, x)
     good = reason == ""
     # A calibrated image model's pedestal (units of the peak; what preparing raw counts
-    # leaves under the peaks) is not part of any peak.  Float images carry none.
+    # leaves under the peaks) is not part of any peak: removed before the methods that weigh
+    # pixels by brightness or use the illumination model (centroid, linear phase, model
+    # template).  Not for the Gaussian NLSQ: its template is not the pattern, and on simulated
+    # surveys the pedestal left in costs it nothing while removing it costs it 2-3 %.  Float
+    # images carry none.
     counts = np.issubdtype(raw.dtype, np.integer)
-    x = np.where(good[:, None], x - params.background if (params.background and counts) else x, 0.0)
+    pedestal = params.background if (counts and method != "nlsq") else 0.0
+    x = np.where(good[:, None], x - pedestal if pedestal else x, 0.0)
     lo, _ = params.pixel_range
     tol_px = options.get("tol_px", _classify.TOL_PX)
 
