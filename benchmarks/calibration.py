@@ -210,6 +210,10 @@ def main():
             print(f"{args.seed + k:4d}  {cell('paper')}  {cell('imperfect')}  {cell('paper_off')}  "
                   f"{cell('imperfect_off')}", flush=True)
     elapsed = time.perf_counter() - t0
+    if not rows:
+        if args.json:
+            print(json.dumps({"reference_unit": ref}, indent=1, default=float))
+        return
     labels = ["paper", "imperfect"] + ([] if args.no_off else ["paper_off", "imperfect_off"])
     keys = ["model_rms_deg", "model_max_deg", f"{args.method}_mean_deg", "nlsq_model_mean_deg", "calibration_rms_deg",
             "wall_s"]

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
+from sail_rig.budget import OPTICS_TOLERANCES
 from sail_rig.kinematics import LabParams, k_inverse, r1, r2
 from sail_rig.optics import SensorParams
 
@@ -38,12 +39,12 @@ class Tolerances:
     """Manufacturing and lab tolerances of a simulated unit: each value is drawn uniformly
     within +-tolerance of its nominal (relative where the name says ``_rel``; SI otherwise)."""
 
-    # optics the calibration of Eq. 51 holds fixed
-    n_glass: float = 2e-4
-    w_rel: float = 0.02  # slit half-width (the unit's mean)
-    d_x: float = 1e-6  # m
-    d_y: float = 1e-6
-    pixel_pitch_rel: float = 2e-4
+    # optics the calibration of Eq. 51 holds fixed (the stated tolerances the error budget uses)
+    n_glass: float = OPTICS_TOLERANCES["n_glass"]  # 2e-4
+    w_rel: float = OPTICS_TOLERANCES["w"] / SensorParams().w  # 2 %, the slit half-width (the unit's mean)
+    d_x: float = OPTICS_TOLERANCES["d_x"]  # 1 um
+    d_y: float = OPTICS_TOLERANCES["d_y"]
+    pixel_pitch_rel: float = OPTICS_TOLERANCES["pixel_pitch"] / SensorParams().pixel_pitch  # 0.02 %
     slit_width_rel: float = 0.01  # each slit's width about the unit's mean
     slit_amplitude_rel: float = 0.05  # each slit's transmission
     # construction and mounting (the calibration's 12 parameters; drawn so that units differ)
