@@ -18,28 +18,78 @@ from sail_rig.cli import UserError
 
 NAME = "demo"
 HELP = "Simulated rig end to end: survey, evaluation survey, calibrate, evaluate, export, report."
+DESCRIPTION = """\
+The main job on the simulated rig, end to end: a 400-point calibration survey, an
+evaluation survey at other points (half-step azimuths), the calibration of the 12
+parameters of Eq. 51, the Table 3 evaluation, a CSV export of the evaluation survey
+and the report (HTML and PDF), into one folder. Each step is the command an operator
+types on the real rig; each is printed before it runs.
+
+The simulated unit is as imperfect as a real one: construction and mounting parameters
+of its own, which the calibration has to find; optics off Table 1 by manufacturing
+tolerances, which the image model fits; encoders that do not read the true angles; a
+lamp that is not the sun; and images with the effects the paper's model lacks.
+--unit-seed N draws another unit within the tolerances; --paper-model keeps the
+paper's model exactly (Table 1 optics, its image and noise, perfect encoders).
+"""
+
+
+MARKER = ".sail-rig-demo"  # written first into the demo's folder: only such a folder is ever replaced
+OUTPUTS = ("calibration_survey.h5", "evaluation_survey.h5", "calibration.json", "report")
 
 
 def add_arguments(parser):
-    parser.add_argument("--out", default="sail-rig-demo", metavar="DIR", help="output folder (default sail-rig-demo)")
-    parser.add_argument("--n", type=int, default=400, help="points per survey (default 400)")
-    parser.add_argument("--seed", type=int, default=1, help="simulator seed")
-    parser.add_argument("--force", action="store_true", help="replace the output folder's earlier results")
-    parser.add_argument("--paper-model", action="store_true", help="simulated rig with the paper's model")
-    parser.add_argument("--unit-seed", type=int, default=None, metavar="N",
-                        help="simulated unit N drawn within the tolerances (default: the reference unit)")
-    parser.add_argument("--no-report", action="store_true", help="skip the PNG/HTML report")
+    from ._common import add_overwrite, integer, output_dir
+
+    parser.add_argument("--out", default="sail-rig-demo", metavar="DIR", type=output_dir, help="output folder")
+    parser.add_argument("--n", type=integer(40, 100_000), default=400, help="points per survey")
+    parser.add_argument("--seed", type=integer(0, 2**31), default=1,
+                        help="simulator seed (the evaluation survey uses SEED + 1)")
+    add_overwrite(parser, "replace the results of an earlier demo in the output folder (only a folder the "
+                          "demo wrote, recognised by its marker file; anything else in it is left alone)")
+    parser.add_argument("--paper-model", action="store_true",
+                        help="the paper's model: Table 1 optics, its image and noise, perfect encoders, the sun")
+    parser.add_argument("--unit-seed", type=integer(0, 2**31), default=None, metavar="N",
+                        help="simulated unit N drawn within the manufacturing tolerances (default: the reference unit)")
+    parser.add_argument("--no-report", action="store_true", help="skip the report (HTML and PDF)")
+
+
+def prepare_folder(out: Path, overwrite: bool) -> None:
+    """Make ``out`` ready for the demo: new or empty, or an earlier demo's (with ``overwrite``:
+    its outputs are removed, nothing else).  A folder the demo did not write is refused."""
+    import json
+
+    if out.exists() and any(out.iterdir()):
+        if not (out / MARKER).is_file():
+            raise UserError(f"{out} holds files the demo did not write (no {MARKER} marker); not touching it: "
+                            "give --out a new or empty folder")
+        if not overwrite:
+            raise UserError(f"{out} holds an earlier demo's results; give --overwrite to replace them, "
+                            "or --out another folder")
+        for name in OUTPUTS:  # only what the demo writes; a lock file of a live run refuses below
+            p = out / name
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            elif p.exists() or p.is_symlink():
+                p.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    from sail_rig import __version__
+
+    (out / MARKER).write_text(json.dumps({"written_by": "sail-rig demo", "version": __version__,
+                                          "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                          "outputs": list(OUTPUTS)}) + "\n")
 
 
 def run(args) -> int:
     from sail_rig.cli import main
+    from sail_rig.runlock import current_holder
 
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        if not args.force:
-            raise UserError(f"{out} holds earlier results; give --force to replace them, or --out another folder")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUTS[:2]:
+        h = current_holder(out / name)
+        if h is not None:
+            raise UserError(f"{out / name}: being written by {h.describe()}; not replacing it")
+    prepare_folder(out, args.overwrite)
     cal_run, eval_run, cal = out / "calibration_survey.h5", out / "evaluation_survey.h5", out / "calibration.json"
     common = ["--sim", "--n", str(args.n), "--quiet"] + (["--paper-model"] if args.paper_model else [])
     if args.unit_seed is not None:

@@ -15,62 +15,141 @@ from sail_rig.cli import UserError
 
 NAME = "survey"
 HELP = "Run the 400-point ring survey (or continue one with --resume) and log it to a run file."
+DESCRIPTION = """\
+Run the ring survey: sun directions in rings about the boresight out to --zeta-max,
+each ring's share of the points proportional to its solid angle (Eqs. 48-50). The
+plan is checked against the software limits before anything moves. Every sample
+(image, measured and commanded joints, telemetry, retries) is written and flushed to
+the run file before the next move, so the file can be read while it grows and a
+survey stopped by Ctrl-C, a fault or a crash continues with --resume.
+
+  sail-rig survey --sim --out RUN.h5                # simulated rig, modelled time
+  sail-rig survey --config RIG.toml --out RUN.h5    # the real rig
+  sail-rig survey --config RIG.toml --evaluation --out EVAL.h5
+  sail-rig survey --resume RUN.h5                   # continue an interrupted survey
+
+The grid recipe, the run-file layout and the rig configuration: docs/conventions.md.
+"""
 
 
 def add_arguments(p):
+    from ._common import input_file, integer, number, output_file, seed, text_value
+
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--sim", action="store_true", help="the simulated rig")
-    src.add_argument("--config", metavar="RIG.toml", help="the rig configuration")
-    src.add_argument("--resume", metavar="RUN.h5", help="continue an interrupted survey")
-    p.add_argument("--out", metavar="RUN.h5", help="run file to write")
-    p.add_argument("--n", type=int, default=400, help="number of points (default 400)")
-    p.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="largest boresight angle")
-    p.add_argument("--rings", type=int, default=13, help="number of rings")
-    p.add_argument("--az-offset", type=float, default=0.0, metavar="STEPS",
-                   help="azimuth offset in steps of each ring (0.5: the evaluation survey)")
-    p.add_argument("--evaluation", action="store_true", help="the evaluation survey (half-step azimuth offsets)")
-    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine", help="visiting order")
-    p.add_argument("--settle", type=float, default=0.05, metavar="S",
-                   help="extra settle time after each move is reported done (default 0.05 s)")
-    p.add_argument("--note", default="", help="operator's note stored in the run file")
-    p.add_argument("--wire", choices=("pty", "tcp"), help="simulated rig: real drivers against wire-level emulators")
+    src.add_argument("--sim", action="store_true",
+                     help="the simulated rig (in process, modelled time: a survey takes seconds)")
+    src.add_argument("--config", metavar="RIG.toml", type=input_file,
+                     help="the rig configuration (docs/conventions.md)")
+    src.add_argument("--resume", metavar="RUN.h5", type=input_file,
+                     help="continue an interrupted survey: the same plan and rig, from the file")
+    p.add_argument("--out", metavar="RUN.h5", type=output_file, help="run file to write (required unless --resume)")
+    p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points")
+    p.add_argument("--zeta-max", type=number(0, 90, lo_open=True, hi_open=True, unit="deg",
+                                             why="the sun must be in front of the sensor"),
+                   default=70.0, metavar="DEG", help="largest boresight angle, deg")
+    p.add_argument("--rings", type=integer(2, MAX_RINGS), default=13,
+                   help="number of rings, the first on the boresight")
+    p.add_argument("--az-offset", type=number(-1, 1, unit="steps"), default=0.0, metavar="STEPS",
+                   help="azimuth offset of every ring in steps of that ring; 0.5 is the evaluation survey")
+    p.add_argument("--evaluation", action="store_true",
+                   help="the evaluation survey: --az-offset 0.5, points the calibration survey never saw")
+    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine",
+                   help="visiting order; serpentine sweeps each ring by Z from its nearer end, "
+                        "grid keeps the grid's order")
+    p.add_argument("--settle", type=number(0, MAX_SETTLE_S, unit="s"), default=0.05, metavar="S",
+                   help="extra settle time, s, after each move is reported done")
+    p.add_argument("--note", default="", type=text_value, help="operator's note stored in the run file")
+    p.add_argument("--wire", choices=("pty", "tcp"),
+                   help="simulated rig: run the real ESP301 and SS-330 drivers against their wire-level "
+                        "emulators (default: in process, no wire)")
     p.add_argument("--realtime", action="store_true", help="simulated rig: real time instead of modelled time")
-    p.add_argument("--seed", type=int, help="simulated rig: random seed")
-    p.add_argument("--fault-rate", type=float, default=0.0, metavar="P",
-                   help="with --wire: drop or corrupt this fraction of the emulators' replies (e.g. 0.01)")
+    p.add_argument("--seed", type=seed,
+                   help="simulated rig: random seed (default: the configuration's [sim] seed, 1)")
+    p.add_argument("--fault-rate", type=number(0, 0.5, hi_open=True), default=0.0, metavar="P",
+                   help="with --wire: the share of the emulators' replies dropped or corrupted, e.g. 0.01")
     p.add_argument("--paper-model", action="store_true",
                    help="simulated rig: the paper's model (Table 1 optics, its image and noise, perfect encoders)")
-    p.add_argument("--unit-seed", type=int, default=None, metavar="N",
-                   help="simulated rig: draw unit N within the manufacturing tolerances (default: the reference unit)")
+    p.add_argument("--unit-seed", type=seed, default=None, metavar="N",
+                   help="simulated rig: draw unit N within the manufacturing tolerances "
+                        "(default: the reference unit, the same in every survey)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--capture-log", metavar="FILE", help=argparse.SUPPRESS)  # reliability tests: point, sha1
 
 
-class Progress:
-    """Progress bar observer (runs on the engine's event thread)."""
+MAX_POINTS = 100_000
+MAX_RINGS = 1000
+MAX_SETTLE_S = 600.0
+# Options --resume checks against the run file: option dest -> name stored in the file (the plan's
+# parameters or the rig options).  The run continues as planned; a different value is refused.
+RESUME_CHECKED = {"n": "n", "zeta_max": "zeta_max_deg", "rings": "n_rings", "az_offset": "az_offset",
+                  "settle": "settle_s", "order": "order", "evaluation": "plan", "wire": "wire",
+                  "realtime": "realtime", "seed": "seed", "fault_rate": "fault_rate", "paper_model": "paper_model",
+                  "unit_seed": "unit_seed"}
+NOT_WITH_RESUME = ("out", "overwrite", "note")
 
-    def __init__(self, stream=sys.stderr, quiet: bool = False):
-        self.stream = stream
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def check_resume_options(args, path, info) -> None:
+    """Refuse options typed with --resume that cannot apply or differ from the run file's."""
+    from sail_rig.session import resume_conflicts
+
+    from ._common import given
+
+    typed = given(args)
+    wrong = [_flag(d) for d in NOT_WITH_RESUME if d in typed]
+    if wrong:
+        raise UserError(f"{' and '.join(wrong)} cannot be given with --resume: it continues {path} "
+                        "as it was started")
+    requested = {RESUME_CHECKED[d]: getattr(args, d) for d in RESUME_CHECKED if d in typed}
+    if "plan" in requested:
+        requested["plan"] = "evaluation_survey" if args.evaluation else "ring_survey"
+    differ = resume_conflicts(info, requested)
+    if differ:
+        back = {v: k for k, v in RESUME_CHECKED.items()}
+        parts = [f"{_flag(back[k])} {mine!r} (the file has {theirs!r})" if back[k] != "evaluation"
+                 else f"--evaluation (the file's plan is {theirs})" for k, (mine, theirs) in differ.items()]
+        raise UserError(f"{path}: {'; '.join(parts)}: --resume continues a run as it was planned; "
+                        "drop the option, or start a new run with --out")
+
+
+class Progress:
+    """Progress bar observer (runs on the engine's event thread).
+
+    The retry and suspension counts are the engine's running totals carried by every
+    event, so the bar shows the same figures the summary prints at the end.
+    """
+
+    def __init__(self, stream=None, quiet: bool = False):
+        self.stream = stream if stream is not None else sys.stderr  # the stderr of now, not of import time
         self.quiet = quiet
-        self.tty = stream.isatty()
+        self.tty = self.stream.isatty()
         self.t0 = time.monotonic()
         self.first_done = None
         self.n_start = 0
         self.retries = 0
+        self.suspensions = 0
         self.last_pct = -1
+        self._drawn = None  # (retries, suspensions) of the last bar drawn
 
     def __call__(self, ev) -> None:
+        self.retries = getattr(ev, "retries", self.retries)
+        self.suspensions = getattr(ev, "suspensions", self.suspensions)
         if ev.kind == "run_started":
             self.t0 = time.monotonic()
             self.n_start = ev.n_done
-        elif ev.kind == "retry":
-            self.retries += 1
+        elif ev.kind == "notice":
+            self._line(ev.data.get("message", ""))
         elif ev.kind in ("suspended", "unsuspended", "fault"):
             msg = ev.data.get("reason") or ev.data.get("message") or ""
             self._line(f"{ev.kind} at point {ev.point}: {msg}" if msg else f"{ev.kind} at point {ev.point}")
         elif ev.kind == "recorded" and not self.quiet:
             self._bar(ev.n_done, ev.n_total)
+        elif ev.kind == "run_finished" and not self.quiet and self._drawn != (self.retries, self.suspensions):
+            self._bar(ev.n_done, ev.n_total, force=True)  # counts changed after the last point
 
     def _line(self, text: str) -> None:
         if self.tty:
@@ -78,7 +157,7 @@ class Progress:
         self.stream.write(text + "\n")
         self.stream.flush()
 
-    def _bar(self, done: int, total: int) -> None:
+    def _bar(self, done: int, total: int, force: bool = False) -> None:
         elapsed = time.monotonic() - self.t0
         this_run = done - self.n_start
         rate = this_run / elapsed if elapsed > 0 else 0.0
@@ -87,14 +166,15 @@ class Progress:
         width = 30
         fill = int(width * done / total) if total else width
         text = (f"[{'#' * fill}{'.' * (width - fill)}] {done}/{total} {pct:3d}%  {rate:6.1f} pt/s  "
-                f"ETA {_fmt(eta)}  retries {self.retries}")
+                f"ETA {_fmt(eta)}  retries {self.retries}  suspensions {self.suspensions}")
         if self.tty:
             self.stream.write("\r" + text)
             self.stream.flush()
-        elif pct // 10 != self.last_pct // 10 or done == total:
+        elif force or pct // 10 != self.last_pct // 10 or done == total:
             self.stream.write(text + "\n")
             self.stream.flush()
         self.last_pct = pct
+        self._drawn = (self.retries, self.suspensions)
 
 
 class CaptureLog:
@@ -138,20 +218,23 @@ def _new_run(args):
     if path.exists() and not args.overwrite:
         raise UserError(f"{path} exists already: continue it with --resume {path}, or give --overwrite")
     config = sim_config() if args.sim else load_config(args.config)
+    if args.rings > args.n:
+        raise UserError(f"--rings {args.rings} is more than --n {args.n} points: every ring needs at least one")
     if (args.wire or args.realtime or args.paper_model or args.unit_seed is not None) \
             and config.sensor.driver != "sim":
         raise UserError("--wire, --realtime, --paper-model and --unit-seed are for the simulated rig")
     if args.fault_rate and not args.wire:
         raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
-    if not 0 <= args.fault_rate < 0.5:
-        raise UserError(f"--fault-rate must be in [0, 0.5), got {args.fault_rate}")
     options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
                          fault_rate=args.fault_rate, unit_seed=args.unit_seed)
     v, acc = axis_speeds(config)
-    plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
-                       az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
-                       order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
-                       name="evaluation_survey" if args.evaluation else "ring_survey")
+    try:
+        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
+                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
+                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
+                           name="evaluation_survey" if args.evaluation else "ring_survey")
+    except ValueError as exc:  # a combination the plan cannot make (each value was checked above)
+        raise UserError(f"cannot plan this survey: {exc}") from None
     lock = WriterLock.acquire(path, "survey")  # refused while another process writes the file
     try:
         return open_session_rig(config, options), plan, options, path, lock
@@ -176,6 +259,7 @@ def run(args) -> int:
             # The writer lock first: a file another process writes is refused before the rig is touched.
             lock = WriterLock.acquire(path, "survey")
             info = read_resume_info(path)
+            check_resume_options(args, path, info)
             config, options, plan, truth = info.config, info.options, info.plan, info.truth
             if info.n_recorded >= plan.n:
                 recover(path, lock=lock)  # a run killed after its last point: leave it clean
