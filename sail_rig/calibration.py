@@ -408,7 +408,7 @@ class Calibration:
 
     @property
     def params(self) -> dict:
-        """The 12 parameters of Eq. 51 (SI), in CONVENTIONS order."""
+        """The 12 parameters of Eq. 51 (SI), in the order of docs/conventions.md section 7."""
         return dict(zip(PARAM_NAMES, (float(v) for v in self.vector)))
 
     @property
@@ -430,7 +430,7 @@ class Calibration:
         corr = [[None if not np.isfinite(c) else float(c) for c in row] for row in self.correlation]
         out = {
             "format": CAL_FORMAT, "format_version": CAL_FORMAT_VERSION,
-            "params": {**self.params, **self.optics},  # CONVENTIONS: fitted optics beside the 12
+            "params": {**self.params, **self.optics},  # fitted optics beside the 12 (docs/conventions.md section 9)
             "rms_error_deg": self.rms_error_deg, "max_error_deg": self.max_error_deg,
             "mean_error_deg": self.mean_error_deg,
             "n_used": self.n_used, "n_rejected": self.n_rejected, "rejected": dict(self.rejected),
@@ -476,7 +476,7 @@ class Calibration:
         try:
             x = np.array([float(params[k]) for k in PARAM_NAMES])
             base = SensorParams(**(d.get("sensor_fixed") or {}))
-            # Optics in "params" under SensorParams names (CONVENTIONS) win over sensor_fixed.
+            # Optics in "params" under SensorParams names (docs/conventions.md section 9) win over sensor_fixed.
             known = {f.name for f in dataclasses.fields(SensorParams)} - set(CONSTRUCTION_FIELDS)
             optics = {k: params[k] for k in params if k in known}
             if optics:

@@ -37,7 +37,7 @@ class SimulatedSurvey:
 
 def simulate_survey(unit: TrueUnit, n: int = 400, az_offset: float = 0.0, seed: int = 1,
                     zeta_max_deg: float = 70.0, n_rings: int = 13) -> SimulatedSurvey:
-    """The ring survey (CONVENTIONS) of ``unit``: targets by the nominal inverse kinematics,
+    """The ring survey (docs/conventions.md section 6) of ``unit``: targets by the nominal inverse kinematics,
     visited in the plan's order (so backlash acts as on the rig), imaged at the true angles."""
     from sequences.plans import ring_survey
 

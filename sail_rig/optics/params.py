@@ -9,7 +9,7 @@ from dataclasses import dataclass
 # The construction parameters that the calibration of Eq. 51 adjusts, in the
 # order of docs/conventions.md section 7 (the first five of the 12).
 CONSTRUCTION_FIELDS = ("h", "rho_x", "rho_y", "psi", "phi")
-# The optics an image-model calibration may fit (CONVENTIONS: extra keys of the calibration's
+# The optics an image-model calibration may fit (docs/conventions.md section 9: extra keys of the calibration's
 # "params" object, under these names); the rest of SensorParams stays at Table 1 or as given.
 IMAGE_MODEL_FIELDS = ("w", "d_x", "d_y", "xi_max", "amp_x1", "amp_x2", "amp_y1", "amp_y2", "background")
 # The relative slit amplitudes, in the logical order x1, x2, y1, y2.
