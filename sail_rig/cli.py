@@ -22,6 +22,7 @@ import textwrap
 COMMANDS = [
     "sail_rig.commands.demo",
     "sail_rig.commands.stage",
+    "sail_rig.commands.plan",
     "sail_rig.commands.survey",
     "sail_rig.commands.calibrate",
     "sail_rig.commands.evaluate",

@@ -53,9 +53,9 @@ def add_arguments(p):
                    help="azimuth offset of every ring in steps of that ring; 0.5 is the evaluation survey")
     p.add_argument("--evaluation", action="store_true",
                    help="the evaluation survey: --az-offset 0.5, points the calibration survey never saw")
-    p.add_argument("--order", choices=("serpentine", "grid"), default="serpentine",
-                   help="visiting order; serpentine sweeps each ring by Z from its nearer end, "
-                        "grid keeps the grid's order")
+    add_plan_arguments(p)
+    p.add_argument("--no-overlap", action="store_true",
+                   help="read each image before the next move (default: during it, where the sensor holds a frame)")
     p.add_argument("--settle", type=number(0, MAX_SETTLE_S, unit="s"), default=0.05, metavar="S",
                    help="extra settle time, s, after each move is reported done")
     p.add_argument("--note", default="", type=text_value, help="operator's note stored in the run file")
@@ -85,7 +85,7 @@ MAX_SETTLE_S = 600.0
 RESUME_CHECKED = {"n": "n", "zeta_max": "zeta_max_deg", "rings": "n_rings", "az_offset": "az_offset",
                   "settle": "settle_s", "order": "order", "evaluation": "plan", "wire": "wire",
                   "realtime": "realtime", "seed": "seed", "fault_rate": "fault_rate", "paper_model": "paper_model",
-                  "unit_seed": "unit_seed"}
+                  "theta1": "theta1_deg", "no_overlap": "overlap_readout", "unit_seed": "unit_seed"}
 NOT_WITH_RESUME = ("out", "overwrite", "note")
 
 
@@ -107,6 +107,10 @@ def check_resume_options(args, path, info) -> None:
     requested = {RESUME_CHECKED[d]: getattr(args, d) for d in RESUME_CHECKED if d in typed}
     if "plan" in requested:
         requested["plan"] = "evaluation_survey" if args.evaluation else "ring_survey"
+    if "theta1_deg" in requested:
+        requested["theta1_deg"] = theta1_option(args.theta1)
+    if "overlap_readout" in requested:
+        requested["overlap_readout"] = not args.no_overlap
     differ = resume_conflicts(info, requested)
     if differ:
         back = {v: k for k, v in RESUME_CHECKED.items()}
@@ -116,16 +120,40 @@ def check_resume_options(args, path, info) -> None:
                         "drop the option, or start a new run with --out")
 
 
+def add_plan_arguments(p) -> None:
+    """Options of the plan's visiting order (shared with ``sail-rig plan``)."""
+    p.add_argument("--order", choices=("tour", "serpentine", "grid"), default="tour",
+                   help="visiting order: tour (default: shortest in move time from the table's position), "
+                        "serpentine (Z sweeps each ring) or grid")
+    p.add_argument("--theta1", default="0", metavar="DEG|free",
+                   help="the X axis: held at DEG (default 0), or 'free' for the tour to choose per point")
+
+
+def theta1_option(text: str):
+    """``--theta1``: a number of degrees or "free" (None)."""
+    if str(text).strip().lower() == "free":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise UserError(f"--theta1 must be a number of degrees or 'free', got {text!r}") from None
+    if not math.isfinite(v) or abs(v) >= 90:
+        raise UserError(f"--theta1 must be within (-90, 90) deg, got {text}")
+    return v
+
+
 class Progress:
     """Progress bar observer (runs on the engine's event thread).
 
     The retry and suspension counts are the engine's running totals carried by every
-    event, so the bar shows the same figures the summary prints at the end.
+    event, so the bar shows the same figures the summary prints at the end.  ``eta``: a
+    ``PlanEta`` (the plan's estimate of what remains, corrected by actual over planned so far).
     """
 
-    def __init__(self, stream=None, quiet: bool = False):
+    def __init__(self, stream=None, quiet: bool = False, eta=None):
         self.stream = stream if stream is not None else sys.stderr  # the stderr of now, not of import time
         self.quiet = quiet
+        self.eta = eta
         self.tty = self.stream.isatty()
         self.t0 = time.monotonic()
         self.first_done = None
@@ -161,7 +189,10 @@ class Progress:
         elapsed = time.monotonic() - self.t0
         this_run = done - self.n_start
         rate = this_run / elapsed if elapsed > 0 else 0.0
-        eta = (total - done) / rate if rate > 0 else math.inf
+        if self.eta is not None:
+            eta = self.eta.eta_s(this_run, elapsed)
+        else:
+            eta = (total - done) / rate if rate > 0 else math.inf
         pct = int(100 * done / total) if total else 100
         width = 30
         fill = int(width * done / total) if total else width
@@ -227,18 +258,30 @@ def _new_run(args):
         raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
     options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
                          fault_rate=args.fault_rate, unit_seed=args.unit_seed)
+    theta1 = theta1_option(args.theta1)
     v, acc = axis_speeds(config)
-    try:
-        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
-                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
-                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
-                           name="evaluation_survey" if args.evaluation else "ring_survey")
-    except ValueError as exc:  # a combination the plan cannot make (each value was checked above)
+    try:  # every value was checked above; this refuses a combination before anything is touched
+        ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings, az_offset=args.az_offset,
+                    settle_s=args.settle, order="grid", velocity_deg_s=v, acceleration_deg_s2=acc,
+                    theta1_deg=theta1)
+    except ValueError as exc:
         raise UserError(f"cannot plan this survey: {exc}") from None
     lock = WriterLock.acquire(path, "survey")  # refused while another process writes the file
+    rig = None
     try:
-        return open_session_rig(config, options), plan, options, path, lock
+        rig = open_session_rig(config, options)
+        # the tour starts from where the table is, within its limits
+        start = [float(x) for x in rig.stage.actual_deg()]
+        limits = [[lim.lo_deg, lim.hi_deg] for lim in rig.stage.limits()]
+        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
+                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
+                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc, theta1_deg=theta1,
+                           start_deg=start, limits_deg=limits, overlap_readout=not args.no_overlap,
+                           name="evaluation_survey" if args.evaluation else "ring_survey")
+        return rig, plan, options, path, lock
     except BaseException:
+        if rig is not None:
+            rig.close()
         lock.release()
         raise
 
@@ -246,9 +289,9 @@ def _new_run(args):
 def run(args) -> int:
     from sail_rig.runfile import RunWriter, recover
     from sail_rig.runlock import WriterLock
-    from sail_rig.session import (Session, create_run, estimated_duration_s, make_engine, open_session_rig,
-                                  read_resume_info)
+    from sail_rig.session import Session, create_run, make_engine, open_session_rig, plan_estimate, read_resume_info
     from sequences.engine import State
+    from sequences.estimate import PlanEta
 
     lock = None
     rig = None
@@ -296,11 +339,17 @@ def run(args) -> int:
         rig.close()
         raise
 
-    real_rig = estimated_duration_s(plan, rig.config)
+    try:
+        here = [float(x) for x in rig.stage.actual_deg()]
+    except Exception:  # the estimate is advice: fall back to the plan's start
+        here = None
+    est = plan_estimate(plan, rig.config, options, recorded=writer.recorded_points(), start_deg=here)
     print(f"rig: {rig.description}")
-    print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg; "
-          f"estimated duration on the real rig {_fmt(real_rig)}")
-    progress = Progress(quiet=args.quiet)
+    order = plan.parameters.get("order", "?")
+    print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg, order {order}; "
+          f"estimated duration on the real rig {_fmt(est.total_s)} for {est.n} points "
+          f"(moves {_fmt(est.motion_s)})")
+    progress = Progress(quiet=args.quiet, eta=PlanEta(est))
     observers = [progress]
     if args.capture_log:
         observers.append(CaptureLog(args.capture_log))
