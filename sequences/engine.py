@@ -566,7 +566,9 @@ class Engine:
         self.writer.append(sample, truth=truth)
         self.timing["record_s"] += self._now() - t0
         self._emit("recorded", point, joints_deg=actual.tolist(), image=np.asarray(frame.image).copy(),
-                   retries=retries, ring=point.ring)
+                   retries=retries, ring=point.ring,
+                   # a simulated rig's true sun vector (the logged joints are the encoders', not the truth)
+                   truth_sun_vector=None if not truth else np.asarray(truth["sun_vector"], dtype=float).tolist())
 
     def _checkpoint(self, point: Point, pending=None) -> bool:
         """Hold here if a pause was asked for (True: it held).  A move to the next point started

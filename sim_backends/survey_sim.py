@@ -36,12 +36,14 @@ class SimulatedSurvey:
 
 
 def simulate_survey(unit: TrueUnit, n: int = 400, az_offset: float = 0.0, seed: int = 1,
-                    zeta_max_deg: float = 70.0, n_rings: int = 13) -> SimulatedSurvey:
-    """The ring survey (docs/conventions.md section 6) of ``unit``: targets by the nominal inverse kinematics,
-    visited in the plan's order (so backlash acts as on the rig), imaged at the true angles."""
+                    zeta_max_deg: float = 70.0, n_rings: int = 13, order: str = "serpentine") -> SimulatedSurvey:
+    """The ring survey (docs/conventions.md section 6) of ``unit``: targets by the nominal inverse
+    kinematics, visited in the plan's ``order`` (so backlash acts as on the rig; "serpentine" by
+    default: deterministic and no tour to solve), imaged at the true angles."""
     from sequences.plans import ring_survey
 
-    plan = ring_survey(n=n, zeta_max_deg=zeta_max_deg, n_rings=n_rings, az_offset=az_offset, settle_s=0.0)
+    plan = ring_survey(n=n, zeta_max_deg=zeta_max_deg, n_rings=n_rings, az_offset=az_offset, settle_s=0.0,
+                       order=order)
     grid = ring_grid(n, zeta_max_deg, n_rings, az_offset)
     clock = SimClock(start=0.0)
     model = MotionModel([AxisParams() for _ in range(3)], clock=clock, rng=np.random.default_rng(seed),

@@ -42,8 +42,11 @@ def test_overlap_records_every_point_with_its_measurement_joints_and_saves_the_t
     assert sorted(run.extra["point"]) == list(range(40))
     # the joints are those at the measurement, not somewhere on the way to the next point
     assert np.max(np.abs(run.joints_deg - plan.targets_deg()[run.extra["point"]])) < 0.02
-    s_true = sun_vector_from_joints(np.radians(run.joints_deg), rig.world.unit.lab)
+    # the truth is Eq. 51 at the table's true joints at the measurement; the logged (encoder)
+    # joints differ from those by the simulated unit's encoder errors only (a few mdeg)
+    s_true = sun_vector_from_joints(np.radians(run.truth.joints_deg), rig.world.unit.lab)
     assert np.max(np.degrees(angle_between(s_true, run.truth.sun_vector))) < 1e-9
+    assert np.max(np.abs(run.joints_deg - run.truth.joints_deg)) < 0.01
     # time is the measurement's: increasing, one measurement apart at least
     assert np.all(np.diff(run.time) > 0.02)
     # 39 of the 40 transfers (60 ms each) ran during moves
@@ -87,8 +90,11 @@ def test_a_failed_readout_goes_back_to_the_point_and_records_it_once(tmp_path):
     assert np.max(np.abs(run.joints_deg - plan.targets_deg()[points])) < 0.02
     assert rig.sensor.n_measure == 42  # two measurements taken again
     assert run.extra["retries"].sum() == summary.retries == 2
-    s_true = sun_vector_from_joints(np.radians(run.joints_deg), rig.world.unit.lab)
+    # the truth is Eq. 51 at the table's true joints at the measurement; the logged (encoder)
+    # joints differ from those by the simulated unit's encoder errors only (a few mdeg)
+    s_true = sun_vector_from_joints(np.radians(run.truth.joints_deg), rig.world.unit.lab)
     assert np.max(np.degrees(angle_between(s_true, run.truth.sun_vector))) < 1e-9
+    assert np.max(np.abs(run.joints_deg - run.truth.joints_deg)) < 0.01
 
 
 class CaptureOnly:

@@ -55,6 +55,10 @@ def test_survey_records_every_point_with_truth(rig, tmp_path):
     assert np.all(enc <= np.array(bound)) and enc.max() > 1e-4
     assert run.image.dtype == np.uint16 and run.image.max() > 2000
     assert [e.kind for e in events].count("recorded") == 40
+    # the recorded events carry the simulator's true sun vector (a live view's truth)
+    rec = {e.point: e.data["truth_sun_vector"] for e in events if e.kind == "recorded"}
+    rows = {p: i for i, p in enumerate(run.extra["point"])}
+    np.testing.assert_allclose([rec[p] for p in sorted(rec)], run.truth.sun_vector[[rows[p] for p in sorted(rec)]])
     assert summary.modelled_s > 10  # realistic motion time, though the test took well under that
 
 
