@@ -91,6 +91,18 @@ def build(args):
     return plan, est, config, limits
 
 
+def _prediction(plan):
+    """The calibration accuracy the plan should give (sail_rig.predicted_accuracy), or None."""
+    import numpy as np
+
+    from sail_rig.predicted_accuracy import predict_for_plan
+
+    try:
+        return predict_for_plan(plan)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+        return None
+
+
 def run(args) -> int:
     from sail_rig.commands._common import dumps
     from sail_rig.commands.survey import _fmt
@@ -110,6 +122,8 @@ def run(args) -> int:
                    "violations": [{"point": b.point, "axis": b.axis, "target_deg": b.target_deg,
                                    "limit_deg": b.limit_deg} for b in bad]},
     }
+    pred = _prediction(plan)
+    result["predicted_calibration"] = pred.as_dict() if pred is not None else None
     if args.json:
         print(dumps(result))
         return 0 if not bad else 1
@@ -126,6 +140,8 @@ def run(args) -> int:
     print(f"estimated total: {e.total_s:.1f} s ({_fmt(e.total_s)}): moves {e.motion_s:.1f} s, settles "
           f"{e.settle_s:.1f} s, measurements {e.measurement_s:.1f} s, transfers {e.transfer_s:.1f} s"
           f"{' (the rest during moves)' if plan.parameters['overlap_readout'] else ''}")
+    for line in (pred.lines() if pred is not None else ["predicted calibration: not available"]):
+        print(line)
     if bad:
         lines = "\n  ".join(str(b) for b in bad[:20])
         extra = f"\n  ... and {len(bad) - 20} more" if len(bad) > 20 else ""
