@@ -11,7 +11,6 @@ import pytest
 from sail_rig.calibration import N_PARAMS, Calibration, save
 from sail_rig.cli import main
 from sail_rig.config import sim_config
-from sail_rig.estimation import ppe_available
 from sail_rig.evaluation import reference_sun_vectors
 from sail_rig.optics import SensorParams, inverse_sun_vector
 from sail_rig.runfile import RunWriter, read_run
@@ -19,7 +18,6 @@ from sail_rig.session import RigOptions, create_run, make_engine, open_session_r
 from sequences.plans import ring_survey
 from sim_backends.world import TrueUnit
 
-pytestmark = pytest.mark.skipif(not ppe_available(), reason="export needs sail_rig.ppe")
 METHODS = ("peak", "centroid", "linear_phase", "nlsq")
 
 

@@ -36,15 +36,15 @@ def add_min_valid(parser) -> None:
 def parse_methods(text):
     """The --methods list, checked (None: all)."""
     from sail_rig.cli import UserError
-    from sail_rig.estimation import PPE_METHODS, TEMPLATE
+    from sail_rig.ppe import METHODS
 
     if not text:
         return None
     methods = [m.strip() for m in text.split(",") if m.strip()]
-    bad = [m for m in methods if m not in PPE_METHODS + (TEMPLATE,)]
+    bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
         raise UserError(f"--methods: unknown method(s) {', '.join(bad) or repr(text)} "
-                        f"(choose from {', '.join(PPE_METHODS + (TEMPLATE,))})")
+                        f"(choose from {', '.join(METHODS)})")
     return methods
 
 

@@ -67,7 +67,11 @@ def add_arguments(p):
                    help="simulated rig: random seed (default: the configuration's [sim] seed, 1)")
     p.add_argument("--fault-rate", type=number(0, 0.5, hi_open=True), default=0.0, metavar="P",
                    help="with --wire: the share of the emulators' replies dropped or corrupted, e.g. 0.01")
-    p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
+    p.add_argument("--paper-model", action="store_true",
+                   help="simulated rig: the paper's model (Table 1 optics, its image and noise, perfect encoders)")
+    p.add_argument("--unit-seed", type=seed, default=None, metavar="N",
+                   help="simulated rig: draw unit N within the manufacturing tolerances "
+                        "(default: the reference unit, the same in every survey)")
     p.add_argument("--home", action="store_true",
                    help="home the axes before the first point (a run recorded after a home can be resumed after a "
                         "power cycle; with --resume after lost positions: re-reference, then continue)")
@@ -87,7 +91,7 @@ MAX_SETTLE_S = 600.0
 RESUME_CHECKED = {"n": "n", "zeta_max": "zeta_max_deg", "rings": "n_rings", "az_offset": "az_offset",
                   "settle": "settle_s", "order": "order", "evaluation": "plan", "wire": "wire",
                   "realtime": "realtime", "seed": "seed", "fault_rate": "fault_rate", "paper_model": "paper_model",
-                  "theta1": "theta1_deg", "no_overlap": "overlap_readout"}
+                  "theta1": "theta1_deg", "no_overlap": "overlap_readout", "unit_seed": "unit_seed"}
 NOT_WITH_RESUME = ("out", "overwrite", "note")
 
 
@@ -264,12 +268,13 @@ def _new_run(args):
     config = sim_config() if args.sim else load_config(args.config)
     if args.rings > args.n:
         raise UserError(f"--rings {args.rings} is more than --n {args.n} points: every ring needs at least one")
-    if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
-        raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
+    if (args.wire or args.realtime or args.paper_model or args.unit_seed is not None) \
+            and config.sensor.driver != "sim":
+        raise UserError("--wire, --realtime, --paper-model and --unit-seed are for the simulated rig")
     if args.fault_rate and not args.wire:
         raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
     options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
-                         fault_rate=args.fault_rate)
+                         fault_rate=args.fault_rate, unit_seed=args.unit_seed)
     theta1 = theta1_option(args.theta1)
     v, acc = axis_speeds(config)
     try:  # every value was checked above; this refuses a combination before anything is touched
