@@ -163,6 +163,7 @@ class Engine:
         self.events = Dispatcher(observers)
         self.state = State.IDLE
         self._pause = threading.Event()
+        self._held = threading.Event()  # hold(): the point in progress is taken afresh on resume
         self._abort = threading.Event()
         self._wake = threading.Event()
         self._lock = threading.Lock()
@@ -175,7 +176,16 @@ class Engine:
         """Finish the current point, then hold with the stage stopped."""
         self._pause.set()
 
+    def hold(self) -> None:
+        """Stop the table now (decelerating) and hold the plan: the point in progress is not
+        recorded and is taken afresh on ``resume()``.  Unlike ``abort()`` the run does not end."""
+        self._held.set()
+        self._pause.set()
+        self._wake.set()
+        self._stop_stage()
+
     def resume(self) -> None:
+        self._held.clear()
         self._pause.clear()
         self._wake.set()
 
@@ -283,11 +293,23 @@ class Engine:
     def _check_abort(self) -> None:
         if self._abort.is_set():
             raise _Aborted()
+        if self._held.is_set():
+            raise _Held()
 
     def _stage_retries(self) -> int:
         return int(getattr(self.stage, "retry_count", 0) or 0)
 
     def _run_point(self, point: Point) -> None:
+        """The point's steps; after a hold() the point is taken afresh from its move."""
+        while True:
+            try:
+                return self._run_point_once(point)
+            except _Held:
+                self._wait_while_paused(point, stop=True)
+                if self._abort.is_set():
+                    raise _Aborted() from None
+
+    def _run_point_once(self, point: Point) -> None:
         self._emit("point_started", point, target_deg=point.target_deg, ring=point.ring)
         frame = None
         point_retries = 0
@@ -317,6 +339,8 @@ class Engine:
         except MoveCancelled:
             if self._abort.is_set():
                 raise _Aborted() from None
+            if self._held.is_set():
+                raise _Held() from None
             raise
 
     def _capture(self, point: Point):
@@ -393,22 +417,30 @@ class Engine:
         truth = self.truth(frame)
         self.writer.append(sample, truth=truth)
         self._emit("recorded", point, joints_deg=actual.tolist(), image=np.asarray(frame.image).copy(),
-                   retries=retries, ring=point.ring)
+                   retries=retries, ring=point.ring, exposure=sample["exposure"])
 
     def _checkpoint(self, point: Point) -> None:
-        if not self._pause.is_set():
-            return
-        self._stop_stage()
-        self._set_state(State.PAUSED, point)
+        if self._pause.is_set():
+            self._wait_while_paused(point, stop=True)
+
+    def _wait_while_paused(self, point: Point, stop: bool) -> None:
+        if stop:
+            self._stop_stage()
+        self._set_state(State.PAUSED, point, held=self._held.is_set())
         while self._pause.is_set() and not self._abort.is_set():
             self._wake.wait(0.1)
             self._wake.clear()
+        self._held.clear()
         if not self._abort.is_set():
             self._set_state(State.RUNNING, point)
 
 
 class _Aborted(Exception):
     pass
+
+
+class _Held(Exception):
+    """hold() was called: leave the point in progress, hold, then take it afresh."""
 
 
 def _truth_from_frame(frame) -> dict | None:

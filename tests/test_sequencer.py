@@ -96,6 +96,38 @@ def test_pause_holds_with_stage_stopped_then_resumes(rig, tmp_path):
     assert "paused" in states and states[-1] == "finished"
 
 
+def test_hold_stops_the_table_and_the_point_is_taken_afresh(rig, tmp_path):
+    """hold() (the window's Stop): the table stops, the plan holds without recording the point
+    in progress, and resume() goes on to the end with every point once."""
+    plan = small_plan()
+    writer = create_run(tmp_path / "run.h5", rig, plan, RigOptions())
+    held = threading.Event()
+    states = []
+
+    def obs(ev):
+        if ev.kind == "moving" and ev.n_done == 12 and not held.is_set():
+            engine.hold()
+        if ev.kind == "state":
+            states.append((ev.data["state"], ev.data.get("held")))
+            if ev.data["state"] == "paused":
+                held.set()
+
+    engine = make_engine(rig, plan, writer, observers=[obs])
+    t = threading.Thread(target=lambda: setattr(engine, "summary", engine.run()))
+    t.start()
+    assert held.wait(20)
+    n_held = writer.n_samples
+    assert engine.state is State.PAUSED and not rig.stage.busy() and t.is_alive()
+    assert 12 <= n_held <= 14
+    engine.resume()
+    t.join(30)
+    writer.close()
+    assert engine.summary.state is State.FINISHED
+    run = read_run(tmp_path / "run.h5")
+    assert sorted(run.extra["point"]) == list(range(40))
+    assert ("paused", True) in states and states[-1][0] == "finished"
+
+
 def test_abort_stops_stage_and_resume_completes_without_duplicates(rig, tmp_path):
     plan = small_plan()
     path = tmp_path / "run.h5"
