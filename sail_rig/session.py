@@ -138,3 +138,30 @@ def make_engine(rig: Rig, plan: Plan, writer: RunWriter, observers: Iterable = (
     clock = rig.world.clock if rig.world is not None and not rig.world.realtime else None
     return Engine(plan, rig.stage, rig.sensor, writer, clock=clock, observers=observers, settings=settings,
                   truth=rig.truth if rig.simulated else None)
+
+
+def resume_mismatch(info: Resumed, rig: Rig, sensor_id: str | None = None, run_sensor_id: str = "") -> str:
+    """Why the rig already open (the window's) cannot continue the run ``info`` describes; "" if it can.
+
+    ``sail-rig survey --resume`` opens the rig the run file names; the window continues on its own
+    rig, so that rig must be the same: the same simulated unit (its truth parameters), or for a
+    real rig the same kind of stage and sensor, and the same sensor identity when both are known.
+    """
+    simulated = info.config.sensor.driver == "sim"
+    if simulated != bool(rig.simulated):
+        made = "a simulated rig" if simulated else "the real rig"
+        here = "a simulated rig" if rig.simulated else "the real rig"
+        return f"it was recorded on {made}, and this window runs {here}"
+    if simulated:
+        here = json.loads(json.dumps(rig.world.describe(), sort_keys=True, default=str))
+        there = json.loads(json.dumps(info.truth or {}, sort_keys=True, default=str))
+        if here != there:
+            return (f"it was recorded on another simulated unit (seed {there.get('seed', '?')}; this "
+                    f"window's is seed {here.get('seed', '?')}): its points would mix two units")
+        return ""
+    if info.config.stage.driver != rig.config.stage.driver:
+        return (f"it was recorded with a {info.config.stage.driver} stage, and this rig's stage is "
+                f"{rig.config.stage.driver}")
+    if sensor_id and run_sensor_id and sensor_id != run_sensor_id and "identify failed" not in run_sensor_id:
+        return f"it was recorded with sensor '{run_sensor_id}', and the sensor here is '{sensor_id}'"
+    return ""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import threading
 
@@ -16,47 +15,15 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 from PySide6 import QtCore, QtGui  # noqa: E402
 
-from sail_rig.config import SimConfig, sim_config  # noqa: E402
+from gui_fixtures import LONG, make_window, stage_at_rest  # noqa: E402,F401
 from sail_rig.gui import analysis  # noqa: E402
-from sail_rig.gui.main_window import MainWindow  # noqa: E402
-from sail_rig.rig import open_rig  # noqa: E402
 from sail_rig.runfile import read_run  # noqa: E402
 
-FAST = SimConfig(velocity_deg_s=60.0, acceleration_deg_s2=240.0, settle_s=0.02)
-LONG = 30_000  # ms: generous, the machine is shared
-
-
-def _stage_at_rest(rig) -> bool:
-    m = rig.world.motion
-    return not rig.stage.busy() and not any(m.is_moving(i) for i in range(m.n_axes))
-
-
-@pytest.fixture
-def make_window(qtbot, tmp_path):
-    made = []
-
-    def make(realtime=False, n=40, rings=5, settle=0.05, fast=True, **rig_kw):
-        cfg = dataclasses.replace(sim_config(), sim=FAST) if fast else sim_config()  # FAST: quick real time
-        rig = open_rig(cfg, realtime=realtime, **rig_kw)
-        w = MainWindow(rig, owns_rig=True, default_dir=tmp_path)
-        qtbot.addWidget(w)
-        w.ask_close = lambda: True
-        w.survey_panel.n_points.setValue(n)
-        w.survey_panel.n_rings.setValue(rings)
-        w.survey_panel.settle.setValue(settle)
-        w.survey_panel.out_path.setText(str(tmp_path / f"run{len(made)}.h5"))
-        w.show()
-        made.append(w)
-        return w
-
-    yield make
-    for w in made:
-        w.force_close()
-        assert w._closed
+_stage_at_rest = stage_at_rest
 
 
 def _path(w):
-    return w.survey_panel.out_path.text()
+    return w.run_path
 
 
 def test_survey_progress_pause_resume_abort(make_window, qtbot):
@@ -70,7 +37,7 @@ def test_survey_progress_pause_resume_abort(make_window, qtbot):
     assert x.size == 256 and np.nanmax(y) == pytest.approx(1.0)
     assert w.survey_panel.progress.maximum() == 40
     assert "ETA" in w.survey_panel.eta_label.text()
-    assert int(w.skymap.status.sum()) >= 2 and w.skymap.status.size == 40
+    assert int(w.skymap.state.sum()) >= 2 and w.skymap.state.size == 40
 
     qtbot.mouseClick(w.survey_panel.pause_button, QtCore.Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: w.survey_state == "paused", timeout=LONG)
@@ -102,7 +69,7 @@ def test_finished_run_opens_and_steps(make_window, qtbot):
     assert w.start_survey()
     qtbot.waitUntil(lambda: w.runner is None and w.survey_state == "finished", timeout=LONG)
     assert w._n_done == 40
-    qtbot.waitUntil(lambda: w.skymap.status.sum() == 40, timeout=LONG)
+    qtbot.waitUntil(lambda: w.skymap.state.sum() == 40, timeout=LONG)
     path = _path(w)
     r = w.results
     assert r.open_run(path)
@@ -115,7 +82,7 @@ def test_finished_run_opens_and_steps(make_window, qtbot):
     assert r.index == 3
     assert np.allclose(shown[1], analysis.prepare(r.run.image[1]))
     assert not np.allclose(shown[0], shown[1])
-    assert "sample 3 of 40" in r.sample_label.text()
+    assert "sample 4 of 40" in r.sample_label.text()  # the 4th recorded (index 3)
     r.slider.setValue(39)
     assert r.index == 39 and r.spin.value() == 39
     qtbot.mouseClick(r.next_button, QtCore.Qt.MouseButton.LeftButton)
@@ -124,8 +91,10 @@ def test_finished_run_opens_and_steps(make_window, qtbot):
     assert r.index == 38
     assert "sim truth" in r.sample_label.text()
     if analysis.ppe_available():  # every estimator's peaks on the image, and its error vs the truth
+        shown = [r.sample_table.item(i, 0).text() for i in range(r.sample_table.rowCount())]
+        assert "error vs sim truth" in r.sample_table.horizontalHeaderItem(7).text()
         for m in analysis.methods():
-            assert m in r.sample_label.text()
+            assert m in shown
             assert r.plot.method_scatter[m].getData()[0].size >= 3
         assert all(r.plot.peak_lines[n].isVisible() for n in ("x1", "x2", "y1", "y2"))
         assert r.plot.model_curve.getData()[1].size == 256
@@ -283,7 +252,7 @@ def test_live_estimate_peaks_model_and_sky_map_errors(make_window, qtbot):
     qtbot.waitUntil(lambda: np.isfinite(w.skymap.error).sum() >= 35, timeout=LONG)
     # errors against the simulator's truth, with nominal (uncalibrated) parameters: well under 5 deg
     assert np.nanmax(w.skymap.error) < 5.0
-    assert "error" in w.skymap.scale_label.toPlainText()
+    assert "error vs sim truth" in w.skymap.getPlotItem().titleLabel.text
     qtbot.waitUntil(lambda: w.hub.analysis is not None and w.hub.analysis.point is None
                     and w.hub.analysis.valid, timeout=LONG)  # the live view resumed
     qtbot.waitUntil(lambda: w.live.labels["estimated"].text().startswith("zeta"), timeout=LONG)
@@ -340,16 +309,31 @@ def test_a_run_closed_mid_survey_resumes_on_the_command_line(make_window, qtbot,
     assert "resuming" in capsys.readouterr().out
 
 
-def test_esc_during_a_survey_ends_it_with_the_stage_stopped(make_window, qtbot):
+def test_esc_during_a_survey_stops_the_table_and_leaves_the_survey_to_resume(make_window, qtbot):
+    """Esc stops the table only: the survey is not ended (it holds at its point, stage at rest),
+    and Resume goes on from there, recording no point twice."""
     w = make_window(realtime=True, n=40, rings=5)
     rig = w.rig
     assert w.start_survey()
     qtbot.waitUntil(lambda: w._n_done >= 1 and rig.stage.busy(), timeout=LONG)
+    w.activateWindow()
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Escape)
+    qtbot.waitUntil(lambda: w.survey_state == "paused", timeout=LONG)
+    qtbot.waitUntil(lambda: _stage_at_rest(rig), timeout=LONG)
+    assert w.survey_running and w.runner is not None  # not ended
+    n_held = w._n_done
+    qtbot.wait(300)
+    assert w._n_done == n_held and w.survey_state == "paused"
+    assert not any("aborted" in t for _, t in w.messages.lines)
+    assert w.survey_panel.resume_button.isEnabled() and w.survey_panel.abort_button.isEnabled()
+    qtbot.mouseClick(w.survey_panel.resume_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: w._n_done >= n_held + 1, timeout=LONG)
+    assert w.survey_state == "running"
+    qtbot.mouseClick(w.abort_button, QtCore.Qt.MouseButton.LeftButton)  # only ABORT / Abort survey end it
     qtbot.waitUntil(lambda: w.runner is None, timeout=LONG)
     assert w.survey_state == "aborted"
-    qtbot.waitUntil(lambda: _stage_at_rest(rig), timeout=LONG)  # decelerated to rest
     run = read_run(_path(w))
-    assert 1 <= run.n < 40
+    points = run.extra["point"].tolist()
+    assert len(points) == len(set(points)) == w._n_done >= n_held + 1
     w.tabs.setCurrentWidget(w.messages)
     assert w.tabs.tabText(w.tabs.indexOf(w.messages)) == "Messages"

@@ -37,6 +37,7 @@ else:
 DEFAULT_METHODS = ("peak", "centroid", "linear_phase", "nlsq", "nlsq_model")
 PEAK_NAMES = ("x1", "x2", "y1", "y2")
 N_PIXELS = 256
+ADC_FULL_SCALE = 4095  # the SS-330's 12-bit converter: a pixel at this count is saturated
 
 
 def ppe_available() -> bool:
@@ -132,6 +133,9 @@ class Analysis:
     model: np.ndarray | None = None  # NLSQ model curve over the image
     note: str = ""
     seq: int = 0
+    exposure: float = float("nan")  # the sensor's exposure setting for this frame
+    n_saturated: int = 0  # pixels at the 12-bit full scale (integer images)
+    sample: int | None = None  # survey points: how many recorded so far, this one included
 
     @property
     def reference_error_deg(self) -> float:
@@ -168,11 +172,15 @@ class Estimator:
             return None
         return _ppe.estimate(np.asarray(image), self.params, method or self.method)
 
-    def analyse(self, image, joints_deg=None, truth=None, point=None, with_model: bool = True) -> Analysis:
+    def analyse(self, image, joints_deg=None, truth=None, point=None, with_model: bool = True,
+                exposure: float = float("nan"), sample: int | None = None) -> Analysis:
         image = np.asarray(image)
         a = Analysis(image=image, prepared=prepare(image), method=self.method, point=point,
                      joints_deg=None if joints_deg is None else np.asarray(joints_deg, dtype=float),
-                     truth=None if truth is None else np.asarray(truth, dtype=float))
+                     truth=None if truth is None else np.asarray(truth, dtype=float),
+                     exposure=float(exposure) if exposure is not None else float("nan"), sample=sample)
+        if image.dtype.kind in "ui":
+            a.n_saturated = int(np.count_nonzero(image >= ADC_FULL_SCALE))
         params = self.params
         if a.joints_deg is not None and np.all(np.isfinite(a.joints_deg)):
             a.expected = sun_vector_from_joints(np.radians(a.joints_deg), self.lab)
@@ -183,7 +191,8 @@ class Estimator:
         try:
             r = self.estimate(image)
         except Exception as exc:  # an estimator failure is a message, never a crash
-            a.reason = f"{type(exc).__name__}: {exc}"
+            a.reason = f"the estimator failed: {exc}"
+            log.exception("estimator %s failed", self.method)
             return a
         a.peaks = np.asarray(r.peaks, dtype=float)
         a.valid = bool(r.valid)
@@ -219,15 +228,29 @@ def save_calibration(cal, path) -> None:
     _calibration.save(cal, path, force=True)
 
 
-PARAM_UNITS = {"h": ("mm", 1e3), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("mrad", 1e3),
-               "phi": ("mrad", 1e3), "eta1": ("deg", 180 / np.pi), "eta2": ("deg", 180 / np.pi)}
+# Display unit and factor from SI of each calibrated parameter.  The r1/r2 offsets are in units of
+# the lamp distance, i.e. the angle they subtend at the lamp: shown in mrad.  psi, the array's angle
+# to the x axis (about -45 deg), reads in degrees; its standard error in the same unit.
+PARAM_UNITS = {"h": ("mm", 1e3), "rho_x": ("µm", 1e6), "rho_y": ("µm", 1e6), "psi": ("deg", 180 / np.pi),
+               "phi": ("mrad", 1e3), "eta1": ("deg", 180 / np.pi), "eta2": ("deg", 180 / np.pi),
+               "r1_x": ("mrad", 1e3), "r1_y": ("mrad", 1e3), "r2_x": ("mrad", 1e3), "r2_y": ("mrad", 1e3),
+               "r2_z": ("mrad", 1e3), "w": ("µm", 1e6), "d_x": ("µm", 1e6), "d_y": ("µm", 1e6),
+               "pixel_pitch": ("µm", 1e6), "n_glass": ("", 1.0)}
+PARAM_NOTES = {"h": "height of the slit mask over the array", "rho_x": "offset of the y-slit pair (paper's naming)",
+               "rho_y": "offset of the x-slit pair (paper's naming)", "psi": "array angle to the x axis",
+               "phi": "boresight clock angle (Eq. 1)", "eta1": "mounting tip (Eq. 51)", "eta2": "mounting tilt (Eq. 51)",
+               "r1_x": "lamp off the rotation centre, x, over the lamp distance",
+               "r1_y": "lamp off the rotation centre, y, over the lamp distance",
+               "r2_x": "sensor origin to rotation centre, x, over the lamp distance",
+               "r2_y": "sensor origin to rotation centre, y, over the lamp distance",
+               "r2_z": "sensor origin to rotation centre, z, over the lamp distance"}
 
 
 def param_rows(cal) -> list[tuple[str, float, float, str]]:
     """(name, value, standard error, unit) in display units."""
     rows = []
     for k, v in cal.params.items():
-        unit, f = PARAM_UNITS.get(k, ("1e-3", 1e3))
+        unit, f = PARAM_UNITS.get(k, ("(SI)", 1.0))
         rows.append((k, v * f, float(cal.stderr.get(k, 0.0)) * f, unit))
     return rows
 
@@ -269,3 +292,61 @@ def run_calibration(run, method: str = "nlsq") -> CalibrationOutcome:
     cal = _calibration.calibrate(run.joints_deg, run.image, method=method, weights=run.weights,
                                  name=str(run.path))
     return residuals(cal, run.joints_deg, run.image, method)
+
+
+@dataclass
+class RunErrors:
+    """Per-sample estimation errors of a run (Results: sky map and residuals), in degrees."""
+
+    zeta_deg: np.ndarray  # (n,) where the sample sits on the sky map (planned or expected direction)
+    az_deg: np.ndarray
+    vs_expected_deg: np.ndarray  # (n,) estimate (calibrated optics) vs Eq. 51 from the joints; NaN if invalid
+    vs_truth_deg: np.ndarray  # (n,) vs the simulator's truth (NaN without truth)
+    valid: np.ndarray  # (n,) bool
+
+    @property
+    def reference_deg(self) -> np.ndarray:
+        """vs the truth where known, else vs expected (what the sky map colours by)."""
+        return np.where(np.isfinite(self.vs_truth_deg), self.vs_truth_deg, self.vs_expected_deg)
+
+    def extend(self, more: "RunErrors") -> "RunErrors":
+        return RunErrors(*(np.concatenate([getattr(self, f), getattr(more, f)])
+                           for f in ("zeta_deg", "az_deg", "vs_expected_deg", "vs_truth_deg", "valid")))
+
+
+def run_errors(run, cal=None, method: str = "nlsq", start: int = 0, batch: int = 100) -> RunErrors:
+    """Estimate samples ``start:`` of a run (``read_run`` data) and their errors (slow: off the GUI thread)."""
+    params = cal.sensor if cal is not None else SensorParams()
+    lab = cal.lab if cal is not None else LabParams()
+    sl = slice(start, run.n)
+    joints = np.asarray(run.joints_deg[sl], dtype=float)
+    n = joints.shape[0]
+    kin = sun_vector_from_joints(np.radians(joints), lab)
+    point = run.extra.get("point")
+    pz, pa = run.plan_points.get("zeta_deg"), run.plan_points.get("az_deg")
+    if point is not None and pz is not None and pa is not None and len(point) >= run.n:
+        idx = np.asarray(point[sl], dtype=int)
+        ok = (idx >= 0) & (idx < len(pz))
+        zk, ak = boresight_azimuth(kin)
+        zeta = np.where(ok, np.asarray(pz)[np.clip(idx, 0, len(pz) - 1)], np.degrees(zk))
+        az = np.where(ok, np.asarray(pa)[np.clip(idx, 0, len(pa) - 1)], np.degrees(ak))
+    else:
+        zk, ak = boresight_azimuth(kin)
+        zeta, az = np.degrees(zk), np.degrees(ak)
+    vs_exp = np.full(n, np.nan)
+    vs_truth = np.full(n, np.nan)
+    valid = np.zeros(n, dtype=bool)
+    if _ppe is not None and n:
+        images = np.asarray(run.image[sl])
+        for b0 in range(0, n, batch):  # batches: bounded memory, and the GUI thread gets the GIL between
+            b = _ppe.estimate_batch(images[b0:b0 + batch], params, method)
+            s0, ok = solve_sun_vector(params, b.peaks)
+            ok = ok & np.asarray(b.valid, dtype=bool)
+            valid[b0:b0 + batch] = ok
+            rows = np.arange(b0, b0 + ok.size)[ok]
+            vs_exp[rows] = np.degrees(angle_between(s0[ok], kin[rows]))
+            if run.truth is not None:
+                t = np.asarray(run.truth.sun_vector[sl], dtype=float)[rows]
+                good = np.all(np.isfinite(t), axis=1)
+                vs_truth[rows[good]] = np.degrees(angle_between(s0[ok][good], t[good]))
+    return RunErrors(np.asarray(zeta, dtype=float), np.asarray(az, dtype=float), vs_exp, vs_truth, valid)

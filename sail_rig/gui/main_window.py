@@ -1,9 +1,16 @@
-"""The operator's window: live image, stage and survey controls, sky map, results, messages.
+"""The operator's window: live image, stage and survey controls, sky map, results, runs, messages.
 
 Threads: the engine runs on a ``SurveyRunner`` thread; its observer (on the
 engine's dispatcher thread) and the ``RigMonitor`` / ``AnalysisThread`` only
 stash data in the ``Hub``.  One QTimer on the GUI thread (``tick``) reads the
-hub and redraws; no other thread touches a widget.
+hub and redraws; no other thread touches a widget.  Stage commands run on
+short-lived threads (a serial round trip never blocks the GUI thread).
+
+Stopping: Stop table (Esc) decelerates the table and, during a survey, holds
+it at its point (Resume continues it); a survey ends only by Abort survey or
+ABORT (F12, Ctrl+Shift+A), which abort every axis.  Every survey writes a new
+run file; an interrupted one is continued by Resume, from its file, the same
+way ``sail-rig survey --resume`` continues it.
 """
 
 from __future__ import annotations
@@ -16,16 +23,25 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from . import analysis as an
+from . import settings as st
+from .fields import NumberField
 from .image_panel import LiveImagePanel
 from .messages import MessagesPanel
-from .results_panel import ResultsPanel
+from .plots import EXPORT_FILTER, export_plot
+from .results_panel import Job, ResultsPanel
+from .runs import unit_tag
+from .runs_panel import RunsPanel
 from .skymap import SkyMap
 from .stage_panel import StagePanel
-from .survey_panel import SurveyPanel
-from .worker import AnalysisThread, Hub, RigMonitor, SurveyRunner, build_survey, run_in_thread
+from .survey_panel import RUNNING_STATES, SurveyPanel
+from .wording import describe_error, plain
+from .worker import AnalysisThread, Hub, RigMonitor, SurveyRunner, build_resume, build_survey, run_in_thread
 
 ABORT_KEYS = ("Ctrl+Shift+A", "F12")
+STOP_KEY = "Esc"
 GIL_SWITCH_S = 0.001  # the GUI thread gets the interpreter back within ~1 ms of a busy worker
+EVENT_LEVELS = {"retry": "retry", "suspended": "suspended", "unsuspended": "info", "fault": "fault"}
+DEFAULT_SIZE = (1400, 880)
 
 
 def tune_interpreter() -> None:
@@ -35,39 +51,55 @@ def tune_interpreter() -> None:
 
     if sys.getswitchinterval() > GIL_SWITCH_S:
         sys.setswitchinterval(GIL_SWITCH_S)
-STOP_KEY = "Esc"
-EVENT_LEVELS = {"retry": "retry", "suspended": "suspended", "unsuspended": "info", "fault": "fault"}
+
+
+def _deg(v) -> str:
+    return ", ".join(f"{x:.3f}" for x in np.asarray(v, dtype=float))
 
 
 class MainWindow(QtWidgets.QMainWindow):
-    def __init__(self, rig, *, owns_rig: bool = True, tick_ms: int = 25, default_dir: str | Path = ".",
-                 calibration=None, options=None):
+    def __init__(self, rig, *, owns_rig: bool = True, tick_ms: int = 25, default_dir: str | Path | None = None,
+                 calibration=None, options=None, settings: QtCore.QSettings | None = None):
         super().__init__()
         self.rig = rig
-        self.options = options  # sail_rig.session.RigOptions the rig was opened with (for --resume)
+        self.options = options  # sail_rig.session.RigOptions the rig was opened with (stored for resume)
         self.owns_rig = owns_rig
-        self.setWindowTitle("sail-rig — sun-sensor test rig")
+        self.setWindowTitle(f"sail-rig — {rig.description or 'rig'}")
         self.hub = Hub()
         self.estimator = an.Estimator(calibration=calibration)
         self.analysis = AnalysisThread(self.hub, self.estimator)
         self.monitor = RigMonitor(rig, self.hub, self.analysis)
         self.runner: SurveyRunner | None = None
         self.plan = None
+        self.run_path: str | None = None  # the run file of the survey in progress, or the last one
         self.survey_state = "idle"
         self.ask_close = None  # callable() -> bool answering "close during a survey?" (tests set it)
+        self.settings = settings if settings is not None else st.default_settings()
         self._force_close = False
         self._closed = False
-        self._run_t0 = None
-        self._run_n0 = 0
         self._n_done = 0
         self._n_total = 0
+        self._t_start = None  # wall time the run (this part of it) started
+        self._t_end = None
+        self._n_start = 0
+        self._held_s = 0.0
+        self._held_since = None
         self._last_seq = 0
         self._unseen = 0  # faults, warnings, retries, suspensions not yet seen on the Messages tab
+        self._sensor_id = ""
+        self._unit_set = False
+        self._fill_job: Job | None = None  # errors of the points a resumed run recorded before
         self.tick_times: collections.deque[float] = collections.deque(maxlen=100000)
         self.tick_work_s: collections.deque[float] = collections.deque(maxlen=100000)
-        self._build_ui(default_dir)
+        self._build_ui()
+        self._build_menus()
+        for note in st.restore_state(self, self.settings):
+            self.hub.message("info", note)
+        if default_dir is not None:
+            self.survey_panel.directory.setText(str(default_dir))
+        self.runs.set_directory(self.survey_panel.directory.text() or ".")
         if calibration is not None:
-            self.results.show_calibration(calibration)
+            self.results.set_calibration(calibration, "given to the window at start")
         self.timer = QtCore.QTimer(self)
         self.timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
         self.timer.setInterval(tick_ms)
@@ -76,23 +108,37 @@ class MainWindow(QtWidgets.QMainWindow):
         self.hub.message("info", f"rig: {rig.description or 'rig'}")
         if not an.ppe_available():
             self.hub.message("warning", an.PPE_MISSING)
+        run_in_thread(self._identify, name="gui-identify")
+
+    def _identify(self) -> None:
+        try:
+            ident = self.rig.sensor.identify()
+        except Exception as exc:
+            self.hub.message("warning", f"the sensor did not identify itself: {plain(str(exc))}")
+            return
+        self._sensor_id = ident  # the tick puts it in the survey's unit field
+        self.hub.message("info", f"sensor: {ident}")
 
     # ================================================================= layout
-    def _build_ui(self, default_dir) -> None:
+    def _build_ui(self) -> None:
         self.live = LiveImagePanel()
         self.live.method_changed.connect(self._set_method)
+        self.live.export_requested.connect(lambda: self.export_dialog("live"))
         if an.methods():
             self.estimator.method = self.live.method.currentText()
         self.skymap = SkyMap()
         self.skymap.setMinimumSize(300, 300)
-        self.skymap.reference = "sim truth" if getattr(self.rig, "world", None) is not None else "expected sun"
-        live_tab = self.live
+        self.skymap.set_reference("sim truth" if getattr(self.rig, "world", None) is not None else "expected sun")
         self.results = ResultsPanel(message=self.hub.message)
         self.results.calibration_ready.connect(self._set_calibration)
+        self.runs = RunsPanel()
+        self.runs.resume_requested.connect(self.resume_run)
+        self.runs.open_requested.connect(self.open_in_results)
         self.messages = MessagesPanel()
         self.tabs = QtWidgets.QTabWidget()
-        self.tabs.addTab(live_tab, "Live")
+        self.tabs.addTab(self.live, "Live")
         self.tabs.addTab(self.results, "Results")
+        self.tabs.addTab(self.runs, "Runs")
         self.tabs.addTab(self.messages, "Messages")
         self.tabs.currentChanged.connect(self._tab_changed)
 
@@ -113,26 +159,46 @@ class MainWindow(QtWidgets.QMainWindow):
         self.stage_panel.move_requested.connect(self.move_to)
         self.stage_panel.home_requested.connect(self.home)
         self.stage_panel.stop_requested.connect(self.stop_stage)
+        self.stage_panel.refused.connect(self.refuse)
         sl.addWidget(self.stage_panel)
-        self.survey_panel = SurveyPanel(default_dir=default_dir)
+        self.survey_panel = SurveyPanel()
         self.survey_panel.start_requested.connect(self.start_survey)
         self.survey_panel.pause_requested.connect(self.pause_survey)
         self.survey_panel.resume_requested.connect(self.resume_survey)
         self.survey_panel.abort_requested.connect(self.abort_all)
+        self.survey_panel.directory_changed.connect(lambda d: self.runs.set_directory(d))
         sl.addWidget(self.survey_panel)
+        sky_row = QtWidgets.QHBoxLayout()
+        sky_row.addWidget(QtWidgets.QLabel("colour range:"))
+        self.skymap_auto = QtWidgets.QCheckBox("auto")
+        self.skymap_auto.setChecked(True)
+        self.skymap_auto.setToolTip("keep the range during a survey, fit it to the errors when the survey ends")
+        self.skymap_max = NumberField(1e-4, 90.0, self.skymap.range_deg, decimals=4, unit="deg",
+                                      name="colour range")
+        self.skymap_max.setToolTip("the error shown in the top colour (deg)")
+        self.skymap_max.setMaximumWidth(90)
+        self.skymap_auto.toggled.connect(self._skymap_range_changed)
+        self.skymap_max.editingFinished.connect(self._skymap_range_changed)
+        sky_row.addWidget(self.skymap_auto)
+        sky_row.addWidget(QtWidgets.QLabel("0 to"))
+        sky_row.addWidget(self.skymap_max)
+        sky_row.addWidget(QtWidgets.QLabel("deg"))
+        sky_row.addStretch(1)
         sl.addWidget(self.skymap, 1)
+        sl.addLayout(sky_row)
         scroll = QtWidgets.QScrollArea()
         scroll.setWidget(side)
         scroll.setWidgetResizable(True)
         scroll.setMinimumWidth(540)
         scroll.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
 
-        split = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
-        split.addWidget(self.tabs)
-        split.addWidget(scroll)
-        split.setStretchFactor(0, 3)
-        split.setStretchFactor(1, 1)
-        self.setCentralWidget(split)
+        self.main_split = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
+        self.main_split.addWidget(self.tabs)
+        self.main_split.addWidget(scroll)
+        self.main_split.setStretchFactor(0, 3)
+        self.main_split.setStretchFactor(1, 1)
+        self.main_split.setChildrenCollapsible(False)
+        self.setCentralWidget(self.main_split)
 
         sb = self.statusBar()
         self.rig_label = QtWidgets.QLabel(self.rig.description or "rig")
@@ -141,17 +207,96 @@ class MainWindow(QtWidgets.QMainWindow):
         sb.addWidget(self.rig_label, 1)
         sb.addPermanentWidget(self.state_label)
 
-        self.shortcuts = []
+        self.shortcuts: list[QtGui.QShortcut] = []
+        self.shortcut_help: list[tuple[str, str]] = []
         for key in ABORT_KEYS:
-            sc = QtGui.QShortcut(QtGui.QKeySequence(key), self)
-            sc.setContext(QtCore.Qt.ShortcutContext.ApplicationShortcut)
-            sc.activated.connect(self.abort_all)
-            self.shortcuts.append(sc)
-        sc = QtGui.QShortcut(QtGui.QKeySequence(STOP_KEY), self)
+            self._shortcut(key, self.abort_all, "ABORT: abort every axis now and end a survey")
+        self._shortcut(STOP_KEY, self.stop_stage, "Stop table: decelerate every axis (a survey holds; "
+                       "Resume continues it)")
+        self.resize(*DEFAULT_SIZE)
+
+    def _shortcut(self, key: str, fn, text: str) -> QtGui.QShortcut:
+        sc = QtGui.QShortcut(QtGui.QKeySequence(key), self)
         sc.setContext(QtCore.Qt.ShortcutContext.ApplicationShortcut)
-        sc.activated.connect(self.stop_stage)
+        sc.activated.connect(fn)
         self.shortcuts.append(sc)
-        self.resize(1400, 880)
+        self.shortcut_help.append((key, text))
+        return sc
+
+    def _action(self, menu: QtWidgets.QMenu, text: str, fn, key: str | None = None, tip: str = "") -> QtGui.QAction:
+        act = menu.addAction(text)
+        act.triggered.connect(lambda _=False: fn())
+        if key:
+            act.setShortcut(QtGui.QKeySequence(key))
+            act.setShortcutContext(QtCore.Qt.ShortcutContext.ApplicationShortcut)
+            self.shortcut_help.append((key, text.replace("…", "").replace("&", "")))
+        if tip:
+            act.setStatusTip(tip)
+        return act
+
+    def _build_menus(self) -> None:
+        mb = self.menuBar()
+        f = mb.addMenu("&File")
+        self.actions = {}
+        self.actions["open"] = self._action(f, "&Open run…", self.results._browse, "Ctrl+O",
+                                            "open a run file in the Results tab")
+        f.addSeparator()
+        self.actions["export_live"] = self._action(f, "Export live plot…", lambda: self.export_dialog("live"),
+                                                   "Ctrl+E", "the live image plot as PNG or SVG")
+        self.actions["export_skymap"] = self._action(f, "Export sky map…", lambda: self.export_dialog("skymap"))
+        self.actions["save_messages"] = self._action(f, "Save messages…", self.messages._save_dialog)
+        f.addSeparator()
+        self.actions["quit"] = self._action(f, "&Quit", self.close, "Ctrl+Q",
+                                            "close the window (asks first during a survey)")
+        v = mb.addMenu("&View")
+        self.actions["raw"] = self._action(v, "Toggle raw counts / normalised", self._toggle_view, "Ctrl+R",
+                                           "the live image as raw 12-bit counts or normalised")
+        for i, name in enumerate(("Live", "Results", "Runs", "Messages")):
+            self.actions[f"tab{i}"] = self._action(v, f"{name} tab", lambda i=i: self.tabs.setCurrentIndex(i),
+                                                   f"Ctrl+{i + 1}")
+        v.addSeparator()
+        self.actions["reset_layout"] = self._action(v, "Reset window layout", self.reset_layout)
+        s = mb.addMenu("&Survey")
+        self.actions["start"] = self._action(s, "Start a new survey", self.start_survey)
+        self.actions["pause"] = self._action(s, "Pause", self.pause_survey)
+        self.actions["resume"] = self._action(s, "Resume", self.resume_survey)
+        self.actions["abort_survey"] = self._action(s, "Abort survey", self.abort_all)
+        h = mb.addMenu("&Help")
+        self.actions["shortcuts"] = self._action(h, "Keyboard shortcuts…", self.show_shortcuts, "F1")
+        self.actions["about"] = self._action(h, "About sail-rig…", self._about)
+
+    def splitters(self) -> dict[str, QtWidgets.QSplitter]:
+        return {"main": self.main_split, **self.results.splitters}
+
+    # ================================================================= help
+    def shortcuts_text(self) -> str:
+        rows = [(QtGui.QKeySequence(k).toString(QtGui.QKeySequence.SequenceFormat.NativeText), t)
+                for k, t in self.shortcut_help]
+        rows.append(("Ctrl+C", "copy the selected cells of a Results table"))
+        width = max(len(k) for k, _ in rows)
+        return "\n".join(f"{k:<{width}}   {t}" for k, t in rows)
+
+    def show_shortcuts(self) -> QtWidgets.QDialog:
+        dlg = QtWidgets.QDialog(self)
+        dlg.setWindowTitle("Keyboard shortcuts")
+        lay = QtWidgets.QVBoxLayout(dlg)
+        lab = QtWidgets.QLabel(self.shortcuts_text())
+        lab.setFont(QtGui.QFontDatabase.systemFont(QtGui.QFontDatabase.SystemFont.FixedFont))
+        lab.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        lay.addWidget(lab)
+        buttons = QtWidgets.QDialogButtonBox(QtWidgets.QDialogButtonBox.StandardButton.Close)
+        buttons.rejected.connect(dlg.reject)
+        lay.addWidget(buttons)
+        self.help_dialog = dlg
+        dlg.open()
+        return dlg
+
+    def _about(self) -> None:
+        from sail_rig import __version__
+
+        QtWidgets.QMessageBox.about(self, "About sail-rig",
+                                    f"sail-rig {__version__}: control and analysis of a sun-sensor test rig.\n"
+                                    f"Rig: {self.rig.description}\nSettings: {self.settings.fileName()}")
 
     # ================================================================= the timer
     def tick(self) -> None:
@@ -165,14 +310,23 @@ class MainWindow(QtWidgets.QMainWindow):
             a = self.hub.analysis
             if a is not None and a.seq != self._last_seq:
                 self._last_seq = a.seq
-                src = f"survey point {a.point}" if a.point is not None else "live"
+                if a.point is not None:
+                    total = self._n_total or "?"
+                    src = f"survey sample {a.sample if a.sample is not None else '?'} of {total} (plan point {a.point})"
+                else:
+                    src = "live"
                 self.live.show_analysis(a, src)
             self.stage_panel.set_joints(self.hub.joints_deg, self.hub.moving)
+            if self._sensor_id and not self._unit_set:
+                self._unit_set = True
+                if self.survey_panel.unit.text() in ("", "unit"):
+                    self.survey_panel.unit.setText(unit_tag(self._sensor_id))
             self._update_progress()
+            self._check_fill()
             self.skymap.refresh()
             self._check_runner()
         except Exception as exc:  # a redraw bug must never take the window down
-            self.messages.add("fault", f"display error: {type(exc).__name__}: {exc}")
+            self.messages.add("fault", f"display error: {exc!r}")
         self.tick_work_s.append(time.perf_counter() - t0)
 
     def _drain_messages(self, limit: int = 500) -> None:
@@ -181,7 +335,7 @@ class MainWindow(QtWidgets.QMainWindow):
             m = q.popleft()
             self.messages.add(m.level, m.text, m.time)
             if m.level in ("fault", "warning", "suspended"):
-                self.statusBar().showMessage(m.text, 10000)
+                self.statusBar().showMessage(m.text, 15000)
                 self._flag_messages()
 
     def _flag_messages(self) -> None:
@@ -196,6 +350,14 @@ class MainWindow(QtWidgets.QMainWindow):
             self._unseen = 0
             self.tabs.setTabText(i, "Messages")
             self.tabs.tabBar().setTabTextColor(i, self.palette().color(QtGui.QPalette.ColorRole.WindowText))
+        elif i == self.tabs.indexOf(self.runs):
+            self.runs.refresh()
+
+    def _held_now(self, now: float) -> float:
+        held = self._held_s
+        if self._held_since is not None:
+            held += max(0.0, now - self._held_since)
+        return held
 
     def _drain_events(self, limit: int = 2000) -> None:
         q = self.hub.events
@@ -204,26 +366,37 @@ class MainWindow(QtWidgets.QMainWindow):
             self._n_done, self._n_total = ev.n_done, ev.n_total
             k = ev.kind
             if k == "state":
-                self.survey_state = ev.data.get("state", self.survey_state)
-                self.survey_panel.set_state(self.survey_state)
-                self.stage_panel.set_controls_enabled(self.survey_state not in ("running", "paused", "suspended"))
-                if self.survey_state == "paused":
-                    self.messages.add("info", f"survey paused at point {ev.point}")
+                state = ev.data.get("state", self.survey_state)
+                if state in ("paused", "suspended"):
+                    if self._held_since is None:
+                        self._held_since = ev.time
+                elif self._held_since is not None:
+                    self._held_s += max(0.0, ev.time - self._held_since)
+                    self._held_since = None
+                self.survey_state = state
+                self.survey_panel.set_state(state)
+                self.stage_panel.set_controls_enabled(state not in RUNNING_STATES)
+                if state == "paused":
+                    self.messages.add("info", f"survey holds after {ev.n_done} of {ev.n_total} points"
+                                      + (" (stopped mid-point: that point is taken afresh)"
+                                         if ev.data.get("held") else ""), ev.time)
             elif k == "run_started":
-                self._run_t0, self._run_n0 = ev.time, ev.n_done
-                self.messages.add("info", f"survey started: {ev.data.get('todo')} points to do")
+                self._t_start, self._n_start, self._t_end = ev.time, ev.n_done, None
+                self._held_s, self._held_since = 0.0, None
+                self.messages.add("info", f"survey started: {ev.data.get('todo')} points to do", ev.time)
             elif k == "point_started":
                 self.skymap.set_current(ev.point)
             elif k == "recorded":
                 self.skymap.mark_done(ev.point)
                 if ev.data.get("retries"):
-                    self.messages.add("retry", f"point {ev.point} recorded after {ev.data['retries']} retries")
+                    self.messages.add("retry", f"point {ev.point} recorded after {ev.data['retries']} retries",
+                                      ev.time)
             elif k in EVENT_LEVELS:
-                text = ev.data.get("message") or ev.data.get("reason") or k
+                text = plain(ev.data.get("message") or ev.data.get("reason") or k)
                 if k == "unsuspended":
                     text = f"condition cleared after {ev.data.get('after_s', 0):.1f} s: survey goes on"
                 if k == "retry":
-                    text = f"point {ev.point}: retry {ev.data.get('attempt')}: {ev.data.get('reason')}"
+                    text = f"point {ev.point}: retry {ev.data.get('attempt')}: {plain(ev.data.get('reason', ''))}"
                 if k == "fault" and ev.data.get("fatal"):
                     text = "survey stopped: " + text
                 self.messages.add(EVENT_LEVELS[k], text, ev.time)
@@ -233,12 +406,17 @@ class MainWindow(QtWidgets.QMainWindow):
                     self.statusBar().showMessage(text, 15000)
             elif k == "run_finished":
                 s = ev.data.get("summary")
+                self._t_end = ev.time
+                if self._held_since is not None:
+                    self._held_s += max(0.0, ev.time - self._held_since)
+                    self._held_since = None
                 self.skymap.set_current(None)
                 if s is not None:
-                    self.messages.add("info" if s.state.value == "finished" else "warning",
-                                      f"survey {s.state.value}: {s.n_recorded}/{s.n_total} points "
+                    how = s.state.value
+                    self.messages.add("info" if how == "finished" else "warning",
+                                      f"survey {how}: {s.n_recorded}/{s.n_total} points "
                                       f"({s.n_this_run} this run) in {s.elapsed_s:.1f} s, {s.retries} retries, "
-                                      f"{s.suspensions} suspensions. {s.message}")
+                                      f"{s.suspensions} suspensions. {plain(s.message)}", ev.time)
 
     def _drain_points(self, limit: int = 1000) -> None:
         q = self.hub.point_results
@@ -246,46 +424,93 @@ class MainWindow(QtWidgets.QMainWindow):
             a = q.popleft()
             self.skymap.mark_done(a.point, a.reference_error_deg)
 
+    def timing(self, now: float | None = None) -> tuple[float, float, float]:
+        """(elapsed, held, eta) seconds of the survey: elapsed stops when it ends; held (paused or
+        suspended) time is not counted in the rate the ETA comes from."""
+        now = time.time() if now is None else now
+        if self._t_start is None:
+            return 0.0, 0.0, float("nan")
+        end = self._t_end if self._t_end is not None else now
+        elapsed = max(0.0, end - self._t_start)
+        held = min(self._held_now(end), elapsed)
+        active = elapsed - held
+        n_this = self._n_done - self._n_start
+        remaining = max(self._n_total - self._n_done, 0)
+        if self._t_end is not None:
+            eta = 0.0 if remaining == 0 else float("nan")
+        elif remaining == 0:
+            eta = 0.0
+        else:
+            eta = self._plan_eta(remaining)
+            if not np.isfinite(eta) and n_this > 0 and active > 0:
+                eta = remaining * active / n_this
+        return elapsed, held, eta
+
+    def _plan_eta(self, remaining: int) -> float:
+        """The plan's own estimate of the time left, when the planning module offers one."""
+        return float("nan")
+
     def _update_progress(self) -> None:
         if self.runner is None and self._n_total == 0:
             return
+        elapsed, held, eta = self.timing()
         done, total = self._n_done, self._n_total
-        elapsed = time.time() - self._run_t0 if self._run_t0 else 0.0
-        n_this = done - self._run_n0
-        eta = (total - done) * elapsed / n_this if n_this > 0 and self.survey_state == "running" else float("nan")
-        if self.runner is None or not self.runner.running:
-            eta = 0.0 if done >= total else float("nan")
-        self.survey_panel.set_progress(done, total, self.survey_state, eta, elapsed)
+        self.survey_panel.set_progress(done, total, self.survey_state, eta, elapsed, held)
         self.state_label.setText(f"survey {self.survey_state} {done}/{total}")
 
     def _check_runner(self) -> None:
         r = self.runner
         if r is not None and not r.running and not self.hub.events:  # every event shown first
             self.runner = None
-            if self.survey_state in ("starting", "running", "paused", "suspended"):
+            if self.survey_state in RUNNING_STATES:
                 self.survey_state = r.summary.state.value if r.summary else "failed"
+            if self._t_end is None:
+                self._t_end = time.time()
             self.survey_panel.set_state(self.survey_state)
             self.stage_panel.set_controls_enabled(True)
-            self.state_label.setText(f"survey {self.survey_state}")
+            self.state_label.setText(f"survey {self.survey_state} {self._n_done}/{self._n_total}")
+            self.runs.active = None
+            if self.survey_state == "finished":
+                self.survey_panel.set_resumable(None)
+            else:
+                self.survey_panel.set_resumable(self.run_path, f"({self._n_done} of {self._n_total} points)")
+            self.survey_panel.set_run_file(self.run_path, f"{self.survey_state}, {self._n_done} of "
+                                           f"{self._n_total} points")
+            self.survey_panel.update_preview()
+            self.skymap.fit_range()
+            self.runs.refresh()
+            if self.results.path and self.run_path and Path(self.results.path).resolve() == Path(self.run_path).resolve():
+                self.results.reload()
 
     # ================================================================= stage
-    def _stage_command(self, what: str, fn) -> None:
+    def refuse(self, text: str) -> None:
+        """A command not carried out because of what was typed: say so where the operator looks."""
+        self.hub.message("warning", text)
+
+    def _stage_command(self, what: str, fn, done_text: str | None = None) -> None:
         def work():
             try:
                 status = fn()
             except Exception as exc:
-                self.hub.message("fault", f"{what}: {type(exc).__name__}: {exc}")
+                self.hub.message("fault", f"{what}: {describe_error(exc)}")
                 return
             if status is not None and hasattr(status, "add_callback"):
-                def done(st):
-                    if st.exception is not None:
-                        self.hub.message("warning", f"{what}: {st.exception}")
+                def done(s):
+                    if s.exception is not None:
+                        self.hub.message("warning", f"{what}: {plain(str(s.exception))}")
+                    elif done_text:
+                        try:
+                            at = _deg(self.rig.stage.actual_deg())
+                        except Exception:
+                            at = "?"
+                        self.hub.message("info", f"{done_text}: at {at} deg")
                 status.add_callback(done)
-        run_in_thread(work, name=f"gui-{what}")
+        run_in_thread(work, name=f"gui-{what.split()[0]}")
 
     def _survey_busy(self) -> bool:
         if self.runner is not None and self.runner.running:
-            self.hub.message("warning", "a survey is running: pause or abort it first")
+            self.hub.message("warning", "a survey is running: the table is the survey's until it ends "
+                             "(Pause, or Abort survey)")
             return True
         return False
 
@@ -293,48 +518,51 @@ class MainWindow(QtWidgets.QMainWindow):
         if self._survey_busy():
             return
         stage = self.rig.stage
+        name = self.stage_panel.names[axis]
+        self.hub.message("command", f"jog {name} by {delta:+.3f} deg")
 
         def go():
             stage.enable()
             target = np.asarray(stage.commanded_deg(), dtype=float).copy()
             target[axis] += delta
             return stage.move(target.tolist())
-        self._stage_command(f"jog axis {axis + 1} by {delta:+g} deg", go)
+        self._stage_command(f"jog {name}", go, f"jog {name} done")
 
     def move_to(self, target) -> None:
         if self._survey_busy():
             return
         stage = self.rig.stage
         target = [float(v) for v in target]
+        names = self.stage_panel.names
+        self.hub.message("command", "move to " + ", ".join(f"{n} {v:.3f}" for n, v in zip(names, target)) + " deg")
 
         def go():
             stage.enable()
             return stage.move(target)
-        self._stage_command(f"move to {target} deg", go)
+        self._stage_command("move", go, "move done")
 
     def home(self) -> None:
         if self._survey_busy():
             return
         stage = self.rig.stage
+        self.hub.message("command", "home every axis")
 
         def go():
             stage.enable()
             return stage.home()
-        self._stage_command("home", go)
+        self._stage_command("home", go, "home done")
 
     def stop_stage(self) -> None:
-        """Decelerate every axis to rest (Esc).  A running survey ends there, aborted with its run
-        file consistent (``sail-rig survey --resume`` continues it); unlike ABORT the axes decelerate."""
+        """Stop table (Esc): decelerate every axis to rest.  A survey is not ended: it holds at its
+        point (not recorded; taken afresh on Resume).  Only Abort survey and ABORT end a survey."""
         r = self.runner
         if r is not None and r.running:
-            self.hub.message("warning", "stop: the survey ends here (resumable)")
-            # The engine's own abort would abort the axes; here it only learns to end its run, and the
-            # stage is stopped (decelerating) below, so the move in progress ends as an abort.
-            r.engine._abort.set()
-            r.engine._wake.set()
+            self.hub.message("command", "stop the table: the survey holds (Resume continues it, Abort survey "
+                             "ends it)")
+            run_in_thread(r.engine.hold, name="gui-hold")  # the engine stops the table and holds
         else:
-            self.hub.message("info", "stop")
-        self._stage_command("stop", self.rig.stage.stop)
+            self.hub.message("command", "stop the table")
+            self._stage_command("stop", self.rig.stage.stop)
 
     def abort_all(self) -> None:
         """Emergency stop (always enabled): abort the survey and every axis, from any state."""
@@ -347,10 +575,13 @@ class MainWindow(QtWidgets.QMainWindow):
             self._stage_command("abort", self.rig.stage.abort)
 
     # ================================================================= survey
-    def make_plan(self):
+    def make_plan(self, values: dict | None = None):
         from sequences.plans import ring_survey
 
-        sp = self.survey_panel
+        if values is None:
+            values, problem = self.survey_panel.plan_values()
+            if values is None:
+                raise ValueError(problem)
         # The visiting order minimises motion time at the table's own speeds.
         kw = {}
         try:
@@ -360,31 +591,103 @@ class MainWindow(QtWidgets.QMainWindow):
             axes = self.rig.config.stage.axes
             kw = {"velocity_deg_s": [a.velocity_deg_s for a in axes],
                   "acceleration_deg_s2": [a.acceleration_deg_s2 for a in axes]}
-        return ring_survey(n=sp.n_points.value(), zeta_max_deg=sp.zeta_max.value(), n_rings=sp.n_rings.value(),
-                           settle_s=sp.settle.value(), **kw)
+        return ring_survey(n=int(values["n"]), zeta_max_deg=float(values["zeta_max_deg"]),
+                           n_rings=int(values["n_rings"]), settle_s=float(values["settle_s"]), **kw)
+
+    def next_run_path(self) -> Path:
+        values, _ = self.survey_panel.plan_values()
+        n = int(values["n"]) if values else 0
+        return self.survey_panel.namer().next_path(n=n, plan="ring_survey")
 
     def start_survey(self) -> bool:
-        if self.runner is not None and self.runner.running:
+        if self._survey_busy():
             return False
-        path = self.survey_panel.out_path.text().strip()
+        sp = self.survey_panel
+        values, problem = sp.plan_values()
+        if values is None:
+            self.refuse(f"survey not started: {problem}")
+            return False
+        directory = Path(sp.directory.text().strip() or ".")
+        if not directory.is_dir():
+            self.refuse(f"survey not started: the folder {directory} does not exist; choose one with …")
+            return False
         try:
-            plan = self.make_plan()
+            path = self.next_run_path()
+            plan = self.make_plan(values)
             engine, writer = build_survey(self.rig, plan, path, observers=[self._engine_observer],
-                                          note="sail-rig gui", options=self.options)
+                                          note=sp.note.text().strip(), options=self.options)
         except Exception as exc:
-            self.hub.message("fault", f"cannot start the survey: {type(exc).__name__}: {exc}")
+            self.hub.message("fault", f"survey not started: {describe_error(exc)}")
             return False
+        self._begin(plan, engine, writer, str(path), n_recorded=0)
+        self.hub.message("info", f"survey of {plan.n} points into {path}")
+        return True
+
+    def _begin(self, plan, engine, writer, path: str, n_recorded: int) -> None:
         self.plan = plan
+        self.run_path = path
         pts = sorted(plan.points, key=lambda p: p.index)
-        self.skymap.set_plan([p.zeta_deg for p in pts], [p.az_deg for p in pts], plan.parameters["zeta_max_deg"])
+        self.skymap.set_plan([p.zeta_deg for p in pts], [p.az_deg for p in pts],
+                             plan.parameters.get("zeta_max_deg", 70.0))
         self.hub.point_results.clear()
-        self._n_done, self._n_total, self._run_t0, self._run_n0 = 0, plan.n, time.time(), 0
+        self._n_done, self._n_total, self._n_start = n_recorded, plan.n, n_recorded
+        self._t_start, self._t_end, self._held_s, self._held_since = time.time(), None, 0.0, None
         self.survey_state = "starting"
         self.survey_panel.set_state("starting")
+        self.survey_panel.set_resumable(None)
+        self.survey_panel.set_run_file(path, "being written")
         self.stage_panel.set_controls_enabled(False)
+        self.runs.add_run(path)
+        self.runs.active = path
+        self.results.add_recent(path)
         self.runner = SurveyRunner(engine, writer, self.hub, self.monitor).start()
-        self.hub.message("info", f"survey of {plan.n} points to {path}")
+        self.survey_panel.update_preview()
+
+    def resume_run(self, path) -> bool:
+        """Continue an interrupted run from its file (as ``sail-rig survey --resume`` does)."""
+        if self._survey_busy():
+            return False
+        path = str(path)
+        try:
+            info, engine, writer = build_resume(self.rig, path, observers=[self._engine_observer])
+        except Exception as exc:
+            self.hub.message("fault", f"cannot resume {Path(path).name}: {describe_error(exc)}")
+            return False
+        n = writer.n_samples
+        self._begin(info.plan, engine, writer, path, n_recorded=n)
+        done = writer.recorded_points()
+        for p in np.asarray(done, dtype=int):
+            self.skymap.mark_done(int(p))
+        self.hub.message("info", f"resuming {path}: {n} of {info.plan.n} points recorded; "
+                         f"{info.plan.n - n} to do")
+        self._fill_recorded(path)
+        self.tabs.setCurrentWidget(self.live)
         return True
+
+    def _fill_recorded(self, path: str) -> None:
+        """Colour the points a resumed run recorded before, estimated in the background."""
+        from sail_rig.runfile import read_run
+
+        est = self.estimator
+
+        def work():
+            run = read_run(path)
+            return run.extra.get("point"), an.run_errors(run, est.calibration, est.method or "nlsq")
+        self._fill_job = Job(work, "gui-fill-resumed")
+
+    def _check_fill(self) -> None:
+        job = self._fill_job
+        if job is None or not job.done:
+            return
+        self._fill_job = None
+        if job.error is not None:
+            self.hub.message("warning", f"sky map of the points recorded before: {describe_error(job.error)}")
+            return
+        points, errs = job.result
+        if points is None:
+            return
+        for p, e in zip(np.asarray(points, dtype=int), errs.reference_deg):
+            self.skymap.mark_done(int(p), float(e))
 
     def _engine_observer(self, ev) -> None:
         """On the engine's dispatcher thread: stash, and queue recorded images for estimation."""
@@ -395,17 +698,31 @@ class MainWindow(QtWidgets.QMainWindow):
             world = getattr(self.rig, "world", None)
             if world is not None:
                 truth = world.true_sun_vector(joints)
-            self.analysis.submit(ev.data["image"], joints, truth, ev.point)
+            self.analysis.submit(ev.data["image"], joints, truth, ev.point,
+                                 exposure=ev.data.get("exposure", float("nan")), sample=ev.n_done)
 
     def pause_survey(self) -> None:
-        if self.runner is not None:
+        if self.runner is not None and self.runner.running:
             self.runner.engine.pause()
             self.hub.message("info", "pause requested: the survey holds after this point")
 
     def resume_survey(self) -> None:
-        if self.runner is not None:
-            self.runner.engine.resume()
-            self.hub.message("info", "resume")
+        """Resume: a paused survey goes on; with none running, the interrupted run is continued."""
+        r = self.runner
+        if r is not None and r.running:
+            if self.survey_state == "paused":
+                r.engine.resume()
+                self.hub.message("info", "resume")
+            return
+        path = self.survey_panel.resumable
+        if path:
+            self.resume_run(path)
+        else:
+            self.refuse("nothing to resume: choose an interrupted run in the Runs tab")
+
+    def open_in_results(self, path) -> None:
+        if self.results.open_run(path):
+            self.tabs.setCurrentWidget(self.results)
 
     # ================================================================= other
     def _set_method(self, method: str) -> None:
@@ -414,7 +731,58 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _set_calibration(self, cal) -> None:
         self.estimator.calibration = cal
+        self.skymap.set_reference("sim truth" if getattr(self.rig, "world", None) is not None
+                                  else "expected sun (calibrated)")
         self.hub.message("info", "calibration in use for the live estimate and the expected sun vector")
+
+    def _toggle_view(self) -> None:
+        m = self.live.mode
+        m.setCurrentIndex((m.currentIndex() + 1) % m.count())
+
+    def _skymap_range_changed(self, *_) -> None:
+        if self.skymap_auto.isChecked():
+            self.skymap.set_range(None)
+            self.skymap_max.setEnabled(False)
+            self.skymap_max.setValue(self.skymap.range_deg)
+            return
+        self.skymap_max.setEnabled(True)
+        v, msg = self.skymap_max.check()
+        if v is None:
+            self.refuse(f"colour range not changed: {msg}")
+            return
+        self.skymap.set_range(v)
+
+    def set_skymap_range(self, hi_deg: float | None) -> None:
+        """None: auto; else a fixed range 0..hi_deg (the controls follow)."""
+        if hi_deg is None:
+            self.skymap_auto.setChecked(True)
+            self._skymap_range_changed()
+        else:
+            self.skymap_max.setValue(hi_deg)
+            self.skymap_auto.setChecked(False)
+            self._skymap_range_changed()
+
+    def export_dialog(self, which: str) -> None:
+        name = time.strftime(f"sail-rig-{which}-%Y%m%d-%H%M%S.png")
+        path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export plot", name, EXPORT_FILTER)
+        if path:
+            self.export_plot(which, path)
+
+    def export_plot(self, which: str, path) -> bool:
+        widget = {"live": self.live.plot, "skymap": self.skymap}.get(which) or self.results.plot_widget(which)
+        try:
+            export_plot(widget, path)
+        except Exception as exc:
+            self.hub.message("fault", f"cannot export the plot: {describe_error(exc)}")
+            return False
+        self.hub.message("info", f"plot written to {path}")
+        return True
+
+    def reset_layout(self) -> None:
+        self.resize(*DEFAULT_SIZE)
+        w = self.main_split.width()
+        self.main_split.setSizes([int(w * 0.62), int(w * 0.38)])
+        self.hub.message("info", "window layout reset")
 
     def tick_stats(self, since: float | None = None) -> dict:
         t = np.asarray(self.tick_times)
@@ -437,7 +805,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.ask_close is not None:
             return bool(self.ask_close())
         ans = QtWidgets.QMessageBox.question(
-            self, "Survey running", "A survey is running. Abort it, stop the stage and close?",
+            self, "Survey running", "A survey is running. Abort it, stop the stage and close?\n"
+            "(The run file stays consistent; Resume continues it next time.)",
             QtWidgets.QMessageBox.StandardButton.Yes | QtWidgets.QMessageBox.StandardButton.No,
             QtWidgets.QMessageBox.StandardButton.No)
         return ans == QtWidgets.QMessageBox.StandardButton.Yes
@@ -463,6 +832,10 @@ class MainWindow(QtWidgets.QMainWindow):
                 r.writer.close()
             except Exception:
                 pass
+        try:
+            st.save_state(self, self.settings)
+        except Exception as exc:  # never keep the window open over its settings
+            self.messages.add("warning", f"window layout not saved: {exc}")
         self.shutdown()
         event.accept()
 

@@ -1,9 +1,18 @@
-"""Polar sky map of a survey's sun directions: radius = boresight angle zeta, angle = azimuth."""
+"""Polar sky map of a survey's sun directions: radius = boresight angle zeta, angle = azimuth.
+
+Points to do are hollow, done points are coloured by their estimation error on a colour
+bar with a fixed, stated range: set by the operator, or ("auto") kept while a survey runs
+and fitted to the errors when it ends, so colours never change meaning mid-survey.
+"""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pyqtgraph as pg
+
+DEFAULT_RANGE_DEG = 0.1
 
 
 def polar_xy(zeta_deg, az_deg) -> tuple[np.ndarray, np.ndarray]:
@@ -12,47 +21,74 @@ def polar_xy(zeta_deg, az_deg) -> tuple[np.ndarray, np.ndarray]:
     return z * np.cos(a), z * np.sin(a)
 
 
-class SkyMap(pg.PlotWidget):
-    """Points to do (grey), done (coloured by estimation error once known), current (red ring)."""
+def nice_ceiling(x: float) -> float:
+    """The smallest of 1, 2, 5 x 10^k not below x (a colour-bar top that reads well)."""
+    if not (x > 0 and math.isfinite(x)):
+        return DEFAULT_RANGE_DEG
+    k = math.floor(math.log10(x))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        v = m * 10.0**k
+        if v >= x * (1 - 1e-9):
+            return float(f"{v:.6g}")
+    return 10.0 ** (k + 1)
 
-    def __init__(self, parent=None, zeta_max_deg: float = 70.0):
+
+class SkyMap(pg.PlotWidget):
+    """Points to do (hollow), done (coloured by error on the bar; grey while unknown), current (red ring)."""
+
+    N_COLOURS = 64
+
+    def __init__(self, parent=None, zeta_max_deg: float = 70.0, title: str = "Sky map"):
         super().__init__(parent, background="w")
         self.setMinimumSize(220, 220)
         pi = self.getPlotItem()
-        pi.setTitle("Sky map (radius: boresight angle, deg)")
+        self.title = title
+        pi.setTitle(title)
         pi.setAspectLocked(True)
         pi.hideAxis("left")
         pi.hideAxis("bottom")
+        pi.hideButtons()
         pi.setMouseEnabled(False, False)
         self._grid_items = []
         self.cmap = pg.colormap.get("viridis")
-        # 64 quantised colours, brushes made once (a redraw makes no QBrush per point)
-        self._lut = [pg.mkBrush(c) for c in self.cmap.map(np.linspace(0, 1, 64), mode="qcolor")]
+        # quantised colours, brushes made once (a redraw makes no QBrush per point)
+        self._lut = [pg.mkBrush(c) for c in self.cmap.map(np.linspace(0, 1, self.N_COLOURS), mode="qcolor")]
         self._grey = pg.mkBrush("#bbbbbb")
-        self._blue = pg.mkBrush("#1f77b4")
         self.todo = pg.ScatterPlotItem(size=6, pen=pg.mkPen("#999999"), brush=pg.mkBrush(None))
         self.done = pg.ScatterPlotItem(size=8, pen=pg.mkPen("#333333", width=0.5))
         self.current = pg.ScatterPlotItem(size=16, pen=pg.mkPen("#d62728", width=2.5), brush=pg.mkBrush(None))
         for item in (self.todo, self.done, self.current):
             pi.addItem(item)
-        self.scale_label = pg.TextItem("", color="#333333", anchor=(0, 1))
-        pi.addItem(self.scale_label)
+        self.range_deg = DEFAULT_RANGE_DEG
+        self.auto_range = True
+        self.reference = "expected"  # what the error is measured against (set by the window)
+        self.colour_bar = pg.ColorBarItem(values=(0.0, self.range_deg), colorMap=self.cmap, interactive=False,
+                                          width=14, label="error (deg)")
+        pi.layout.addItem(self.colour_bar, 2, 3)
+        self.status = pg.LabelItem("", color="#333333", size="8pt")
+        pi.layout.addItem(self.status, 4, 1)
         self.zeta = np.zeros(0)
         self.az = np.zeros(0)
-        self.status = np.zeros(0, dtype=np.int8)  # 0 to do, 1 done
+        self.state = np.zeros(0, dtype=np.int8)  # 0 to do, 1 done
         self.error = np.zeros(0)
         self.current_point: int | None = None
-        self.reference = "expected"  # what the error is measured against (set by the window)
         self._dirty = True
         self.set_grid(zeta_max_deg)
+        self._update_bar()
 
+    # ------------------------------------------------------------------ compatibility
+    @property
+    def status_text(self) -> str:
+        return self.status.text
+
+    # ------------------------------------------------------------------ grid
     def set_grid(self, zeta_max_deg: float) -> None:
         pi = self.getPlotItem()
         for it in self._grid_items:
             pi.removeItem(it)
         self._grid_items = []
         pen = pg.mkPen("#cccccc", width=1)
-        step = 10.0
+        step = 10.0 if zeta_max_deg > 20 else 5.0
         rings = np.arange(step, zeta_max_deg + 1e-9, step)
         if rings.size == 0 or rings[-1] < zeta_max_deg - 1e-9:
             rings = np.append(rings, zeta_max_deg)
@@ -68,27 +104,71 @@ class SkyMap(pg.PlotWidget):
             a = np.radians(az)
             c = pg.PlotCurveItem([0, zeta_max_deg * np.cos(a)], [0, zeta_max_deg * np.sin(a)], pen=pen)
             lab = pg.TextItem(f"{az}°", color="#888888", anchor=(0.5, 0.5))
-            lab.setPos(1.08 * zeta_max_deg * np.cos(a), 1.08 * zeta_max_deg * np.sin(a))
+            lab.setPos(1.1 * zeta_max_deg * np.cos(a), 1.1 * zeta_max_deg * np.sin(a))
             pi.addItem(c)
             pi.addItem(lab)
             self._grid_items += [c, lab]
-        lim = zeta_max_deg * 1.15
+        lim = zeta_max_deg * 1.2
         pi.setRange(xRange=(-lim, lim), yRange=(-lim, lim), padding=0)
-        self.scale_label.setPos(-lim, -lim)
 
+    # ------------------------------------------------------------------ colour range
+    def _bar_label(self) -> str:
+        return (f"colour: error vs {self.reference}, 0 to {self.range_deg:g} deg"
+                + (" (auto)" if self.auto_range else " (fixed)"))
+
+    def set_reference(self, reference: str) -> None:
+        self.reference = reference
+        self._update_bar()
+
+    def set_range(self, hi_deg: float | None) -> None:
+        """A fixed colour range 0..hi_deg; None: auto (kept during a survey, fitted at its end)."""
+        if hi_deg is None:
+            self.auto_range = True
+            self.fit_range()
+        else:
+            if not (hi_deg > 0 and math.isfinite(hi_deg)):
+                raise ValueError(f"colour range must be a positive number of degrees, got {hi_deg}")
+            self.auto_range = False
+            self.range_deg = float(hi_deg)
+        self._update_bar()
+
+    def fit_range(self) -> None:
+        """With auto: the range becomes the errors' largest value, rounded up to 1, 2 or 5 x 10^k."""
+        if not self.auto_range:
+            return
+        known = self.error[np.isfinite(self.error)]
+        if known.size:
+            self.range_deg = nice_ceiling(float(known.max()))
+            self._update_bar()
+
+    def _update_bar(self) -> None:
+        self.colour_bar.setLevels((0.0, self.range_deg))
+        self.getPlotItem().setTitle(f"{self.title}: radius boresight angle (deg)<br>"
+                                    f"<span style='font-size:8pt'>{self._bar_label()}</span>")
+        self._dirty = True
+
+    # ------------------------------------------------------------------ points
     def set_plan(self, zeta_deg, az_deg, zeta_max_deg: float | None = None) -> None:
         self.zeta = np.asarray(zeta_deg, dtype=float)
         self.az = np.asarray(az_deg, dtype=float)
-        self.status = np.zeros(self.zeta.size, dtype=np.int8)
+        self.state = np.zeros(self.zeta.size, dtype=np.int8)
         self.error = np.full(self.zeta.size, np.nan)
         self.current_point = None
         if zeta_max_deg is not None:
             self.set_grid(zeta_max_deg)
         self._dirty = True
 
+    def set_points(self, zeta_deg, az_deg, error_deg, zeta_max_deg: float | None = None) -> None:
+        """Every point done at once (a run opened from a file), the range fitted if auto."""
+        self.set_plan(zeta_deg, az_deg, zeta_max_deg)
+        self.state[:] = 1
+        self.error = np.asarray(error_deg, dtype=float).copy()
+        self.fit_range()
+        self._dirty = True
+
     def mark_done(self, point: int, error_deg: float = float("nan")) -> None:
-        if 0 <= point < self.status.size:
-            self.status[point] = 1
+        if 0 <= point < self.state.size:
+            self.state[point] = 1
             if np.isfinite(error_deg):
                 self.error[point] = error_deg
             self._dirty = True
@@ -98,28 +178,37 @@ class SkyMap(pg.PlotWidget):
             self.current_point = point
             self._dirty = True
 
+    def levels(self, err: np.ndarray) -> np.ndarray:
+        """Colour index of each error on the fixed range (values above it take the top colour)."""
+        return np.clip(np.nan_to_num(err / self.range_deg, nan=0.0) * (self.N_COLOURS - 1), 0,
+                       self.N_COLOURS - 1).astype(int)
+
     def refresh(self) -> bool:
         """Redraw if anything changed (called from the GUI timer)."""
         if not self._dirty:
             return False
         self._dirty = False
         x, y = polar_xy(self.zeta, self.az)
-        todo = self.status == 0
+        todo = self.state == 0
         self.todo.setData(x[todo], y[todo])
         done = ~todo
         err = self.error[done]
         known = np.isfinite(err)
-        if known.any():
-            hi = max(float(np.nanmax(err)), 1e-6)
-            level = np.clip(np.nan_to_num(err / hi, nan=0.0) * 63, 0, 63).astype(int)
-            brushes = [self._lut[i] if k else self._grey for i, k in zip(level, known)]
-            self.scale_label.setText(f"colour: error vs {self.reference}, 0 (dark) .. {hi:.3g} deg (yellow)")
-        else:
-            brushes = [self._blue] * int(done.sum())
-            self.scale_label.setText("done: blue (error not known yet)" if done.any() else "")
+        level = self.levels(err)
+        brushes = [self._lut[i] if k else self._grey for i, k in zip(level, known)]
         self.done.setData(x[done], y[done], brush=brushes)
         if self.current_point is not None and 0 <= self.current_point < x.size:
             self.current.setData([x[self.current_point]], [y[self.current_point]])
         else:
             self.current.setData([], [])
+        n_done, n_known = int(done.sum()), int(known.sum())
+        parts = [f"{n_done} of {self.state.size} done"] if self.state.size else ["no points"]
+        if n_done > n_known:
+            parts.append(f"{n_done - n_known} grey (no error yet or invalid)")
+        above = int(np.count_nonzero(err[known] > self.range_deg))
+        if above:
+            parts.append(f"{above} above {self.range_deg:g} deg (top colour)")
+        if n_known:
+            parts.append(f"max {np.nanmax(err):.3g} deg")
+        self.status.setText(";  ".join(parts))
         return True

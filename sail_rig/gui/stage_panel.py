@@ -1,9 +1,18 @@
-"""Stage controls: live joint angles, software limits, jog, move-to, home, stop."""
+"""Stage controls: joint angles, software limits, jog, move-to, home, and Stop (the table only).
+
+Every number typed is checked before anything moves: a target outside the software
+limits, or a step too large, is refused with a sentence saying so (``refused``),
+never clamped or cut to what the box would hold.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from PySide6 import QtCore, QtWidgets
+
+from .fields import NumberField
+
+MAX_JOG_DEG = 90.0
 
 
 class StagePanel(QtWidgets.QGroupBox):
@@ -11,17 +20,17 @@ class StagePanel(QtWidgets.QGroupBox):
     move_requested = QtCore.Signal(list)  # target deg
     home_requested = QtCore.Signal()
     stop_requested = QtCore.Signal()
+    refused = QtCore.Signal(str)  # a typed value that was not acted on, and why
 
     def __init__(self, names, limits, parent=None):
         super().__init__("Stage", parent)
         self.names = list(names)
         self.limits = list(limits)
         lay = QtWidgets.QGridLayout(self)
-        lay.addWidget(QtWidgets.QLabel("<b>axis</b>"), 0, 0)
-        lay.addWidget(QtWidgets.QLabel("<b>actual (deg)</b>"), 0, 1)
-        lay.addWidget(QtWidgets.QLabel("<b>limits (deg)</b>"), 0, 2)
-        lay.addWidget(QtWidgets.QLabel("<b>jog</b>"), 0, 3, 1, 2)
-        lay.addWidget(QtWidgets.QLabel("<b>move to (deg)</b>"), 0, 5)
+        self.grid = lay
+        for col, text in enumerate(["axis", "actual (deg)", "limits (deg)", "jog", "", "move to (deg)"]):
+            if text:
+                lay.addWidget(QtWidgets.QLabel(f"<b>{text}</b>"), 0, col, 1, 2 if text == "jog" else 1)
         self.actual_labels, self.targets, self._jog_buttons = [], [], []
         for i, (name, lim) in enumerate(zip(self.names, self.limits)):
             r = i + 1
@@ -37,47 +46,91 @@ class StagePanel(QtWidgets.QGroupBox):
                 b = QtWidgets.QPushButton("−" if sign < 0 else "+")
                 b.setFixedWidth(30)
                 b.setToolTip(f"jog {name} by {'-' if sign < 0 else '+'}step")
-                b.clicked.connect(lambda _=False, i=i, s=sign: self.jog_requested.emit(i, s * self.step.value()))
+                b.clicked.connect(lambda _=False, i=i, s=sign: self._jog(i, s))
                 self._jog_buttons.append(b)
                 lay.addWidget(b, r, col)
-            t = QtWidgets.QDoubleSpinBox()
-            t.setDecimals(3)
-            t.setRange(lim.lo_deg, lim.hi_deg)
-            t.setSuffix(" deg")
-            t.setKeyboardTracking(False)
+            t = NumberField(lim.lo_deg, lim.hi_deg, 0.0, decimals=3, unit="deg", name=f"move-to {name}")
+            t.setMinimumWidth(90)
             self.targets.append(t)
             lay.addWidget(t, r, 5)
         r = len(self.names) + 1
-        lay.addWidget(QtWidgets.QLabel("jog step:"), r, 0)
-        self.step = QtWidgets.QDoubleSpinBox()
-        self.step.setRange(0.001, 90.0)
-        self.step.setValue(1.0)
-        self.step.setDecimals(3)
-        self.step.setSuffix(" deg")
+        lay.addWidget(QtWidgets.QLabel("jog step (deg):"), r, 0)
+        self.step = NumberField(0.001, MAX_JOG_DEG, 1.0, decimals=3, unit="deg", name="jog step")
         lay.addWidget(self.step, r, 1, 1, 2)
+        row = QtWidgets.QHBoxLayout()
+        self.copy_button = QtWidgets.QPushButton("← actual")
+        self.copy_button.setToolTip("fill the move-to boxes with the actual angles")
+        self.copy_button.clicked.connect(self.copy_actual)
         self.move_button = QtWidgets.QPushButton("Move to")
-        self.move_button.clicked.connect(lambda: self.move_requested.emit([t.value() for t in self.targets]))
-        lay.addWidget(self.move_button, r, 5)
+        self.move_button.setToolTip("move every axis to the angles typed (each checked against its limits first)")
+        self.move_button.clicked.connect(self._move)
+        row.addWidget(self.copy_button)
+        row.addWidget(self.move_button)
+        lay.addLayout(row, r, 3, 1, 3)
         r += 1
         self.home_button = QtWidgets.QPushButton("Home")
         self.home_button.setToolTip("home every axis")
         self.home_button.clicked.connect(self.home_requested)
         lay.addWidget(self.home_button, r, 0, 1, 2)
-        self.stop_button = QtWidgets.QPushButton("Stop (Esc)")
-        self.stop_button.setToolTip("decelerate every axis to rest (Esc); ends a running survey (resumable)")
+        self.stop_button = QtWidgets.QPushButton("Stop table (Esc)")
+        self.stop_button.setToolTip("decelerate every axis to rest (Esc).  A survey is not ended: it holds at its "
+                                    "point, and Resume in the Survey box continues it")
         self.stop_button.clicked.connect(self.stop_requested)
         lay.addWidget(self.stop_button, r, 2, 1, 4)
         self.state_label = QtWidgets.QLabel("")
-        lay.addWidget(self.state_label, r + 1, 0, 1, 6)
+        self._next_row = r + 1
+        lay.addWidget(self.state_label, self._next_row, 0, 1, 6)
+        self._joints = None
 
+    # ------------------------------------------------------------------ input checks
+    def _jog(self, axis: int, sign: float) -> None:
+        step, msg = self.step.check()
+        if step is None:
+            self.refused.emit(f"jog refused: {msg}")
+            return
+        if self._joints is not None:
+            lim = self.limits[axis]
+            to = float(self._joints[axis]) + sign * step
+            if not lim.lo_deg <= to <= lim.hi_deg:
+                self.refused.emit(f"jog refused: {self.names[axis]} would go to {to:.3f} deg, outside its "
+                                  f"software limits [{lim.lo_deg:g}, {lim.hi_deg:g}] deg; nothing moved")
+                return
+        self.jog_requested.emit(axis, sign * step)
+
+    def targets_or_problem(self) -> tuple[list[float] | None, str]:
+        values, problems = [], []
+        for t in self.targets:
+            v, msg = t.check()
+            values.append(v)
+            if msg:
+                problems.append(msg)
+        if problems:
+            return None, "; ".join(problems)
+        return [float(v) for v in values], ""
+
+    def _move(self) -> None:
+        target, msg = self.targets_or_problem()
+        if target is None:
+            self.refused.emit(f"move refused: {msg}; nothing moved")
+            return
+        self.move_requested.emit(target)
+
+    def copy_actual(self) -> None:
+        if self._joints is None:
+            return
+        for t, v in zip(self.targets, self._joints):
+            t.setValue(float(v))
+
+    # ------------------------------------------------------------------ display
     def set_joints(self, joints_deg, moving: bool) -> None:
         if joints_deg is None:
             return
-        for lab, v in zip(self.actual_labels, np.asarray(joints_deg, dtype=float)):
+        self._joints = np.asarray(joints_deg, dtype=float)
+        for lab, v in zip(self.actual_labels, self._joints):
             lab.setText(f"{v:9.3f}")
         self.state_label.setText("moving" if moving else "at rest")
 
     def set_controls_enabled(self, on: bool) -> None:
-        """Jog, move and home only while no survey runs (stop always works)."""
+        """Jog, move and home only while no survey runs (Stop always works)."""
         for w in self._jog_buttons + [self.move_button, self.home_button]:
             w.setEnabled(on)

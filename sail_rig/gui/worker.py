@@ -17,7 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sail_rig.errors import UserError
+
 from .analysis import Analysis, Estimator
+from .wording import describe_error, plain
 
 log = logging.getLogger("sail_rig.gui")
 
@@ -74,13 +77,18 @@ class AnalysisThread:
         self._thread = threading.Thread(target=self._loop, name="gui-analysis", daemon=True)
         self._thread.start()
 
-    def submit(self, image, joints_deg=None, truth=None, point=None) -> None:
+    def submit(self, image, joints_deg=None, truth=None, point=None, exposure=float("nan"),
+               sample: int | None = None) -> None:
         with self._cond:
             if point is None:
-                self._live = (image, joints_deg, truth, None)
+                self._live = (image, joints_deg, truth, None, exposure, None)
             else:
-                self._points.append((image, joints_deg, truth, point))
+                self._points.append((image, joints_deg, truth, point, exposure, sample))
             self._cond.notify()
+
+    @property
+    def backlog(self) -> int:
+        return len(self._points)
 
     def _loop(self) -> None:
         while True:
@@ -98,10 +106,12 @@ class AnalysisThread:
                     with_model = True
             t0 = time.perf_counter()
             try:
-                image, joints, truth, point = job
-                a = self.estimator.analyse(image, joints, truth, point, with_model=with_model)
+                image, joints, truth, point, exposure, sample = job
+                a = self.estimator.analyse(image, joints, truth, point, with_model=with_model, exposure=exposure,
+                                           sample=sample)
             except Exception as exc:
-                self.hub.message("warning", f"estimation failed: {type(exc).__name__}: {exc}")
+                self.hub.message("warning", f"estimation failed: {exc}")
+                log.exception("estimation failed")
             else:
                 self.hub.set_analysis(a)
             self.busy_s += time.perf_counter() - t0
@@ -137,7 +147,8 @@ class RigMonitor:
         now = time.monotonic()
         if now - self._errors.get(what, -1e9) > 5.0:  # at most one message per 5 s per source
             self._errors[what] = now
-            self.hub.message("fault", f"{what}: {type(exc).__name__}: {exc}")
+            self.hub.message("fault", f"{what}: {plain(str(exc))}")
+            log.warning("%s: %r", what, exc)
 
     def _truth(self, frame, joints):
         world = getattr(self.rig, "world", None)
@@ -164,7 +175,8 @@ class RigMonitor:
                             frame = self.rig.sensor.capture()
                             self.captures += 1
                             joints = self.hub.joints_deg
-                            self.analysis.submit(frame.image, joints, self._truth(frame, joints))
+                            self.analysis.submit(frame.image, joints, self._truth(frame, joints),
+                                                 exposure=getattr(frame, "exposure", float("nan")))
                     except Exception as exc:
                         self._report("sensor", exc)
                         self._last_capture = now + 1.0  # back off
@@ -181,7 +193,7 @@ class RigMonitor:
 
 
 # ------------------------------------------------------------------------- survey
-class SurveySetupError(Exception):
+class SurveySetupError(UserError):
     pass
 
 
@@ -194,12 +206,7 @@ def build_survey(rig, plan, out_path, observers=(), note: str = "", overwrite: b
     """
     from sail_rig.session import RigOptions, create_run, make_engine
 
-    names = [a.name for a in rig.config.stage.axes]
-    bad = plan.preflight(rig.stage.limits(), names)
-    if bad:
-        more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
-        raise SurveySetupError(f"pre-flight check: {len(bad)} target(s) outside the software limits, nothing "
-                               "moved: " + "; ".join(map(str, bad[:3])) + more)
+    _preflight(rig, plan)
     if options is None:
         world = getattr(rig, "world", None)
         options = RigOptions(realtime=bool(world is not None and world.realtime))
@@ -210,6 +217,50 @@ def build_survey(rig, plan, out_path, observers=(), note: str = "", overwrite: b
         writer.close()
         raise
     return engine, writer
+
+
+def _preflight(rig, plan) -> None:
+    names = [a.name for a in rig.config.stage.axes]
+    bad = plan.preflight(rig.stage.limits(), names)
+    if bad:
+        more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
+        raise SurveySetupError(f"{len(bad)} survey target(s) are outside the software limits, nothing "
+                               "moved: " + "; ".join(map(str, bad[:3])) + more)
+
+
+def build_resume(rig, path, observers=()):
+    """Continue an interrupted run on the window's rig, as ``sail-rig survey --resume`` does
+    (``sail_rig.session``: the plan rebuilt from the file, ``RunWriter.reopen``, the same engine).
+
+    Returns (Resumed, engine, writer).  Raises ``SurveySetupError`` (in plain words) when the run is
+    complete, or was recorded on another rig or simulated unit than this window's.
+    """
+    from pathlib import Path
+
+    from sail_rig.runfile import RunWriter
+    from sail_rig.session import make_engine, read_resume_info, resume_mismatch
+
+    from .runs import describe_run
+
+    path = Path(path)
+    info = read_resume_info(path)
+    if info.n_recorded >= info.plan.n:
+        raise SurveySetupError(f"{path.name}: all {info.plan.n} points are recorded already; nothing to resume")
+    try:
+        sensor_id = rig.sensor.identify()
+    except Exception:
+        sensor_id = None
+    why = resume_mismatch(info, rig, sensor_id, describe_run(path).sensor_id)
+    if why:
+        raise SurveySetupError(f"{path.name} cannot be continued on this rig: {why}")
+    _preflight(rig, info.plan)
+    writer = RunWriter.reopen(path)
+    try:
+        engine = make_engine(rig, info.plan, writer, observers=list(observers))
+    except BaseException:
+        writer.close()
+        raise
+    return info, engine, writer
 
 
 class SurveyRunner:
@@ -242,7 +293,8 @@ class SurveyRunner:
             self.summary = self.engine.run()
         except BaseException as exc:  # the engine reports faults as events; this is the last resort
             self.error = exc
-            self.hub.message("fault", f"survey stopped: {type(exc).__name__}: {exc}")
+            self.hub.message("fault", f"survey stopped: {describe_error(exc)}")
+            log.exception("survey runner")
         finally:
             try:
                 self.writer.close()

@@ -1,0 +1,128 @@
+"""The window's layout and plot state, saved on close and restored on the next start (QSettings).
+
+Saved with a layout version: a layout saved by another version of the window is ignored
+(panes moved since), and so is one that no longer fits (a window larger than the screen
+now, or off every screen, a splitter state that hides a pane).  Preferences (plot views,
+estimator, sky-map range, survey settings, run folder) are kept across versions.
+"""
+
+from __future__ import annotations
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+LAYOUT_VERSION = 2
+ORGANISATION, APPLICATION = "sail-rig", "gui"
+
+
+def default_settings() -> QtCore.QSettings:
+    """The user's settings (``~/.config/sail-rig/gui.conf`` on Linux; ``$XDG_CONFIG_HOME`` moves it)."""
+    return QtCore.QSettings(QtCore.QSettings.Format.IniFormat, QtCore.QSettings.Scope.UserScope,
+                            ORGANISATION, APPLICATION)
+
+
+def _bool(v, default=False) -> bool:
+    if v is None:
+        return default
+    if isinstance(v, str):
+        return v.lower() in ("1", "true", "yes")
+    return bool(v)
+
+
+def _fits_a_screen(rect: QtCore.QRect) -> bool:
+    """At least half of the window on one screen, and not larger than that screen."""
+    for screen in QtGui.QGuiApplication.screens():
+        avail = screen.availableGeometry()
+        inter = avail.intersected(rect)
+        if (rect.width() <= avail.width() + 8 and rect.height() <= avail.height() + 40
+                and inter.width() * inter.height() >= 0.5 * rect.width() * rect.height()):
+            return True
+    return False
+
+
+def save_state(window, s: QtCore.QSettings) -> None:
+    s.setValue("layout/version", LAYOUT_VERSION)
+    s.setValue("layout/geometry", window.saveGeometry())
+    for name, sp in window.splitters().items():
+        s.setValue(f"layout/{name}", sp.saveState())
+    s.setValue("layout/tab", window.tabs.currentIndex())
+    s.setValue("plot/live_view", window.live.mode.currentText())
+    s.setValue("plot/results_view", window.results.mode.currentText())
+    s.setValue("plot/estimator", window.live.method.currentText())
+    s.setValue("plot/skymap_auto", window.skymap.auto_range)
+    s.setValue("plot/skymap_range_deg", window.skymap.range_deg)
+    sp = window.survey_panel
+    s.setValue("survey/directory", sp.directory.text())
+    s.setValue("survey/pattern", sp.pattern.text())
+    for key, f in zip(("n", "rings", "zeta_max_deg", "settle_s"), sp.plan_fields):
+        s.setValue(f"survey/{key}", f.text())
+    s.setValue("results/follow", window.results.follow.isChecked())
+    s.setValue("results/recent", window.results.recent_paths())
+    s.setValue("messages/filter", window.messages.level_filter.currentText())
+    s.sync()
+
+
+def restore_state(window, s: QtCore.QSettings) -> list[str]:
+    """Apply what ``s`` holds; returns what was ignored and why (for the Messages tab)."""
+    notes = []
+    version = s.value("layout/version")
+    has_layout = s.contains("layout/geometry")
+    try:
+        version = int(version) if version is not None else None
+    except (TypeError, ValueError):
+        version = None
+    if has_layout and version != LAYOUT_VERSION:
+        notes.append(f"saved window layout ignored: it is of layout version {version}, this window's is "
+                     f"{LAYOUT_VERSION}")
+    elif has_layout:
+        default_geometry = window.geometry()
+        geo = s.value("layout/geometry")
+        if isinstance(geo, QtCore.QByteArray) and window.restoreGeometry(geo):
+            if not _fits_a_screen(window.frameGeometry()):
+                window.setGeometry(default_geometry)
+                notes.append("saved window size and place ignored: they no longer fit the screen")
+        for name, sp in window.splitters().items():
+            st = s.value(f"layout/{name}")
+            if isinstance(st, QtCore.QByteArray):
+                before = sp.saveState()
+                if not sp.restoreState(st) or (sp.count() and min(sp.sizes()) == 0 and sum(sp.sizes()) > 0):
+                    sp.restoreState(before)
+                    notes.append(f"saved pane sizes ({name}) ignored: they would hide a pane")
+        tab = s.value("layout/tab")
+        try:
+            if tab is not None and 0 <= int(tab) < window.tabs.count():
+                window.tabs.setCurrentIndex(int(tab))
+        except (TypeError, ValueError):
+            pass
+
+    def combo(box: QtWidgets.QComboBox, key: str):
+        v = s.value(key)
+        if isinstance(v, str) and box.findText(v) >= 0:
+            box.setCurrentText(v)
+    combo(window.live.mode, "plot/live_view")
+    combo(window.results.mode, "plot/results_view")
+    combo(window.live.method, "plot/estimator")
+    combo(window.messages.level_filter, "messages/filter")
+    try:
+        rng = float(s.value("plot/skymap_range_deg", 0) or 0)
+    except (TypeError, ValueError):
+        rng = 0.0
+    if s.contains("plot/skymap_auto"):
+        window.set_skymap_range(None if _bool(s.value("plot/skymap_auto"), True) or rng <= 0 else rng)
+    sp = window.survey_panel
+    for key, w in (("survey/directory", sp.directory), ("survey/pattern", sp.pattern)):
+        v = s.value(key)
+        if isinstance(v, str) and v:
+            w.setText(v)
+    for key, f in zip(("n", "rings", "zeta_max_deg", "settle_s"), sp.plan_fields):
+        v = s.value(f"survey/{key}")
+        if isinstance(v, str) and v:
+            f.setText(v)
+    window.results.follow.setChecked(_bool(s.value("results/follow"), False))
+    recent = s.value("results/recent")
+    if isinstance(recent, str):
+        recent = [recent]
+    if isinstance(recent, list):
+        for p in reversed(recent[:20]):
+            if isinstance(p, str) and QtCore.QFileInfo(p).exists():
+                window.results.add_recent(p)
+    return notes

@@ -1,0 +1,46 @@
+"""Messages for an operator: plain words, what to click, no class names or command-line hints."""
+
+from __future__ import annotations
+
+import re
+
+# "DeviceError: ...", "SensorTimeout at point 5: ..." (the engine's and drivers' report forms)
+_CLASS_PREFIX = re.compile(r"^(?:[A-Za-z_][\w.]*\.)?[A-Z][A-Za-z0-9]*(?:Error|Timeout|Gone|Exception|Answering|"
+                           r"Cancelled|Fault|Refused|Busy)\b:?\s*")
+_HINTS = [  # command-line hints of the core's messages, and what the window offers instead
+    (re.compile(r"\s*\(use --resume to continue it, or choose another name\)"),
+     ": choose it in the Runs tab and click Resume, or start a new survey (it gets a new name)"),
+    (re.compile(r";?\s*continue (?:it )?with:?\s*sail-rig survey --resume \S+"),
+     "; Resume in the Survey box continues it"),
+    (re.compile(r"\s*\(?(?:use|give|pass|with) --[a-z][\w-]*[^;)]*\)?"), ""),
+    (re.compile(r"\s*sail-rig [a-z]+ [^;]*--[a-z][^;]*"), ""),
+]
+
+
+def plain(text: str) -> str:
+    """``text`` without a leading exception class name or a command-line hint."""
+    t = str(text).strip()
+    m = _CLASS_PREFIX.match(t)
+    if m:
+        t = t[m.end():]
+        if t.startswith("at point"):
+            t = "point" + t[len("at point"):]
+    for rx, repl in _HINTS:
+        t = rx.sub(repl, t)
+    return t.strip() or str(text)
+
+
+def describe_error(exc: BaseException) -> str:
+    """One line for the status bar: the error's own words (they name the device, file and limit)."""
+    from drivers.errors import DeviceError
+    from sail_rig.errors import UserError
+
+    if isinstance(exc, (UserError, DeviceError, ValueError, TimeoutError)):
+        return plain(str(exc)) or "the device did not answer"
+    if isinstance(exc, PermissionError):
+        return f"no permission to write {exc.filename or 'the file'}: choose another folder"
+    if isinstance(exc, FileNotFoundError):
+        return f"{exc.filename or 'the file'} does not exist (or its folder does not)"
+    if isinstance(exc, OSError):
+        return plain(exc.strerror or str(exc)) + (f": {exc.filename}" if exc.filename else "")
+    return f"unexpected error ({plain(str(exc)) or type(exc).__name__}); details in the Messages tab"

@@ -1,0 +1,61 @@
+"""Shared pytest-qt fixtures of the window tests: a window on the simulated rig, in a temporary
+folder, with its own temporary settings file (never the user's)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import pytest
+
+pytest.importorskip("PySide6")
+pytest.importorskip("pyqtgraph")
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+from PySide6 import QtCore  # noqa: E402
+
+from sail_rig.config import SimConfig, sim_config  # noqa: E402
+from sail_rig.gui.main_window import MainWindow  # noqa: E402
+from sail_rig.rig import open_rig  # noqa: E402
+
+FAST = SimConfig(velocity_deg_s=60.0, acceleration_deg_s2=240.0, settle_s=0.02)
+LONG = 30_000  # ms: generous, the machine is shared
+
+
+def stage_at_rest(rig) -> bool:
+    m = rig.world.motion
+    return not rig.stage.busy() and not any(m.is_moving(i) for i in range(m.n_axes))
+
+
+def temp_settings(path) -> QtCore.QSettings:
+    return QtCore.QSettings(str(path), QtCore.QSettings.Format.IniFormat)
+
+
+@pytest.fixture
+def make_window(qtbot, tmp_path):
+    made = []
+
+    def make(realtime=False, n=40, rings=5, settle=0.05, fast=True, settings=None, rig=None, **rig_kw):
+        if rig is None:
+            cfg = dataclasses.replace(sim_config(), sim=FAST) if fast else sim_config()  # FAST: quick real time
+            rig = open_rig(cfg, realtime=realtime, **rig_kw)
+        s = settings if settings is not None else temp_settings(tmp_path / f"gui{len(made)}.ini")
+        w = MainWindow(rig, owns_rig=True, default_dir=tmp_path, settings=s)
+        qtbot.addWidget(w)
+        w.ask_close = lambda: True
+        sp = w.survey_panel
+        sp.n_points.setValue(n)
+        sp.n_rings.setValue(rings)
+        sp.settle.setValue(settle)
+        w.show()
+        made.append(w)
+        return w
+
+    yield make
+    for w in made:
+        w.force_close()
+        assert w._closed
+
+
+def wait_finished(qtbot, w, timeout=LONG, state="finished"):
+    qtbot.waitUntil(lambda: w.runner is None and w.survey_state == state, timeout=timeout)
