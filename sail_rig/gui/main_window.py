@@ -42,6 +42,7 @@ STOP_KEY = "Esc"
 GIL_SWITCH_S = 0.001  # the GUI thread gets the interpreter back within ~1 ms of a busy worker
 EVENT_LEVELS = {"retry": "retry", "suspended": "suspended", "unsuspended": "info", "fault": "fault"}
 DEFAULT_SIZE = (1400, 880)
+SIDE_WIDTH = 450  # the side panel (ABORT, stage, survey, sky map); the tabs get the rest
 
 
 def tune_interpreter() -> None:
@@ -88,6 +89,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._unseen = 0  # faults, warnings, retries, suspensions not yet seen on the Messages tab
         self._sensor_id = ""
         self._unit_set = False
+        self._fit_pending = False
         self._fill_job: Job | None = None  # errors of the points a resumed run recorded before
         self.tick_times: collections.deque[float] = collections.deque(maxlen=100000)
         self.tick_work_s: collections.deque[float] = collections.deque(maxlen=100000)
@@ -127,7 +129,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if an.methods():
             self.estimator.method = self.live.method.currentText()
         self.skymap = SkyMap()
-        self.skymap.setMinimumSize(300, 300)
+        self.skymap.setMinimumSize(260, 260)
         self.skymap.set_reference("sim truth" if getattr(self.rig, "world", None) is not None else "expected sun")
         self.results = ResultsPanel(message=self.hub.message)
         self.results.calibration_ready.connect(self._set_calibration)
@@ -189,7 +191,7 @@ class MainWindow(QtWidgets.QMainWindow):
         scroll = QtWidgets.QScrollArea()
         scroll.setWidget(side)
         scroll.setWidgetResizable(True)
-        scroll.setMinimumWidth(540)
+        scroll.setMinimumWidth(SIDE_WIDTH)
         scroll.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
 
         self.main_split = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
@@ -199,6 +201,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.main_split.setStretchFactor(1, 1)
         self.main_split.setChildrenCollapsible(False)
         self.setCentralWidget(self.main_split)
+        self.main_split.setSizes([DEFAULT_SIZE[0] - SIDE_WIDTH - 30, SIDE_WIDTH + 20])
 
         sb = self.statusBar()
         self.rig_label = QtWidgets.QLabel(self.rig.description or "rig")
@@ -420,9 +423,17 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _drain_points(self, limit: int = 1000) -> None:
         q = self.hub.point_results
-        for _ in range(min(limit, len(q))):
+        idle = self._fit_pending and self.analysis.idle  # before draining: then every result is queued
+        n = min(limit, len(q))
+        for _ in range(n):
             a = q.popleft()
             self.skymap.mark_done(a.point, a.reference_error_deg)
+        if self._fit_pending and self.runner is None:
+            # the survey has ended: the auto range follows the estimates still arriving, then stays
+            if n or idle:
+                self.skymap.fit_range()
+            if idle and not q:
+                self._fit_pending = False
 
     def timing(self, now: float | None = None) -> tuple[float, float, float]:
         """(elapsed, held, eta) seconds of the survey: elapsed stops when it ends; held (paused or
@@ -477,7 +488,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.survey_panel.set_run_file(self.run_path, f"{self.survey_state}, {self._n_done} of "
                                            f"{self._n_total} points")
             self.survey_panel.update_preview()
-            self.skymap.fit_range()
+            self._fit_pending = True
             self.runs.refresh()
             if self.results.path and self.run_path and Path(self.results.path).resolve() == Path(self.run_path).resolve():
                 self.results.reload()
@@ -781,7 +792,7 @@ class MainWindow(QtWidgets.QMainWindow):
     def reset_layout(self) -> None:
         self.resize(*DEFAULT_SIZE)
         w = self.main_split.width()
-        self.main_split.setSizes([int(w * 0.62), int(w * 0.38)])
+        self.main_split.setSizes([w - SIDE_WIDTH - 20, SIDE_WIDTH + 20])
         self.hub.message("info", "window layout reset")
 
     def tick_stats(self, since: float | None = None) -> dict:

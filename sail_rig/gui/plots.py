@@ -34,6 +34,26 @@ def label_rows(centres: Sequence[float], widths: Sequence[float], gap: float = 3
     return rows
 
 
+def _export_svg(item, path: Path) -> None:
+    """SVG through Qt's own generator: pyqtgraph 0.14's SVG exporter fails on the closed paths Qt 6
+    writes ("... L0,0 Z", pyqtgraph issue 3495), so the scene is painted into a QSvgGenerator."""
+    from PySide6 import QtCore, QtGui, QtSvg
+
+    src = item.sceneBoundingRect()
+    gen = QtSvg.QSvgGenerator()
+    gen.setFileName(str(path))
+    gen.setSize(src.size().toSize())
+    gen.setViewBox(QtCore.QRectF(0, 0, src.width(), src.height()))
+    gen.setTitle(path.stem)
+    gen.setDescription("sail-rig plot")
+    painter = QtGui.QPainter(gen)
+    try:
+        painter.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
+        item.scene().render(painter, QtCore.QRectF(0, 0, src.width(), src.height()), src)
+    finally:
+        painter.end()
+
+
 def export_plot(plot_widget, path) -> Path:
     """Write a pyqtgraph plot (its PlotItem: axes, legend, colour bar) to PNG or SVG by suffix."""
     import pyqtgraph.exporters as ex
@@ -42,15 +62,15 @@ def export_plot(plot_widget, path) -> Path:
     suffix = path.suffix.lower()
     item = plot_widget.getPlotItem() if hasattr(plot_widget, "getPlotItem") else plot_widget
     if suffix == ".svg":
-        exporter = ex.SVGExporter(item)
+        _export_svg(item, path)
     elif suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp"):
         exporter = ex.ImageExporter(item)
         w = int(exporter.params["width"])
         if 0 < w < 1200:  # print quality: at least 1200 px wide, same aspect
             exporter.params["width"] = 1200
+        exporter.export(str(path))
     else:
         raise ValueError(f"export to .png or .svg, not '{path.suffix or path.name}'")
-    exporter.export(str(path))
     if not path.exists() or path.stat().st_size == 0:
         raise OSError(f"the plot could not be written to {path}")
     return path

@@ -166,7 +166,8 @@ class ResultsPanel(QtWidgets.QWidget):
         self.table = QtWidgets.QTableWidget(0, 4)
         self.table.setHorizontalHeaderLabels(["parameter", "value", "std err", "unit"])
         self.table.verticalHeader().setVisible(False)
-        self.table.horizontalHeader().setStretchLastSection(True)
+        self.table.horizontalHeader().setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
+        self.table.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
         rl.addWidget(self.table, 1)
         upper.addWidget(right)
@@ -182,6 +183,10 @@ class ResultsPanel(QtWidgets.QWidget):
         self.sample_label.setWordWrap(True)
         self.sample_label.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
         sl.addWidget(self.sample_label)
+        self.table_caption = QtWidgets.QLabel("")
+        self.table_caption.setWordWrap(True)
+        self.table_caption.setStyleSheet("color: #555555")
+        sl.addWidget(self.table_caption)
         self.sample_table = QtWidgets.QTableWidget(0, len(SAMPLE_COLUMNS))
         self.sample_table.setHorizontalHeaderLabels(list(SAMPLE_COLUMNS))
         self.sample_table.verticalHeader().setVisible(False)
@@ -190,6 +195,10 @@ class ResultsPanel(QtWidgets.QWidget):
         self.sample_table.horizontalHeader().setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
         self.sample_table.setFont(QtGui.QFontDatabase.systemFont(QtGui.QFontDatabase.SystemFont.FixedFont))
         sl.addWidget(self.sample_table, 1)
+        self.invalid_label = QtWidgets.QLabel("")
+        self.invalid_label.setWordWrap(True)
+        self.invalid_label.setStyleSheet("color: #c00000")
+        sl.addWidget(self.invalid_label)
         crow = QtWidgets.QHBoxLayout()
         self.copy_button = QtWidgets.QPushButton("Copy table")
         self.copy_button.setToolTip("copy this sample's table (tab-separated, with its header) to the clipboard; "
@@ -345,14 +354,15 @@ class ResultsPanel(QtWidgets.QWidget):
 
             expected = sun_vector_from_joints(np.radians(run.joints_deg[i]), self.estimator.lab)
         ref = truth if has_truth else expected
-        by_method, rows = {}, []
+        by_method, rows, reasons = {}, [], []
         nlsq_peaks = None
         for method in an.methods():
             try:
                 r = self.estimator.estimate(image, method)
             except Exception as exc:
                 by_method[method] = None
-                rows.append([method] + [""] * 7 + [f"failed: {exc}"])
+                rows.append([method] + ["-"] * 7 + ["failed"])
+                reasons.append(f"{method} failed: {exc}")
                 continue
             by_method[method] = r.peaks
             if method == "nlsq":
@@ -363,14 +373,18 @@ class ResultsPanel(QtWidgets.QWidget):
                 err = float(np.degrees(an.angle_between(r.sun_vector, ref))) if ref is not None else float("nan")
                 row += [f"{z:.3f}", f"{a:.3f}", f"{err:.4f}" if np.isfinite(err) else "-", "valid"]
             else:
-                row += ["-", "-", "-", f"invalid: {r.reason}"]
+                row += ["-", "-", "-", "invalid"]
+                reasons.append(f"{method} invalid: {r.reason}")
             rows.append(row)
         model = an.gaussian_model(prepared, nlsq_peaks, self.estimator.params) if nlsq_peaks is not None else None
         self.plot.set_image(prepared, model, image)
         self.plot.set_peaks(nlsq_peaks)
         self.plot.set_method_peaks(by_method, prepared)
-        self._fill_sample_table(rows, "error vs sim truth (deg)" if has_truth else
-                                f"error vs expected, {self._expected_kind()} (deg)")
+        self._fill_sample_table(rows)
+        self.table_caption.setText("peaks in pixels from pixel 0; zeta, az: the estimated sun; error: angle to "
+                                   + ("the simulator's truth" if has_truth else
+                                      f"the expected sun from the joints ({self._expected_kind()} mounting)"))
+        self.invalid_label.setText(";  ".join(reasons))
         self.sample_label.setText(self._sample_text(i, truth if has_truth else None))
 
     def _expected_kind(self) -> str:
@@ -404,21 +418,24 @@ class ResultsPanel(QtWidgets.QWidget):
             text += "\n" + an.PPE_MISSING
         return text
 
-    def _fill_sample_table(self, rows, error_header: str) -> None:
+    def _fill_sample_table(self, rows) -> None:
         t = self.sample_table
-        headers = list(SAMPLE_COLUMNS)
-        headers[7] = error_header
-        t.setHorizontalHeaderLabels(headers)
         t.setRowCount(len(rows))
         for r, row in enumerate(rows):
             for c, text in enumerate(row):
                 item = QtWidgets.QTableWidgetItem(text)
                 if 1 <= c <= 7:
                     item.setTextAlignment(QtCore.Qt.AlignmentFlag.AlignRight | QtCore.Qt.AlignmentFlag.AlignVCenter)
-                if c == 8 and text.startswith("invalid"):
+                if c == 8 and text in ("invalid", "failed"):
                     item.setForeground(QtGui.QColor("#c00000"))
                 t.setItem(r, c, item)
         t.resizeColumnsToContents()
+        # never narrower than its columns: the splitter gives the sky map what is left, not this
+        need = sum(t.columnWidth(c) for c in range(t.columnCount())) + 2 * t.frameWidth() + 4
+        if t.verticalScrollBar().isVisible():
+            need += t.verticalScrollBar().width()
+        if need > t.minimumWidth():
+            t.setMinimumWidth(need)
 
     def sample_table_text(self, selected_only: bool = False) -> str:
         """The per-sample table as tab-separated text with its header (what Copy puts on the clipboard)."""
@@ -434,7 +451,10 @@ class ResultsPanel(QtWidgets.QWidget):
         for r in rows:
             lines.append("\t".join((t.item(r, c).text() if t.item(r, c) else "") for c in cols))
         if self.path and not selected_only:
-            lines.insert(0, f"# {Path(self.path).name}, sample {self.index + 1} of {self.run.n if self.run else 0}")
+            lines.insert(0, f"# {Path(self.path).name}, sample {self.index + 1} of {self.run.n if self.run else 0}; "
+                            f"{self.table_caption.text()}")
+            if self.invalid_label.text():
+                lines.append(f"# {self.invalid_label.text()}")
         return "\n".join(lines) + "\n"
 
     def copy_sample_table(self, selected_only: bool = False) -> None:
@@ -524,7 +544,7 @@ class ResultsPanel(QtWidgets.QWidget):
         """The calibration in use (from the window, a file or a fit here): parameters, and residuals
         recomputed on the file shown."""
         self.calibration = cal
-        self.cal_source = source or (f"from {cal.name}" if getattr(cal, "name", "") else "given to the window")
+        self.cal_source = source or (f"from {cal.source}" if getattr(cal, "source", "") else "given to the window")
         self.estimator.calibration = cal
         self._fill_param_table(cal)
         self._errors_key = None  # the errors depend on the calibration: recomputed from the first sample
@@ -547,7 +567,11 @@ class ResultsPanel(QtWidgets.QWidget):
                 if note:
                     item.setToolTip(note)
                 self.table.setItem(r, c, item)
-        self.table.resizeColumnsToContents()
+        t = self.table
+        t.resizeColumnsToContents()
+        need = (sum(t.columnWidth(c) for c in range(t.columnCount())) + 2 * t.frameWidth() + 4
+                + t.verticalScrollBar().sizeHint().width())
+        t.setMinimumWidth(max(need, t.minimumWidth()))
 
     def _show_calibration_state(self) -> None:
         cal = self.calibration

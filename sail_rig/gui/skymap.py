@@ -13,6 +13,7 @@ import numpy as np
 import pyqtgraph as pg
 
 DEFAULT_RANGE_DEG = 0.1
+AUTO_PERCENTILE = 95.0
 
 
 def polar_xy(zeta_deg, az_deg) -> tuple[np.ndarray, np.ndarray]:
@@ -62,11 +63,12 @@ class SkyMap(pg.PlotWidget):
         self.range_deg = DEFAULT_RANGE_DEG
         self.auto_range = True
         self.reference = "expected"  # what the error is measured against (set by the window)
+        # below the map, horizontal: it takes no width from a narrow map and covers no point
         self.colour_bar = pg.ColorBarItem(values=(0.0, self.range_deg), colorMap=self.cmap, interactive=False,
-                                          width=14, label="error (deg)")
-        pi.layout.addItem(self.colour_bar, 2, 3)
+                                          width=12, label="error (deg)", orientation="horizontal")
+        pi.layout.addItem(self.colour_bar, 4, 1)
         self.status = pg.LabelItem("", color="#333333", size="8pt")
-        pi.layout.addItem(self.status, 4, 1)
+        pi.layout.addItem(self.status, 5, 1)
         self.zeta = np.zeros(0)
         self.az = np.zeros(0)
         self.state = np.zeros(0, dtype=np.int8)  # 0 to do, 1 done
@@ -93,13 +95,15 @@ class SkyMap(pg.PlotWidget):
         if rings.size == 0 or rings[-1] < zeta_max_deg - 1e-9:
             rings = np.append(rings, zeta_max_deg)
         t = np.linspace(0, 2 * np.pi, 181)
-        for r in rings:
+        for k, r in enumerate(rings):
             c = pg.PlotCurveItem(r * np.cos(t), r * np.sin(t), pen=pen)
             pi.addItem(c)
-            lab = pg.TextItem(f"{r:g}", color="#888888", anchor=(0, 1))
-            lab.setPos(r * np.cos(np.radians(105)), r * np.sin(np.radians(105)))
-            pi.addItem(lab)
-            self._grid_items += [c, lab]
+            self._grid_items.append(c)
+            if k % 2 == 1 or r == rings[-1]:  # every other ring labelled: readable on a small map
+                lab = pg.TextItem(f"{r:g}", color="#888888", anchor=(0.5, 0.5))
+                lab.setPos(r * np.cos(np.radians(105)), r * np.sin(np.radians(105)))
+                pi.addItem(lab)
+                self._grid_items.append(lab)
         for az in range(0, 360, 30):
             a = np.radians(az)
             c = pg.PlotCurveItem([0, zeta_max_deg * np.cos(a)], [0, zeta_max_deg * np.sin(a)], pen=pen)
@@ -108,7 +112,7 @@ class SkyMap(pg.PlotWidget):
             pi.addItem(c)
             pi.addItem(lab)
             self._grid_items += [c, lab]
-        lim = zeta_max_deg * 1.2
+        lim = zeta_max_deg * 1.25
         pi.setRange(xRange=(-lim, lim), yRange=(-lim, lim), padding=0)
 
     # ------------------------------------------------------------------ colour range
@@ -133,12 +137,13 @@ class SkyMap(pg.PlotWidget):
         self._update_bar()
 
     def fit_range(self) -> None:
-        """With auto: the range becomes the errors' largest value, rounded up to 1, 2 or 5 x 10^k."""
+        """With auto: the range becomes the errors' 95th percentile rounded up to 1, 2 or 5 x 10^k
+        (a few outliers do not wash out the rest; the points above take the top colour and are counted)."""
         if not self.auto_range:
             return
         known = self.error[np.isfinite(self.error)]
         if known.size:
-            self.range_deg = nice_ceiling(float(known.max()))
+            self.range_deg = nice_ceiling(float(np.percentile(known, AUTO_PERCENTILE)))
             self._update_bar()
 
     def _update_bar(self) -> None:

@@ -28,7 +28,7 @@ class StagePanel(QtWidgets.QGroupBox):
         self.limits = list(limits)
         lay = QtWidgets.QGridLayout(self)
         self.grid = lay
-        for col, text in enumerate(["axis", "actual (deg)", "limits (deg)", "jog", "", "move to (deg)"]):
+        for col, text in enumerate(["axis", "actual (deg)", "limits", "jog", "", "move to (deg)"]):
             if text:
                 lay.addWidget(QtWidgets.QLabel(f"<b>{text}</b>"), 0, col, 1, 2 if text == "jog" else 1)
         self.actual_labels, self.targets, self._jog_buttons = [], [], []
@@ -41,7 +41,10 @@ class StagePanel(QtWidgets.QGroupBox):
             a.setStyleSheet("font-family: monospace; font-size: 11pt")
             self.actual_labels.append(a)
             lay.addWidget(a, r, 1)
-            lay.addWidget(QtWidgets.QLabel(f"[{lim.lo_deg:g}, {lim.hi_deg:g}]"), r, 2)
+            lim_text = (f"±{lim.hi_deg:g}" if lim.lo_deg == -lim.hi_deg else f"{lim.lo_deg:g} .. {lim.hi_deg:g}")
+            lim_label = QtWidgets.QLabel(lim_text)
+            lim_label.setToolTip(f"software limits of {name}: [{lim.lo_deg:g}, {lim.hi_deg:g}] deg")
+            lay.addWidget(lim_label, r, 2)
             for col, sign in ((3, -1.0), (4, +1.0)):
                 b = QtWidgets.QPushButton("−" if sign < 0 else "+")
                 b.setFixedWidth(30)
@@ -50,12 +53,13 @@ class StagePanel(QtWidgets.QGroupBox):
                 self._jog_buttons.append(b)
                 lay.addWidget(b, r, col)
             t = NumberField(lim.lo_deg, lim.hi_deg, 0.0, decimals=3, unit="deg", name=f"move-to {name}")
-            t.setMinimumWidth(90)
+            t.setMinimumWidth(80)
             self.targets.append(t)
             lay.addWidget(t, r, 5)
         r = len(self.names) + 1
-        lay.addWidget(QtWidgets.QLabel("jog step (deg):"), r, 0)
+        lay.addWidget(QtWidgets.QLabel("jog step:"), r, 0)
         self.step = NumberField(0.001, MAX_JOG_DEG, 1.0, decimals=3, unit="deg", name="jog step")
+        self.step.setToolTip(f"jog step in degrees, [0.001, {MAX_JOG_DEG:g}]")
         lay.addWidget(self.step, r, 1, 1, 2)
         row = QtWidgets.QHBoxLayout()
         self.copy_button = QtWidgets.QPushButton("← actual")

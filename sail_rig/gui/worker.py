@@ -73,6 +73,7 @@ class AnalysisThread:
         self._points: collections.deque = collections.deque()
         self._live = None
         self._stop = False
+        self.busy = False  # estimating a job now
         self.busy_s = 0.0
         self._thread = threading.Thread(target=self._loop, name="gui-analysis", daemon=True)
         self._thread.start()
@@ -90,6 +91,12 @@ class AnalysisThread:
     def backlog(self) -> int:
         return len(self._points)
 
+    @property
+    def idle(self) -> bool:
+        """No survey point waiting or being estimated (its result, if any, is in the hub already)."""
+        with self._cond:
+            return not self._points and not self.busy
+
     def _loop(self) -> None:
         while True:
             with self._cond:
@@ -104,6 +111,7 @@ class AnalysisThread:
                 else:
                     job, self._live = self._live, None
                     with_model = True
+                self.busy = job[3] is not None  # a survey point (live frames never end)
             t0 = time.perf_counter()
             try:
                 image, joints, truth, point, exposure, sample = job
@@ -114,6 +122,8 @@ class AnalysisThread:
                 log.exception("estimation failed")
             else:
                 self.hub.set_analysis(a)
+            finally:
+                self.busy = False
             self.busy_s += time.perf_counter() - t0
 
     def close(self, timeout: float = 5.0) -> None:
