@@ -92,7 +92,7 @@ def test_finished_run_opens_and_steps(make_window, qtbot):
     assert "sim truth" in r.sample_label.text()
     if analysis.ppe_available():  # every estimator's peaks on the image, and its error vs the truth
         shown = [r.sample_table.item(i, 0).text() for i in range(r.sample_table.rowCount())]
-        assert "error vs sim truth" in r.sample_table.horizontalHeaderItem(7).text()
+        assert "simulator's truth" in r.table_caption.text()
         for m in analysis.methods():
             assert m in shown
             assert r.plot.method_scatter[m].getData()[0].size >= 3

@@ -93,10 +93,11 @@ class RunEntry:
     simulated: bool = False
     problem: str = ""  # why unreadable / not resumable
     not_closed: bool = False  # left open for write by its writer (crashed, or still being written)
+    writer: str = ""  # the live process writing it now (its writer lock), "" when none
 
     @property
     def resumable(self) -> bool:
-        return self.state in ("interrupted", "empty") and not self.problem
+        return self.state in ("interrupted", "empty") and not self.problem and not self.writer
 
     @property
     def name(self) -> str:
@@ -123,7 +124,19 @@ def _open(path: Path):
 
 def describe_run(path) -> RunEntry:
     """Attributes and sample count of one run file (never raises: problems become the entry's state)."""
-    path = Path(path)
+    e = _describe(Path(path))
+    try:
+        from sail_rig.runlock import current_holder
+
+        holder = current_holder(e.path)
+    except Exception:  # the lock module is the run file's; a probe failure must not hide the run
+        holder = None
+    if holder is not None:
+        e.writer = holder.describe()
+    return e
+
+
+def _describe(path: Path) -> RunEntry:
     try:
         f, not_closed = _open(path)
     except (OSError, ValueError) as exc:

@@ -11,6 +11,7 @@ from .runs import RunEntry, scan_runs
 
 COLUMNS = ("run file", "state", "points", "created", "plan", "note")
 STATE_COLOURS = {"finished": "#2a7a2a", "interrupted": "#b06000", "empty": "#b06000", "running": "#1f4e9c",
+                 "being written": "#1f4e9c",
                  "unreadable": "#c00000", "not a survey": "#777777"}
 
 
@@ -81,14 +82,16 @@ class RunsPanel(QtWidgets.QWidget):
             state = e.state
             if self.active and Path(self.active).resolve() == e.path.resolve():
                 state = "running"
+            elif e.writer:
+                state = "being written"
             elif e.not_closed and e.state != "finished":
                 state = f"{e.state} (not closed)"
             cells = [e.name, state, e.points_text(), e.created, e.plan_name, e.note]
             for c, text in enumerate(cells):
                 item = QtWidgets.QTableWidgetItem(text)
                 if c == 1:
-                    item.setForeground(QtGui.QColor(STATE_COLOURS.get(e.state if state != "running" else state,
-                                                                      "#333333")))
+                    key = state if state in ("running", "being written") else e.state
+                    item.setForeground(QtGui.QColor(STATE_COLOURS.get(key, "#333333")))
                 if c == 0:
                     item.setToolTip(str(e.path))
                 t.setItem(r, c, item)
@@ -120,6 +123,8 @@ class RunsPanel(QtWidgets.QWidget):
         self.open_button.setEnabled(e is not None and e.state not in ("unreadable", "not a survey"))
         if e is None:
             self.detail.setText("select a run: Resume continues an interrupted one, Open shows it in Results")
+        elif e.writer and not active:
+            self.detail.setText(f"{e.name}: being written by {e.writer}; Resume is possible once it has ended")
         elif e.problem:
             self.detail.setText(f"{e.name}: {e.problem}")
         elif e.state == "finished":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 # "DeviceError: ...", "SensorTimeout at point 5: ..." (the engine's and drivers' report forms)
 _CLASS_PREFIX = re.compile(r"^(?:[A-Za-z_][\w.]*\.)?[A-Z][A-Za-z0-9]*(?:Error|Timeout|Gone|Exception|Answering|"
@@ -33,8 +34,13 @@ def plain(text: str) -> str:
 def describe_error(exc: BaseException) -> str:
     """One line for the status bar: the error's own words (they name the device, file and limit)."""
     from drivers.errors import DeviceError
-    from sail_rig.errors import UserError
+    from sail_rig.errors import RunFileLocked, UserError
 
+    if isinstance(exc, RunFileLocked):
+        name = Path(exc.path).name
+        who = exc.holder.describe() if exc.holder is not None else "another process"
+        return (f"{name} is in use: {who} is writing it. Refused: a second writer would lose points. "
+                "Wait for it to finish, or stop it there; then Resume continues the run here")
     if isinstance(exc, (UserError, DeviceError, ValueError, TimeoutError)):
         return plain(str(exc)) or "the device did not answer"
     if isinstance(exc, PermissionError):

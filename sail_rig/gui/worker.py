@@ -248,23 +248,33 @@ def build_resume(rig, path, observers=()):
     from pathlib import Path
 
     from sail_rig.runfile import RunWriter
-    from sail_rig.session import make_engine, read_resume_info, resume_mismatch
+    from sail_rig.runlock import WriterLock
+    from sail_rig.session import continue_clock_after, make_engine, read_resume_info, resume_mismatch
 
     from .runs import describe_run
 
     path = Path(path)
-    info = read_resume_info(path)
-    if info.n_recorded >= info.plan.n:
-        raise SurveySetupError(f"{path.name}: all {info.plan.n} points are recorded already; nothing to resume")
+    # The writer lock first, as the survey command does: a run another process writes is refused
+    # (RunFileLocked, naming it) before anything is read or moved.
+    lock = WriterLock.acquire(path, "resume in the window")
     try:
-        sensor_id = rig.sensor.identify()
-    except Exception:
-        sensor_id = None
-    why = resume_mismatch(info, rig, sensor_id, describe_run(path).sensor_id)
-    if why:
-        raise SurveySetupError(f"{path.name} cannot be continued on this rig: {why}")
-    _preflight(rig, info.plan)
-    writer = RunWriter.reopen(path)
+        info = read_resume_info(path)
+        if info.n_recorded >= info.plan.n:
+            raise SurveySetupError(f"{path.name}: all {info.plan.n} points are recorded already; nothing to resume")
+        try:
+            sensor_id = rig.sensor.identify()
+        except Exception:
+            sensor_id = None
+        why = resume_mismatch(info, rig, sensor_id, describe_run(path).sensor_id)
+        if why:
+            raise SurveySetupError(f"{path.name} cannot be continued on this rig: {why}")
+        _preflight(rig, info.plan)
+        if info.last_time is not None:
+            continue_clock_after(rig, info.last_time)  # a modelled clock never runs behind the file's times
+        writer = RunWriter.reopen(path, lock=lock)
+    except BaseException:
+        lock.release()
+        raise
     try:
         engine = make_engine(rig, info.plan, writer, observers=list(observers))
     except BaseException:
