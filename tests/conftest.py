@@ -1,10 +1,26 @@
-"""Test-wide isolation: the window's settings (QSettings) go to a temporary folder, never the user's."""
+"""Test-wide isolation and a realistic screen for the window tests.
+
+- The window's settings (QSettings) go to a temporary folder, never the user's.
+- Qt's offscreen platform has one 800x800 screen by default, smaller than any lab monitor
+  (the window's layout, and its "ignore a saved layout that no longer fits", depend on the
+  screen): the offscreen platform gets one 1920x1200 screen instead.
+"""
 
 from __future__ import annotations
 
+import json
 import os
+import tempfile
 
 import pytest
+
+if os.environ.get("QT_QPA_PLATFORM", "offscreen") == "offscreen":
+    _screen = os.path.join(tempfile.mkdtemp(prefix="sail-rig-qt-"), "offscreen.json")
+    with open(_screen, "w") as _f:
+        json.dump({"synthesizedmouse": True, "screens": [
+            {"name": "lab", "x": 0, "y": 0, "width": 1920, "height": 1200, "logicalDpi": 96, "logicalBaseDpi": 96,
+             "dpr": 1}]}, _f)
+    os.environ["QT_QPA_PLATFORM"] = f"offscreen:configfile={_screen}"
 
 
 @pytest.fixture(autouse=True, scope="session")

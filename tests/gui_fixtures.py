@@ -44,9 +44,9 @@ def make_window(qtbot, tmp_path):
         qtbot.addWidget(w)
         w.ask_close = lambda: True
         sp = w.survey_panel
-        sp.n_points.setValue(n)
-        sp.n_rings.setValue(rings)
-        sp.settle.setValue(settle)
+        for field, v in ((sp.n_points, n), (sp.n_rings, rings), (sp.settle, settle)):
+            if v is not None:  # None: as the window restored it
+                field.setValue(v)
         w.show()
         made.append(w)
         return w

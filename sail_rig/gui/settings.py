@@ -39,9 +39,19 @@ def _fits_a_screen(rect: QtCore.QRect) -> bool:
     return False
 
 
+def _rect(v) -> QtCore.QRect | None:
+    try:
+        x, y, w, h = (int(a) for a in v)
+    except (TypeError, ValueError):
+        return None
+    return QtCore.QRect(x, y, w, h) if w > 0 and h > 0 else None
+
+
 def save_state(window, s: QtCore.QSettings) -> None:
     s.setValue("layout/version", LAYOUT_VERSION)
     s.setValue("layout/geometry", window.saveGeometry())
+    g = window.geometry()
+    s.setValue("layout/rect", [g.x(), g.y(), g.width(), g.height()])
     for name, sp in window.splitters().items():
         s.setValue(f"layout/{name}", sp.saveState())
     s.setValue("layout/tab", window.tabs.currentIndex())
@@ -74,12 +84,14 @@ def restore_state(window, s: QtCore.QSettings) -> list[str]:
         notes.append(f"saved window layout ignored: it is of layout version {version}, this window's is "
                      f"{LAYOUT_VERSION}")
     elif has_layout:
-        default_geometry = window.geometry()
         geo = s.value("layout/geometry")
-        if isinstance(geo, QtCore.QByteArray) and window.restoreGeometry(geo):
-            if not _fits_a_screen(window.frameGeometry()):
-                window.setGeometry(default_geometry)
-                notes.append("saved window size and place ignored: they no longer fit the screen")
+        rect = _rect(s.value("layout/rect"))
+        if rect is not None and not _fits_a_screen(rect):
+            # Qt would squeeze it onto a screen silently; the default layout reads better than that
+            notes.append(f"saved window size and place ({rect.width()}x{rect.height()} at {rect.x()},{rect.y()}) "
+                         "ignored: they no longer fit the screen")
+        elif isinstance(geo, QtCore.QByteArray) and not window.restoreGeometry(geo):
+            notes.append("saved window size and place ignored: unreadable")
         for name, sp in window.splitters().items():
             st = s.value(f"layout/{name}")
             if isinstance(st, QtCore.QByteArray):
