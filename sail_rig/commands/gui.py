@@ -14,7 +14,7 @@ def add_arguments(parser):
                         help="with --sim: run the simulated devices on their wire-level emulators")
     parser.add_argument("--cal", metavar="CAL.json", default=None, help="a calibration to use from the start")
     parser.add_argument("--run", metavar="RUN.h5", default=None, help="open this run file in the Results tab")
-    parser.add_argument("--dir", default=".", help="default directory of new run files")
+    parser.add_argument("--dir", default=None, help="folder of new run files (default: the one used last, else .)")
 
 
 def install_sigint(app, window):
@@ -39,10 +39,15 @@ def run(args) -> int:
     from sail_rig.config import load_config, sim_config
     from sail_rig.session import RigOptions, open_session_rig
 
+    from sail_rig.gui.qtcheck import problem
+
+    why = problem()  # before Qt is imported: name missing libraries, never abort in Qt
+    if why:
+        raise UserError(why)
     try:
         from PySide6 import QtWidgets
-    except ImportError as exc:  # pragma: no cover
-        raise UserError(f"the window needs PySide6: {exc}") from None
+    except ImportError as exc:  # pragma: no cover - problem() names the library first
+        raise UserError(f"the window needs PySide6 and its libraries: {exc}") from None
     cfg = sim_config() if args.sim else load_config(args.config)
     if args.wire and cfg.sensor.driver != "sim":
         raise UserError("--wire is for the simulated rig")
@@ -71,8 +76,8 @@ def run(args) -> int:
         window.tabs.setCurrentWidget(window.results)
     install_sigint(app, window)
     window.show()
-    print(f"sail-rig gui: {rig.description}. Esc stops the stage, F12 or Ctrl+Shift+A aborts; "
-          "Ctrl-C here closes the window.", flush=True)
+    print(f"sail-rig gui: {rig.description}. Esc stops the table, F12 or Ctrl+Shift+A aborts; "
+          "Ctrl+Q or Ctrl-C here closes the window.", flush=True)
     try:
         code = int(app.exec() or 0)
     finally:
