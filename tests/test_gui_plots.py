@@ -199,9 +199,9 @@ def test_results_text_not_clipped_at_the_default_size(make_window, qtbot):
     for lab in (r.sample_label, r.cal_label, r.file_label):  # wrapped labels: all lines shown
         assert lab.height() >= lab.heightForWidth(lab.width()), lab.text()
     units = {r.table.item(i, 0).text(): r.table.item(i, 3).text() for i in range(r.table.rowCount())}
-    assert units["rho_x"] == "µm" and units["r1_x"] == "mrad" and units["psi"] == "deg"
+    assert units["rho_x"] == "µm" and units["r1_x"] == "mrad" and units["psi"] == "mrad"  # never "um", "1e-3"
     psi = float(r.table.item(3, 1).text())
-    assert -50 < psi < -40  # -0.790 rad reads as degrees
+    assert psi == pytest.approx(-790.0)  # Table 1's -0.790 rad, in the unit of the report and terminal
 
 
 def test_export_and_copy(make_window, qtbot, tmp_path):

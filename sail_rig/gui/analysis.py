@@ -228,29 +228,29 @@ def save_calibration(cal, path) -> None:
     _calibration.save(cal, path, force=True)
 
 
-# Display unit and factor from SI of each calibrated parameter.  The r1/r2 offsets are in units of
-# the lamp distance, i.e. the angle they subtend at the lamp: shown in mrad.  psi, the array's angle
-# to the x axis (about -45 deg), reads in degrees; its standard error in the same unit.
-PARAM_UNITS = {"h": ("mm", 1e3), "rho_x": ("µm", 1e6), "rho_y": ("µm", 1e6), "psi": ("deg", 180 / np.pi),
-               "phi": ("mrad", 1e3), "eta1": ("deg", 180 / np.pi), "eta2": ("deg", 180 / np.pi),
-               "r1_x": ("mrad", 1e3), "r1_y": ("mrad", 1e3), "r2_x": ("mrad", 1e3), "r2_y": ("mrad", 1e3),
-               "r2_z": ("mrad", 1e3), "w": ("µm", 1e6), "d_x": ("µm", 1e6), "d_y": ("µm", 1e6),
-               "pixel_pitch": ("µm", 1e6), "n_glass": ("", 1.0)}
+# The display units of every other place (sail_rig.calibration.display_unit: one table for the
+# terminal, the report and the window; psi in mrad as the paper's Table 1 gives it in rad).
+PARAM_UNITS = {"h": ("mm", 1e3), "rho_x": ("µm", 1e6), "rho_y": ("µm", 1e6), "psi": ("mrad", 1e3),
+               "phi": ("mrad", 1e3), "eta1": ("deg", 180 / np.pi), "eta2": ("deg", 180 / np.pi)}
+LAMP_UNIT = ("mrad", 1e3)  # r1, r2: offsets over the lamp distance, i.e. the angle they subtend there
+if _calibration is not None:
+    PARAM_UNITS = dict(_calibration.DISPLAY_UNITS)
+    LAMP_UNIT = _calibration.LAMP_DISTANCE_UNIT
 PARAM_NOTES = {"h": "height of the slit mask over the array", "rho_x": "offset of the y-slit pair (paper's naming)",
                "rho_y": "offset of the x-slit pair (paper's naming)", "psi": "array angle to the x axis",
                "phi": "boresight clock angle (Eq. 1)", "eta1": "mounting tip (Eq. 51)", "eta2": "mounting tilt (Eq. 51)",
-               "r1_x": "lamp off the rotation centre, x, over the lamp distance",
-               "r1_y": "lamp off the rotation centre, y, over the lamp distance",
-               "r2_x": "sensor origin to rotation centre, x, over the lamp distance",
-               "r2_y": "sensor origin to rotation centre, y, over the lamp distance",
-               "r2_z": "sensor origin to rotation centre, z, over the lamp distance"}
+               "r1_x": "lamp off the rotation centre, x, over the lamp distance (mrad: the angle it subtends)",
+               "r1_y": "lamp off the rotation centre, y, over the lamp distance (mrad: the angle it subtends)",
+               "r2_x": "sensor origin to rotation centre, x, over the lamp distance (mrad)",
+               "r2_y": "sensor origin to rotation centre, y, over the lamp distance (mrad)",
+               "r2_z": "sensor origin to rotation centre, z, over the lamp distance (mrad)"}
 
 
 def param_rows(cal) -> list[tuple[str, float, float, str]]:
     """(name, value, standard error, unit) in display units."""
     rows = []
     for k, v in cal.params.items():
-        unit, f = PARAM_UNITS.get(k, ("(SI)", 1.0))
+        unit, f = PARAM_UNITS.get(k, LAMP_UNIT)
         rows.append((k, v * f, float(cal.stderr.get(k, 0.0)) * f, unit))
     return rows
 

@@ -217,7 +217,7 @@ class ResultsPanel(QtWidgets.QWidget):
         rp = self.residual_plot.getPlotItem()
         rp.setTitle("Residuals")
         rp.setLabel("bottom", "boresight angle zeta (deg)")
-        rp.setLabel("left", "residual (arcsec)")
+        rp.setLabel("left", "residual (deg)")
         rp.showGrid(x=True, y=True, alpha=0.25)
         self.residual_scatter = pg.ScatterPlotItem(size=6, pen=pg.mkPen(None), brush=pg.mkBrush("#1f77b4"))
         rp.addItem(self.residual_scatter)
@@ -496,7 +496,7 @@ class ResultsPanel(QtWidgets.QWidget):
         self.skymap.set_points(errs.zeta_deg, errs.az_deg, errs.reference_deg, zmax)
         self.skymap.refresh()
         ok = np.isfinite(errs.vs_expected_deg)
-        self.residual_scatter.setData(errs.zeta_deg[ok], errs.vs_expected_deg[ok] * 3600.0)
+        self.residual_scatter.setData(errs.zeta_deg[ok], errs.vs_expected_deg[ok])
         rp = self.residual_plot.getPlotItem()
         src = self.cal_source or "nominal parameters (no calibration)"
         rp.setTitle(f"Residuals on this run: measured vs Eq. 51, {src}")
@@ -581,16 +581,16 @@ class ResultsPanel(QtWidgets.QWidget):
             return
         own = ""
         if self.outcome is not None and self.outcome.calibration is cal:
-            own = (f"fit to this run: rms {cal.rms_error_deg * 3600:.2f} arcsec, {cal.n_used} used, "
+            own = (f"fit to this run: rms {cal.rms_error_deg:.4f} deg, {cal.n_used} used, "
                    f"{cal.n_rejected} rejected" + ("" if cal.converged else "; not converged (hover)"))
         else:
-            own = f"rms {cal.rms_error_deg * 3600:.2f} arcsec on the run it was fitted to"
+            own = f"rms {cal.rms_error_deg:.4f} deg on the run it was fitted to"
         here = ""
         e = self.errors
         if e is not None and self._errors_key == (self.path, id(cal)):
             ok = np.isfinite(e.vs_expected_deg)
             if ok.any():
-                here = (f";  on this run: rms {np.sqrt(np.mean(e.vs_expected_deg[ok] ** 2)) * 3600:.2f} arcsec "
+                here = (f";  on this run: rms {np.sqrt(np.mean(e.vs_expected_deg[ok] ** 2)):.4f} deg "
                         f"over {int(ok.sum())} valid samples")
         self.cal_label.setText(f"calibration in use: {self.cal_source}; {own}{here}")
         self.cal_label.setToolTip(getattr(cal, "message", "") or "")
@@ -599,7 +599,7 @@ class ResultsPanel(QtWidgets.QWidget):
         self.outcome = outcome
         self.set_calibration(outcome.calibration, source or "calibrated here")
         ok = np.isfinite(outcome.residual_deg)
-        self.residual_scatter.setData(outcome.zeta_deg[ok], outcome.residual_deg[ok] * 3600.0)
+        self.residual_scatter.setData(outcome.zeta_deg[ok], outcome.residual_deg[ok])
         self.residual_plot.getPlotItem().enableAutoRange()
 
     def _load_cal(self) -> None:
