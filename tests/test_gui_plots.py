@@ -142,13 +142,27 @@ def test_sky_map_colour_range_fixed_and_auto(qtbot):
     assert "1 above 0.1 deg" in m.status_text
     m.fit_range()  # the survey ended
     assert m.range_deg == 0.5 == nice_ceiling(np.percentile([0.05, 0.37], 95))
-    assert "0 to 0.5 deg (auto)" in m.getPlotItem().titleLabel.text
+    assert "0 to 0.5 deg (auto" in m.getPlotItem().titleLabel.text
     assert m.colour_bar.levels() == (0.0, 0.5)
     m.set_range(0.2)
     m.fit_range()
     assert m.range_deg == 0.2 and not m.auto_range and "(fixed)" in m.getPlotItem().titleLabel.text
     with pytest.raises(ValueError):
         m.set_range(float("nan"))
+    # auto during a survey: fitted once at the 10th error known, then kept to the end
+    m.set_range(None)
+    m.set_plan(np.full(40, 30.0), np.arange(40) * 9.0, 45)
+    for i in range(9):
+        m.mark_done(i, 1.3)
+        assert not m.fit_early()
+    m.mark_done(9, 1.3)
+    assert m.fit_early() and m.range_deg == 2.0
+    for i in range(10, 40):
+        m.mark_done(i, 7.0)
+        assert not m.fit_early()
+    assert m.range_deg == 2.0  # the colours keep their meaning to the end of the survey
+    m.fit_range()
+    assert m.range_deg == 10.0
     assert [nice_ceiling(v) for v in (0.03, 0.1, 0.11, 4.2, 7.0)] == [0.05, 0.1, 0.2, 5.0, 10.0]
 
 

@@ -14,7 +14,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from . import analysis as an
-from .plots import label_rows
+from .plots import label_rows, plain_axes
 
 PEAK_COLOURS = {"x1": "#1f77b4", "x2": "#17becf", "y1": "#2ca02c", "y2": "#8c8c00"}
 METHOD_COLOURS = {"peak": "#d62728", "centroid": "#9467bd", "linear_phase": "#8c564b", "nlsq": "#ff7f0e",
@@ -35,6 +35,7 @@ class ImagePlot(pg.PlotWidget):
             pi.setTitle(title)
         pi.setLabel("bottom", "pixel n (relative to pixel 0)")
         pi.showGrid(x=True, y=True, alpha=0.25)
+        plain_axes(pi)
         pi.hideButtons()  # the "A" button would fit the data and drop the label band: Reset view instead
         self.mode = "normalised"
         # The legend below the axes (row 4 of the PlotItem's grid), in columns: it never covers a peak.

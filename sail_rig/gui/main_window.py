@@ -326,7 +326,8 @@ class MainWindow(QtWidgets.QMainWindow):
                     self.survey_panel.unit.setText(unit_tag(self._sensor_id))
             self._update_progress()
             self._check_fill()
-            self.skymap.refresh()
+            if self.skymap.refresh() and self.skymap.auto_range and self.skymap_max.value() != self.skymap.range_deg:
+                self.skymap_max.setValue(self.skymap.range_deg)  # the field shows the range auto chose
             self._check_runner()
         except Exception as exc:  # a redraw bug must never take the window down
             self.messages.add("fault", f"display error: {exc!r}")
@@ -340,6 +341,8 @@ class MainWindow(QtWidgets.QMainWindow):
             if m.level in ("fault", "warning", "suspended"):
                 self.statusBar().showMessage(m.text, 15000)
                 self._flag_messages()
+            elif m.level == "command":
+                self.statusBar().showMessage(m.text, 5000)
 
     def _flag_messages(self) -> None:
         i = self.tabs.indexOf(self.messages)
@@ -428,6 +431,8 @@ class MainWindow(QtWidgets.QMainWindow):
         for _ in range(n):
             a = q.popleft()
             self.skymap.mark_done(a.point, a.reference_error_deg)
+        if n and self.runner is not None:
+            self.skymap.fit_early()
         if self._fit_pending and self.runner is None:
             # the survey has ended: the auto range follows the estimates still arriving, then stays
             if n or idle:

@@ -10,6 +10,20 @@ import numpy as np
 EXPORT_FILTER = "PNG image (*.png);;SVG vector image (*.svg)"
 
 
+def plain_axis(axis) -> None:
+    """Ticks in the axis's own unit: no SI prefix scaling.  (pyqtgraph 0.14 scales the ticks of a
+    unit-less axis spanning 0..1 by 1000 even after ``enableAutoSIPrefix(False)``: "5 .. 45" on a
+    0..0.05 deg colour bar.  An empty list of prefix ranges turns the scaling off.)"""
+    axis.enableAutoSIPrefix(False)
+    axis.setSIPrefixEnableRanges(())
+    axis.updateAutoSIPrefix()
+
+
+def plain_axes(plot_item) -> None:
+    for name in ("left", "bottom", "right", "top"):
+        plain_axis(plot_item.getAxis(name))
+
+
 def label_rows(centres: Sequence[float], widths: Sequence[float], gap: float = 3.0) -> list[int]:
     """A row for each label (centre, width; any one unit) so no two labels of a row overlap.
 

@@ -19,7 +19,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from . import analysis as an
 from .image_panel import MODES, ImagePlot
-from .plots import EXPORT_FILTER, export_plot
+from .plots import EXPORT_FILTER, export_plot, plain_axes
 from .skymap import SkyMap
 from .wording import describe_error
 
@@ -218,19 +218,20 @@ class ResultsPanel(QtWidgets.QWidget):
         rp.setTitle("Residuals")
         rp.setLabel("bottom", "boresight angle zeta (deg)")
         rp.setLabel("left", "residual (deg)")
+        plain_axes(rp)
         rp.showGrid(x=True, y=True, alpha=0.25)
         self.residual_scatter = pg.ScatterPlotItem(size=6, pen=pg.mkPen(None), brush=pg.mkBrush("#1f77b4"))
         rp.addItem(self.residual_scatter)
         self.residual_plot.setMinimumHeight(160)
-        self.skymap = SkyMap(title="Run")
+        self.skymap = SkyMap(title="Run", bar="horizontal")
         self.lower_tabs.addTab(self.skymap, "Sky map")
         self.lower_tabs.addTab(self.residual_plot, "Residuals")
         lower.addWidget(self.lower_tabs)
         lower.setStretchFactor(0, 3)
         lower.setStretchFactor(1, 2)
         vsplit.addWidget(lower)
-        vsplit.setStretchFactor(0, 3)
-        vsplit.setStretchFactor(1, 2)
+        vsplit.setStretchFactor(0, 1)
+        vsplit.setStretchFactor(1, 1)
         lay.addWidget(vsplit, 1)
         self.splitters = {"results_v": vsplit, "results_upper": upper, "results_lower": lower}
 
@@ -499,7 +500,7 @@ class ResultsPanel(QtWidgets.QWidget):
         self.residual_scatter.setData(errs.zeta_deg[ok], errs.vs_expected_deg[ok])
         rp = self.residual_plot.getPlotItem()
         src = self.cal_source or "nominal parameters (no calibration)"
-        rp.setTitle(f"Residuals on this run: measured vs Eq. 51, {src}")
+        rp.setTitle(f"Residuals on this run: estimated vs Eq. 51<br><span style='font-size:8pt'>{src}</span>")
         rp.enableAutoRange()
         self._show_calibration_state()
 

@@ -12,6 +12,8 @@ import math
 import numpy as np
 import pyqtgraph as pg
 
+from .plots import plain_axis
+
 DEFAULT_RANGE_DEG = 0.1
 AUTO_PERCENTILE = 95.0
 
@@ -39,7 +41,7 @@ class SkyMap(pg.PlotWidget):
 
     N_COLOURS = 64
 
-    def __init__(self, parent=None, zeta_max_deg: float = 70.0, title: str = "Sky map"):
+    def __init__(self, parent=None, zeta_max_deg: float = 70.0, title: str = "Sky map", bar: str = "vertical"):
         super().__init__(parent, background="w")
         self.setMinimumSize(220, 220)
         pi = self.getPlotItem()
@@ -63,20 +65,35 @@ class SkyMap(pg.PlotWidget):
         self.range_deg = DEFAULT_RANGE_DEG
         self.auto_range = True
         self.reference = "expected"  # what the error is measured against (set by the window)
-        # below the map, horizontal: it takes no width from a narrow map and covers no point
+        # beside the map (vertical) where the map is wide, below it (horizontal) where it is narrow:
+        # either way outside the plot area, covering no point and no label
         self.colour_bar = pg.ColorBarItem(values=(0.0, self.range_deg), colorMap=self.cmap, interactive=False,
-                                          width=12, label="error (deg)", orientation="horizontal")
-        pi.layout.addItem(self.colour_bar, 4, 1)
+                                          width=12, label="error (deg)", orientation=bar)
+        plain_axis(self.colour_bar.axis)
+        if bar == "horizontal":
+            pi.layout.addItem(self.colour_bar, 4, 1)
+        else:
+            pi.layout.addItem(self.colour_bar, 2, 3)
+            # the title over the map and the bar both: its width must not push the bar out of view
+            pi.layout.removeItem(pi.titleLabel)
+            pi.layout.addItem(pi.titleLabel, 0, 1, 1, 3)
         self.status = pg.LabelItem("", color="#333333", size="8pt")
-        pi.layout.addItem(self.status, 5, 1)
+        pi.layout.addItem(self.status, 5, 1, 1, 1 if bar == "horizontal" else 3)
+
         self.zeta = np.zeros(0)
         self.az = np.zeros(0)
         self.state = np.zeros(0, dtype=np.int8)  # 0 to do, 1 done
         self.error = np.zeros(0)
         self.current_point: int | None = None
+        self._fitted_early = False
         self._dirty = True
         self.set_grid(zeta_max_deg)
         self._update_bar()
+
+    def sizeHint(self):  # noqa: N802 (Qt's name) - small: in a scrolled side panel it takes what is left
+        from PySide6 import QtCore
+
+        return QtCore.QSize(320, 300)
 
     # ------------------------------------------------------------------ compatibility
     @property
@@ -146,10 +163,27 @@ class SkyMap(pg.PlotWidget):
             self.range_deg = nice_ceiling(float(np.percentile(known, AUTO_PERCENTILE)))
             self._update_bar()
 
+    def fit_early(self, n_first: int = 10) -> bool:
+        """With auto, during a survey: the range is fitted once, to the first ``n_first`` errors known,
+        and then kept to the end (True when it was fitted now)."""
+        if not self.auto_range or self._fitted_early:
+            return False
+        if int(np.count_nonzero(np.isfinite(self.error))) >= min(n_first, max(self.state.size, 1)):
+            self._fitted_early = True
+            self.fit_range()
+            return True
+        return False
+
     def _update_bar(self) -> None:
         self.colour_bar.setLevels((0.0, self.range_deg))
-        self.getPlotItem().setTitle(f"{self.title}: radius boresight angle (deg)<br>"
-                                    f"<span style='font-size:8pt'>{self._bar_label()}</span>")
+        self.setToolTip(f"{self._bar_label()}."
+                        + (" Auto: set once at the 10th error known and kept for the rest of a survey, so "
+                           "colours keep their meaning; fitted to 95% of the errors when it ends."
+                           if self.auto_range else ""))
+        self.getPlotItem().setTitle(f"{self.title}: radius = boresight angle (deg)<br>"
+                                    f"<span style='font-size:8pt'>{self._bar_label()}</span>", size="10pt")
+        self.getPlotItem().titleLabel.setMinimumWidth(0)  # LabelItem sets its text width as minimum:
+        # a long line would widen the map's column and push the colour bar out of view
         self._dirty = True
 
     # ------------------------------------------------------------------ points
@@ -159,6 +193,7 @@ class SkyMap(pg.PlotWidget):
         self.state = np.zeros(self.zeta.size, dtype=np.int8)
         self.error = np.full(self.zeta.size, np.nan)
         self.current_point = None
+        self._fitted_early = False
         if zeta_max_deg is not None:
             self.set_grid(zeta_max_deg)
         self._dirty = True
@@ -216,4 +251,5 @@ class SkyMap(pg.PlotWidget):
         if n_known:
             parts.append(f"max {np.nanmax(err):.3g} deg")
         self.status.setText(";  ".join(parts))
+        self.status.setMinimumWidth(0)
         return True
