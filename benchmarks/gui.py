@@ -5,9 +5,10 @@ measurement plus the 60 ms line transfer of a capture: a 10 Hz sensor), starts a
 ``--seconds`` of the survey, the redraw rate (ticks of the GUI timer, each
 reading the latest data and redrawing what changed), how often the live plot
 was repainted, and the longest gap between timer ticks (the longest time the
-GUI thread was blocked).  Targets: >= 20 redraws/s, longest gap <= 50 ms.
+GUI thread was blocked).  Targets: >= 20 redraws/s, longest gap <= 50 ms, with the live
+plot showing raw counts (the default; ``--view normalised`` for the other view).
 
-    python benchmarks/gui.py [--seconds 15] [--n 400]
+    python benchmarks/gui.py [--seconds 15] [--n 400] [--view "raw counts"|normalised]
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=400, help="survey points")
     ap.add_argument("--live-seconds", type=float, default=5.0, help="live view measured before the survey")
     ap.add_argument("--warmup", type=float, default=2.0, help="seconds after the start not measured")
+    ap.add_argument("--view", choices=("raw counts", "normalised"), default="raw counts",
+                    help="the live plot's view during the measurement")
     args = ap.parse_args(argv)
 
     from sail_rig.config import sim_config
@@ -55,10 +58,11 @@ def main(argv=None) -> int:
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
     rig = open_rig(sim_config(), realtime=True, measurement_s=0.04)
     with tempfile.TemporaryDirectory() as tmp:
-        w = MainWindow(rig, owns_rig=True, default_dir=tmp)
+        settings = QtCore.QSettings(str(Path(tmp) / "gui.ini"), QtCore.QSettings.Format.IniFormat)  # not the user's
+        w = MainWindow(rig, owns_rig=True, default_dir=tmp, settings=settings)
         w.ask_close = lambda: True
+        w.live.mode.setCurrentText(args.view)
         w.survey_panel.n_points.setValue(args.n)
-        w.survey_panel.out_path.setText(str(Path(tmp) / "bench.h5"))
         w.show()
         counter = PaintCounter()
         w.live.plot.viewport().installEventFilter(counter)
@@ -106,7 +110,7 @@ def main(argv=None) -> int:
     ls = live["stats"]
     ldt = live["t1"] - live["t0"]
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; GIL switch interval "
-          f"{sys.getswitchinterval() * 1e3:.1f} ms; timer interval {w.timer.interval()} ms")
+          f"{sys.getswitchinterval() * 1e3:.1f} ms; timer interval {w.timer.interval()} ms; live view: {args.view}")
     print(f"GUI benchmark, phase 1: {ldt:.1f} s of live view (no survey; sensor measurement 0.04 s + 0.06 s line: 10 Hz)")
     print(f"  live image updates:             {(live['n1'] - live['n0']) / ldt:.1f} /s")
     print(f"  redraws (timer ticks):          {ls['ticks']} = {ls['rate_hz']:.1f} /s")

@@ -47,7 +47,7 @@ class ImagePlot(pg.PlotWidget):
         self.legend.addItem(self.model_curve, "NLSQ model")
         self.saturation_line = pg.InfiniteLine(
             pos=an.ADC_FULL_SCALE, angle=0, movable=False,
-            pen=pg.mkPen("#c00000", width=1, style=QtCore.Qt.PenStyle.DotLine),
+            pen=pg.mkPen((192, 0, 0, 160), width=1),  # solid: a dotted line across the plot costs 1.5 ms a paint
             label=f"saturation ({an.ADC_FULL_SCALE})", labelOpts={"position": 0.02, "color": "#c00000",
                                                                  "anchors": [(0, 1), (0, 1)]})
         self.saturation_line.setVisible(False)
