@@ -8,47 +8,52 @@ HELP = ("Write the evaluation report: a self-contained folder (index.html, PNG f
 
 
 def add_arguments(parser):
-    parser.add_argument("run", metavar="RUN.h5", help="run file to evaluate")
-    parser.add_argument("--cal", required=True, metavar="CAL", help="calibration file")
-    parser.add_argument("--out", required=True, metavar="DIR", help="directory for index.html and the figures")
+    from ._common import add_overwrite, input_file, output_dir, seed
+    from .evaluate import add_min_valid
+
+    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="run file to evaluate")
+    parser.add_argument("--cal", required=True, metavar="CAL", type=input_file, help="calibration file")
+    parser.add_argument("--out", required=True, metavar="DIR", type=output_dir,
+                        help="directory for index.html and the figures")
     parser.add_argument("--pdf", nargs="?", const=True, default=None, metavar="FILE",
                         help="also write the report as one PDF (default DIR/report.pdf)")
-    parser.add_argument("--force", action="store_true", help="write into a directory that already has a report")
+    add_overwrite(parser, "write into a directory that already has a report (and replace the PDF)")
     parser.add_argument("--methods", default=None, metavar="M[,M]", help="methods to run (default: all)")
-    parser.add_argument("--seed", type=int, default=0, help="noise seed of the simulated images")
+    parser.add_argument("--seed", type=seed, default=0, help="noise seed of the simulated images")
     parser.add_argument("--no-table", action="store_true",
                         help="print the header and warnings but not Table 3 (when evaluate printed it already)")
+    add_min_valid(parser)
 
 
 def run(args) -> int:
     import os
 
     from sail_rig.cli import UserError
-    from sail_rig.estimation import PPE_METHODS, TEMPLATE
-    from sail_rig.evaluation import evaluate_run
     from sail_rig.report import report_header, terminal_summary, write_report
 
-    from ._common import load_calibration, load_run
+    from ._common import load_calibration, load_run, output_file
+    from .evaluate import parse_methods, usable_evaluation
 
-    if os.path.exists(os.path.join(args.out, "index.html")) and not args.force:
-        raise UserError(f"{args.out} already holds a report; not overwriting it (use --force)")
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        raise UserError(f"{args.out} exists and is not a directory")
+    if os.path.exists(os.path.join(args.out, "index.html")) and not args.overwrite:
+        raise UserError(f"{args.out} already holds a report; not overwriting it (use --overwrite)")
     if isinstance(args.pdf, str):
         if not args.pdf.lower().endswith(".pdf"):
             raise UserError(f"--pdf {args.pdf}: the file name must end in .pdf")
-        if os.path.exists(args.pdf) and not args.force:
-            raise UserError(f"{args.pdf} exists; not overwriting it (use --force)")
-    methods = None
-    if args.methods:
-        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-        bad = [m for m in methods if m not in PPE_METHODS + (TEMPLATE,)]
-        if bad:
-            raise UserError(f"--methods: unknown method(s) {', '.join(bad)}")
+        import argparse
+
+        try:
+            output_file(args.pdf)
+        except argparse.ArgumentTypeError as exc:
+            raise UserError(f"--pdf {args.pdf}: {exc}") from None
+        if os.path.exists(args.pdf) and not args.overwrite:
+            raise UserError(f"{args.pdf} exists; not overwriting it (use --overwrite)")
+    parse_methods(args.methods)
     cal = load_calibration(args.cal)
     run_data = load_run(args.run)
-    ev = evaluate_run(run_data, cal, methods=methods, seed=args.seed)
-    header = report_header(ev, cal, run_data, args.run, args.cal, seed=args.seed)
+    ev = usable_evaluation(args, run_data, cal)
+    warning = ev.usability.warning()
+    header = report_header(ev, cal, run_data, args.run, args.cal, seed=args.seed,
+                           extra_warnings=[warning] if warning else [])
     try:
         files = write_report(ev, cal, args.out, run_name=args.run, cal_name=args.cal, run=run_data, pdf=args.pdf,
                              seed=args.seed, header=header)
