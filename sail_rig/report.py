@@ -59,31 +59,50 @@ def _attr_json(attrs: dict, key: str) -> dict:
 
 
 def planned_samples(run) -> int | None:
-    """The plan's number of points (from the run file), or None if it does not say."""
-    if run is None:
-        return None
-    n = run.plan.get("n")
-    if isinstance(n, (int, float)) and n > 0:
-        return int(n)
-    if run.plan_points.get("ring") is not None:
-        return int(np.asarray(run.plan_points["ring"]).size)
-    return int(np.sum(run.count)) if run.count.size else None
+    """The survey's planned samples (``evaluation.planned_samples``), or None without a run."""
+    from .evaluation import planned_samples as planned
+
+    return None if run is None else planned(run)
+
+
+def _reason_counts(r, which) -> str:
+    """'12 no peaks found, 3 ...' for the samples ``which`` of a MethodResult."""
+    reason = np.asarray(r.reason, dtype=object)
+    which = np.asarray(which, bool)
+    if reason.size != which.size or not np.any(which):
+        return ""
+    why = [str(x) or "no sun direction from the peaks" for x in reason[which]]
+    names, counts = np.unique(why, return_counts=True)
+    order = np.argsort(counts)[::-1]
+    return ", ".join(f"{counts[i]} {names[i]}" for i in order)
 
 
 def report_warnings(ev: Evaluation, cal: Calibration, run=None, extra=()) -> list[str]:
     """Every condition a reader must know before trusting the numbers."""
     out = list(extra)
+    use = ev.usability.warning()  # valid samples of those planned, and why the rest are not
+    if use and use not in out:
+        out.append(use)
     planned = planned_samples(run)
     if planned is not None and run is not None and run.n < planned:
         out.append(f"run incomplete: {run.n} of {planned} planned samples recorded")
+    some = (np.any([np.asarray(r.valid, bool) for r in ev.real.values()], axis=0) if ev.real
+            else np.zeros(ev.n, dtype=bool))
     for m, r in ev.real.items():
         s = r.stats
         label = METHOD_LABELS.get(m, m)
+        valid = np.asarray(r.valid, bool)
+        own = ~valid & some  # lost by this method although another measured them (not in the line above)
+        reasons = _reason_counts(r, own)
         if s.n_valid == 0:
             out.append(f"{label}: no valid samples of {s.n}; its statistics are undefined")
         elif s.n_valid < MIN_VALID_FRACTION * s.n:
-            out.append(f"{label}: too few valid samples, {s.n_valid} of {s.n} "
-                       f"({100 * s.n_valid / max(s.n, 1):.0f}%, below {100 * MIN_VALID_FRACTION:.0f}%)")
+            out.append(f"{label}: too few valid samples, {s.n_valid} of {s.n} ({100 * s.n_valid / max(s.n, 1):.0f}%, "
+                       f"below {100 * MIN_VALID_FRACTION:.0f}%)" + (f"; of those other methods measured: {reasons}"
+                                                                     if reasons else ""))
+        elif np.any(own):
+            out.append(f"{label}: {int(own.sum())} sample(s) that other methods measured have no valid estimate "
+                       f"({reasons})")
     for m, why in ev.unavailable.items():
         out.append(f"{METHOD_LABELS.get(m, m)} not run: {why}")
     if not cal.converged:
@@ -217,7 +236,9 @@ def fidelity_section(ctx: ReportContext) -> Section:
             f"and the noise-free paper-model images of the calibrated sensor: {100 * f.mean:.2f}% of the peak "
             f"(max {100 * f.max:.2f}%). Noise floor: {100 * fl.mean:.2f}%, what a perfect model would score with "
             f"this run's noise (each image's background noise, the same peak height, rounding and preparation); "
-            f"the model's own misfit is what lies above it. Paper: {PAPER_FIDELITY_PERCENT}%.")
+            f"the model's own misfit is what lies above it. Paper: {PAPER_FIDELITY_PERCENT}%."
+            + (f" {ev.n - f.n_valid} sample(s) without a valid estimate by any method (a dark or lost image) are "
+               f"not in these statistics." if f.n_valid < ev.n else ""))
     return Section("Image fidelity", f"<p>{html.escape(text)}</p>", text)
 
 
@@ -276,7 +297,8 @@ def build_sections(ctx: ReportContext, extra=()) -> list[Section]:
 
 CSS = ("body{font-family:sans-serif;max-width:1150px;margin:auto;padding:0 1em}table{border-collapse:collapse}"
        "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}table.header th,table.header td"
-       "{text-align:left}.warn{background:#fff0f0;border:1px solid #d08080;padding:4px 10px;margin:8px 0}"
+       "{text-align:left}td:first-child{text-align:left}"
+       ".warn{background:#fff0f0;border:1px solid #d08080;padding:4px 10px;margin:8px 0}"
        ".ok{color:#206020}img{max-width:100%}figcaption{font-size:90%;color:#333}ul.legend{font-size:90%}")
 
 

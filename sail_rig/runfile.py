@@ -1,9 +1,9 @@
 """The HDF5 run file: one survey's samples, written point by point (the only I/O of the core).
 
-Layout (the CONVENTIONS minimum, then what sail-rig adds)::
+Layout (docs/conventions.md section 8: the minimum, then what sail-rig adds)::
 
     /                     attrs format="sail-rig-run", format_version=1, software_version,
-                          created, note, plan (JSON), rig_config (TOML text), sensor_id, simulated
+                          created, note, plan (JSON), rig_config (JSON), sensor_id, simulated
     /samples/joints_deg   (n, 3) float64  measured joint angles at capture
     /samples/image        (n, 256) uint16 (or float32) the image as read
     /samples/ring         (n,) int32
@@ -12,7 +12,10 @@ Layout (the CONVENTIONS minimum, then what sail-rig adds)::
     /samples/index        (n,) int32      the row number (the NeXus view's sample axis)
     /samples/...          further per-sample fields (commanded joints, telemetry, retries)
     /rings/zeta_lo_deg, /rings/zeta_hi_deg (K,) float64, /rings/count (K,) int32
-    /plan/...             the plan's points (targets, rings, planned directions)
+    /plan/...             the plan's points by point index (targets_deg: the joint solution the
+                          tour chose, ring, zeta_deg, az_deg) and order (the visiting order, point
+                          indices; --resume continues it without solving again); root attr
+                          plan_order (JSON: order kind, solver, planned motion_s)
     /truth/...            simulated runs only: the simulator's truth per sample, and its parameters
     /entry/...            the NeXus view (root @default): soft links to the above, no copies
                           (see sail_rig.nexus)
@@ -428,7 +431,7 @@ def writer_of(path) -> str | None:
 
 
 def read_run(path) -> RunData:
-    """Read a run file (the CONVENTIONS minimum suffices); complete samples only."""
+    """Read a run file (the minimum layout of docs/conventions.md section 8 suffices); complete samples only."""
     path = Path(path)
     with _open_for_read(path) as f:
         check_format(path, f)
@@ -488,7 +491,7 @@ def read_run(path) -> RunData:
 
 
 def write_minimal_run(path, joints_deg, image, ring, time, zeta_lo_deg, zeta_hi_deg, count) -> None:
-    """Write exactly the CONVENTIONS minimum layout (what another tool would write)."""
+    """Write exactly the minimum layout of docs/conventions.md section 8 (what another tool would write)."""
     with h5py.File(path, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION

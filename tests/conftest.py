@@ -1,5 +1,7 @@
-"""Test-wide isolation and a realistic screen for the window tests.
+"""Suite-wide isolation, and a realistic screen for the window tests.
 
+- The stage memory of ``sail_rig.reference`` goes to a temporary folder (also for every sail-rig
+  subprocess a test starts), never to the user's ~/.local/state.
 - The window's settings (QSettings) go to a temporary folder, never the user's.
 - Qt's offscreen platform has one 800x800 screen by default, smaller than any lab monitor
   (the window's layout, and its "ignore a saved layout that no longer fits", depend on the
@@ -21,6 +23,18 @@ if os.environ.get("QT_QPA_PLATFORM", "offscreen") == "offscreen":
             {"name": "lab", "x": 0, "y": 0, "width": 1920, "height": 1200, "logicalDpi": 96, "logicalBaseDpi": 96,
              "dpr": 1}]}, _f)
     os.environ["QT_QPA_PLATFORM"] = f"offscreen:configfile={_screen}"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _stage_memory_in_a_temporary_folder():
+    old = os.environ.get("SAIL_RIG_STATE_DIR")
+    with tempfile.TemporaryDirectory(prefix="sail-rig-state-") as d:
+        os.environ["SAIL_RIG_STATE_DIR"] = d
+        yield d
+    if old is None:
+        os.environ.pop("SAIL_RIG_STATE_DIR", None)
+    else:
+        os.environ["SAIL_RIG_STATE_DIR"] = old
 
 
 @pytest.fixture(autouse=True, scope="session")

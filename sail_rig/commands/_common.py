@@ -93,7 +93,8 @@ def _folder_problem(folder: str) -> str | None:
     try:
         fd, probe = tempfile.mkstemp(prefix=".sail-rig-write-test-", dir=folder)
     except OSError as exc:
-        return f"cannot write in folder {folder} ({exc.strerror})"
+        why = "it takes no new files" if exc.errno == errno.ENOENT else exc.strerror  # e.g. /proc
+        return f"cannot write in folder {folder} ({why})"
     os.close(fd)
     os.unlink(probe)
     return None
@@ -219,7 +220,10 @@ def given(args) -> set:
 
 
 def load_run(path):
-    """The run file at ``path`` (the CONVENTIONS minimum suffices), or a UserError naming it."""
+    """The run file at ``path``, or a UserError naming it.
+
+    The minimum layout of docs/conventions.md section 8 suffices.
+    """
     from sail_rig.runfile import RunFileError, read_run
 
     try:

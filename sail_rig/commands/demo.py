@@ -18,6 +18,17 @@ from sail_rig.cli import UserError
 
 NAME = "demo"
 HELP = "Simulated rig end to end: survey, evaluation survey, calibrate, evaluate, export, report."
+DESCRIPTION = """\
+The main job on the simulated rig, end to end: a 400-point calibration survey, an
+evaluation survey at other points (half-step azimuths), the calibration of the 12
+parameters of Eq. 51, the Table 3 evaluation, a CSV export of the evaluation survey
+and the report (HTML and PDF), into one folder. Each step is the command an operator
+types on the real rig; each is printed before it runs.
+
+The simulated unit is not Table 1's: it has construction and mounting parameters of
+its own, which the calibration has to find, and images with the effects the paper's
+model lacks (use --paper-model for the paper's images).
+"""
 
 
 MARKER = ".sail-rig-demo"  # written first into the demo's folder: only such a folder is ever replaced
@@ -27,14 +38,14 @@ OUTPUTS = ("calibration_survey.h5", "evaluation_survey.h5", "calibration.json", 
 def add_arguments(parser):
     from ._common import add_overwrite, integer, output_dir
 
-    parser.add_argument("--out", default="sail-rig-demo", metavar="DIR", type=output_dir,
-                        help="output folder (default sail-rig-demo)")
-    parser.add_argument("--n", type=integer(40, 100_000), default=400, help="points per survey (default 400)")
-    parser.add_argument("--seed", type=integer(0, 2**31), default=1, help="simulator seed")
+    parser.add_argument("--out", default="sail-rig-demo", metavar="DIR", type=output_dir, help="output folder")
+    parser.add_argument("--n", type=integer(40, 100_000), default=400, help="points per survey")
+    parser.add_argument("--seed", type=integer(0, 2**31), default=1,
+                        help="simulator seed (the evaluation survey uses SEED + 1)")
     add_overwrite(parser, "replace the results of an earlier demo in the output folder (only a folder the "
                           "demo wrote, recognised by its marker file; anything else in it is left alone)")
-    parser.add_argument("--paper-model", action="store_true", help="simulated sensor with the paper's image model")
-    parser.add_argument("--no-report", action="store_true", help="skip the PNG/HTML report")
+    parser.add_argument("--paper-model", action="store_true", help="simulated sensor with the paper's image model only")
+    parser.add_argument("--no-report", action="store_true", help="skip the report (HTML and PDF)")
 
 
 def prepare_folder(out: Path, overwrite: bool) -> None:

@@ -4,22 +4,33 @@ from __future__ import annotations
 
 NAME = "gui"
 HELP = "The operator's window: live image, stage, survey, results."
+DESCRIPTION = """\
+The operator's window. Live tab: the sensor's image with its peaks and the estimated
+sun; the stage (jog, move, home, Stop, ABORT); the survey (start, pause, resume,
+abort; progress) and its sky map. Results tab: open a run file (also one a survey is
+still writing), calibrate, see parameters and residuals. Messages tab: faults,
+retries, suspensions.
+
+Esc stops the stage; F12 or Ctrl+Shift+A aborts. Closing the window during a survey
+aborts it, stops the table and closes the run file (sail-rig survey --resume
+continues it).
+"""
 
 
 def add_arguments(parser):
     from ._common import input_dir, input_file
 
     src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument("--sim", action="store_true", help="the simulated rig (in process, real time)")
+    src.add_argument("--sim", action="store_true", help="the simulated rig (in process, moving in real time)")
     src.add_argument("--config", metavar="RIG.toml", type=input_file, help="rig configuration file")
     parser.add_argument("--wire", choices=("pty", "tcp"), default=None,
-                        help="with --sim: run the simulated devices on their wire-level emulators")
+                        help="with --sim: run the real drivers against the wire-level emulators (default: in process)")
     parser.add_argument("--cal", metavar="CAL.json", default=None, type=input_file,
-                        help="a calibration to use from the start")
+                        help="a calibration file to use from the start")
     parser.add_argument("--run", metavar="RUN.h5", default=None, type=input_file,
                         help="open this run file in the Results tab")
     parser.add_argument("--dir", default=None, type=input_dir,
-                        help="folder of new run files (default: the one used last, else .)")
+                        help="folder for new run files (default: the one used last, else .)")
 
 
 def install_sigint(app, window):
@@ -61,6 +72,15 @@ def run(args) -> int:
         rig = open_session_rig(cfg, options)
     except DeviceError as exc:
         raise UserError(f"cannot open the rig: {exc}") from None
+    said = list(rig.notes)
+    if cfg.stage.enable_on_connect:  # the window starts with the motors on, and says so
+        try:
+            done = rig.enable_motors("[stage] enable_on_connect")
+        except DeviceError as exc:
+            rig.close()
+            raise UserError(f"cannot turn the motors on: {exc}") from None
+        if done:
+            said.append(done)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     from sail_rig.gui.main_window import MainWindow, tune_interpreter
 
@@ -83,6 +103,9 @@ def run(args) -> int:
     window.show()
     print(f"sail-rig gui: {rig.description}. Esc stops the table, F12 or Ctrl+Shift+A aborts; "
           "Ctrl+Q or Ctrl-C here closes the window.", flush=True)
+    for text in said:
+        print(f"sail-rig gui: {text}", flush=True)
+        window.hub.message("info", text)
     try:
         code = int(app.exec() or 0)
     finally:

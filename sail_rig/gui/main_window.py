@@ -78,6 +78,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.settings = settings if settings is not None else st.default_settings()
         self._force_close = False
         self._closed = False
+        self._eta = None  # sequences.estimate.PlanEta of the running survey (the plan's own ETA)
         self._n_done = 0
         self._n_total = 0
         self._t_start = None  # wall time the run (this part of it) started
@@ -457,14 +458,11 @@ class MainWindow(QtWidgets.QMainWindow):
         elif remaining == 0:
             eta = 0.0
         else:
-            eta = self._plan_eta(remaining)
+            # the plan's own estimate corrected by actual over planned, on the time not held
+            eta = survey_eta_s(self._eta, n_this, active)
             if not np.isfinite(eta) and n_this > 0 and active > 0:
                 eta = remaining * active / n_this
         return elapsed, held, eta
-
-    def _plan_eta(self, remaining: int) -> float:
-        """The plan's own estimate of the time left, when the planning module offers one."""
-        return float("nan")
 
     def _update_progress(self) -> None:
         if self.runner is None and self._n_total == 0:
@@ -639,7 +637,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.hub.message("info", f"survey of {plan.n} points into {path}")
         return True
 
-    def _begin(self, plan, engine, writer, path: str, n_recorded: int) -> None:
+    def _begin(self, plan, engine, writer, path: str, n_recorded: int, recorded=()) -> None:
         self.plan = plan
         self.run_path = path
         pts = sorted(plan.points, key=lambda p: p.index)
@@ -648,6 +646,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.hub.point_results.clear()
         self._n_done, self._n_total, self._n_start = n_recorded, plan.n, n_recorded
         self._t_start, self._t_end, self._held_s, self._held_since = time.time(), None, 0.0, None
+        self._eta = plan_eta_or_none(plan, self.rig, self.options, recorded)
         self.survey_state = "starting"
         self.survey_panel.set_state("starting")
         self.survey_panel.set_resumable(None)
@@ -670,8 +669,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self.hub.message("fault", f"cannot resume {Path(path).name}: {describe_error(exc)}")
             return False
         n = writer.n_samples
-        self._begin(info.plan, engine, writer, path, n_recorded=n)
         done = writer.recorded_points()
+        self._begin(info.plan, engine, writer, path, n_recorded=n, recorded=done)
         for p in np.asarray(done, dtype=int):
             self.skymap.mark_done(int(p))
         self.hub.message("info", f"resuming {path}: {n} of {info.plan.n} points recorded; "
@@ -866,3 +865,21 @@ class MainWindow(QtWidgets.QMainWindow):
         self.rig.safe_stop()
         if self.owns_rig:
             self.rig.close()
+
+
+def plan_eta_or_none(plan, rig, options=None, recorded=()):
+    """The plan's ETA (``sail_rig.session.plan_eta``) for the survey panel, or None if unknown;
+    ``recorded``: the points a resumed run has already (the estimate covers the others)."""
+    try:
+        from sail_rig.session import plan_eta
+
+        return plan_eta(plan, rig.config, options, recorded=recorded)
+    except Exception:  # the ETA is advice: never stop a survey over it
+        return None
+
+
+def survey_eta_s(eta, n_this_run: int, elapsed_s: float) -> float:
+    """Seconds left: the plan's estimate corrected by actual over planned (NaN when unknown)."""
+    if eta is None:
+        return float("nan")
+    return eta.eta_s(n_this_run, elapsed_s)

@@ -48,7 +48,7 @@ class SurveyPanel(QtWidgets.QGroupBox):
             grid.addWidget(w, r, 2 * c + 1)
             self._grid_n += 1
         self.n_points = NumberField(1, 100000, 400, integer=True, name="points N")
-        self.n_points.setToolTip("number of sun directions (CONVENTIONS default 400)")
+        self.n_points.setToolTip("number of sun directions (default 400, the paper's survey)")
         cell("points N:", self.n_points)
         self.n_rings = NumberField(1, 200, 13, integer=True, name="rings K")
         cell("rings K:", self.n_rings)
