@@ -96,9 +96,11 @@ def test_pause_holds_with_stage_stopped_then_resumes(rig, tmp_path):
     assert "paused" in states and states[-1] == "finished"
 
 
-def test_hold_stops_the_table_and_the_point_is_taken_afresh(rig, tmp_path):
+@pytest.mark.parametrize("overlap", [True, False])
+def test_hold_stops_the_table_and_the_point_is_taken_afresh(rig, tmp_path, overlap):
     """hold() (the window's Stop): the table stops, the plan holds without recording the point
-    in progress, and resume() goes on to the end with every point once."""
+    in progress, and resume() goes on to the end with every point once; also when the hold comes
+    during a readout overlapped with the move to the next point."""
     plan = small_plan()
     writer = create_run(tmp_path / "run.h5", rig, plan, RigOptions())
     held = threading.Event()
@@ -112,7 +114,8 @@ def test_hold_stops_the_table_and_the_point_is_taken_afresh(rig, tmp_path):
             if ev.data["state"] == "paused":
                 held.set()
 
-    engine = make_engine(rig, plan, writer, observers=[obs])
+    engine = make_engine(rig, plan, writer, observers=[obs], settings=EngineSettings(overlap_readout=overlap))
+    assert engine.overlap is overlap
     t = threading.Thread(target=lambda: setattr(engine, "summary", engine.run()))
     t.start()
     assert held.wait(20)
