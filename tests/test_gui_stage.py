@@ -41,6 +41,8 @@ def test_number_field_keeps_what_was_typed(qtbot):
 def test_move_to_refuses_out_of_range_and_nothing_moves(make_window, qtbot):
     w = make_window(realtime=True)
     rig, sp = w.rig, w.stage_panel
+    w.motors_on()
+    qtbot.waitUntil(lambda: all(st.enabled for st in rig.stage.motor_state()), timeout=LONG)
     y = sp.targets[1]
     y.clear()
     qtbot.keyClicks(y, "250")
@@ -102,3 +104,74 @@ def test_messages_filter_and_save(qtbot, tmp_path):
     m.level_filter.setCurrentText("stage commands")
     m.add("fault", "not shown")
     assert "not shown" not in m.text.toPlainText() and "jog X" in m.text.toPlainText()
+
+
+def test_motor_state_enable_disable_alarm_and_reference(make_window, qtbot):
+    w = make_window(realtime=True)
+    rig, sp = w.rig, w.stage_panel
+    qtbot.waitUntil(lambda: sp.motor_states is not None, timeout=LONG)
+    assert [lab.text() for lab in sp.motor_labels] == ["OFF"] * 3  # a controller powers up with motors off
+    assert "Motors on" in sp.alarm_label.text()
+    # a jog with the motors off is refused before the wire, in the window's words
+    qtbot.mouseClick(sp._jog_buttons[1], QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: "click Motors on" in w.statusBar().currentMessage(), timeout=LONG)
+    assert "sail-rig stage" not in w.statusBar().currentMessage() and not rig.stage.busy()
+    qtbot.mouseClick(sp.enable_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: [lab.text() for lab in sp.motor_labels] == ["on, ref"] * 3, timeout=LONG)
+    assert sp.alarm_label.text() == ""  # the simulated table knows where it is
+    # the controller loses power: the window notices (a motor it turned on is off), positions LOST
+    rig.stage.power_cycle()
+    qtbot.waitUntil(lambda: [lab.text() for lab in sp.motor_labels] == ["OFF, LOST"] * 3, timeout=LONG)
+    qtbot.waitUntil(lambda: any(lvl == "fault" and "POSITION LOST" in t for lvl, t in w.messages.lines),
+                    timeout=LONG)
+    assert "positions lost" in sp.alarm_label.text() and "Home" in sp.alarm_label.text()
+    w.motors_on()
+    qtbot.waitUntil(lambda: [lab.text() for lab in sp.motor_labels] == ["on, LOST"] * 3, timeout=LONG)
+    qtbot.mouseClick(sp._jog_buttons[1], QtCore.Qt.MouseButton.LeftButton)  # only a home is sent now
+    qtbot.waitUntil(lambda: "positions lost" in w.statusBar().currentMessage(), timeout=LONG)
+    assert "click Home" in w.statusBar().currentMessage() and "--" not in w.statusBar().currentMessage()
+    qtbot.mouseClick(sp.home_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: [lab.text() for lab in sp.motor_labels] == ["on, ref"] * 3, timeout=LONG)
+    # a drive alarm on Y: shown, logged, cleared by Clear alarm
+    rig.world.motion.axes[1].alarm = 0x30
+    qtbot.waitUntil(lambda: sp.motor_labels[1].text() == "ALARM", timeout=LONG)
+    assert "alarm 0x30" in sp.alarm_label.text() and sp.clear_alarm_button.isEnabled()
+    qtbot.waitUntil(lambda: any(lvl == "fault" and "axis Y" in t and "alarm 0x30" in t
+                                for lvl, t in w.messages.lines), timeout=LONG)
+    qtbot.mouseClick(sp.clear_alarm_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: sp.motor_labels[1].text().startswith("on"), timeout=LONG)
+    assert rig.world.motion.axes[1].alarm == 0 and not sp.clear_alarm_button.isEnabled()
+    # motors off: OFF, and the reference lapses
+    qtbot.mouseClick(sp.disable_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: [lab.text() for lab in sp.motor_labels] == ["OFF"] * 3, timeout=LONG)
+    cmds = [e.text for e in w.messages.entries if e.level == "command"]
+    assert any(t.startswith("motors on") for t in cmds) and any(t.startswith("motors off") for t in cmds)
+    assert any(t.startswith("clear alarm") for t in cmds) and "home every axis" in cmds
+    # mark referenced asks first; "no" does nothing
+    w.motors_on()
+    rig.stage.power_cycle()
+    qtbot.waitUntil(lambda: [lab.text() for lab in sp.motor_labels] == ["OFF, LOST"] * 3, timeout=LONG)
+    asked = []
+    w.ask_confirm = lambda title, text: asked.append(text) or False
+    qtbot.mouseClick(sp.mark_button, QtCore.Qt.MouseButton.LeftButton)
+    assert asked and "Home" in asked[0]
+    qtbot.wait(300)
+    assert [lab.text() for lab in sp.motor_labels] == ["OFF, LOST"] * 3
+    w.ask_confirm = lambda title, text: True
+    qtbot.mouseClick(sp.mark_button, QtCore.Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: [lab.text() for lab in sp.motor_labels] == ["OFF"] * 3, timeout=LONG)
+
+
+def test_motor_buttons_wait_while_a_survey_runs(make_window, qtbot):
+    w = make_window(realtime=True, n=40, rings=5)
+    sp = w.stage_panel
+    assert w.start_survey()
+    qtbot.waitUntil(lambda: w.survey_state == "running", timeout=LONG)
+    assert not any(b.isEnabled() for b in (sp.enable_button, sp.disable_button, sp.mark_button, sp.home_button))
+    assert sp.stop_button.isEnabled()
+    w.motors_off()  # a shortcut around the button: still refused
+    qtbot.waitUntil(lambda: "the table is the survey's" in w.statusBar().currentMessage(), timeout=LONG)
+    qtbot.waitUntil(lambda: sp.motor_states is not None and all(st.enabled for st in sp.motor_states),
+                    timeout=LONG)  # the survey turned them on itself (and said so)
+    w.abort_all()
+    qtbot.waitUntil(lambda: w.runner is None, timeout=LONG)

@@ -137,6 +137,8 @@ def test_stage_move_and_esc_stop(make_window, qtbot):
     w = make_window(realtime=True)
     rig = w.rig
     sp = w.stage_panel
+    qtbot.mouseClick(sp.enable_button, QtCore.Qt.MouseButton.LeftButton)  # moves never turn motors on
+    qtbot.waitUntil(lambda: all(st.enabled for st in rig.stage.motor_state()), timeout=LONG)
     sp.targets[1].setValue(40.0)
     qtbot.mouseClick(sp.move_button, QtCore.Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: rig.stage.busy(), timeout=LONG)

@@ -91,6 +91,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self._sensor_id = ""
         self._unit_set = False
         self._fit_pending = False
+        self._motor_shown = 0.0
+        self._motor_said: dict[str, str] = {}  # the last motor-state change told in Messages, per axis
+        self.ask_confirm = None  # callable(title, text) -> bool for "are you sure" questions (tests set it)
         self._fill_job: Job | None = None  # errors of the points a resumed run recorded before
         self.tick_times: collections.deque[float] = collections.deque(maxlen=100000)
         self.tick_work_s: collections.deque[float] = collections.deque(maxlen=100000)
@@ -162,6 +165,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.stage_panel.move_requested.connect(self.move_to)
         self.stage_panel.home_requested.connect(self.home)
         self.stage_panel.stop_requested.connect(self.stop_stage)
+        self.stage_panel.enable_requested.connect(self.motors_on)
+        self.stage_panel.disable_requested.connect(self.motors_off)
+        self.stage_panel.clear_alarm_requested.connect(self.clear_alarm)
+        self.stage_panel.mark_referenced_requested.connect(self.mark_referenced)
         self.stage_panel.refused.connect(self.refuse)
         sl.addWidget(self.stage_panel)
         self.survey_panel = SurveyPanel()
@@ -321,6 +328,9 @@ class MainWindow(QtWidgets.QMainWindow):
                     src = "live"
                 self.live.show_analysis(a, src)
             self.stage_panel.set_joints(self.hub.joints_deg, self.hub.moving)
+            if self.hub.motor_time != self._motor_shown:
+                self._motor_shown = self.hub.motor_time
+                self._show_motor_states(self.hub.motor_states)
             if self._sensor_id and not self._unit_set:
                 self._unit_set = True
                 if self.survey_panel.unit.text() in ("", "unit"):
@@ -501,24 +511,33 @@ class MainWindow(QtWidgets.QMainWindow):
         """A command not carried out because of what was typed: say so where the operator looks."""
         self.hub.message("warning", text)
 
-    def _stage_command(self, what: str, fn, done_text: str | None = None) -> None:
+    def _stage_command(self, what: str, fn, done_text: str | None = None, after=None) -> None:
+        """Run a stage command off the GUI thread; ``after()`` once it has succeeded (a move: once done)."""
         def work():
             try:
                 status = fn()
             except Exception as exc:
                 self.hub.message("fault", f"{what}: {describe_error(exc)}")
                 return
+            finally:
+                self.monitor.motor_now.set()  # show the motors' state after the command at once
             if status is not None and hasattr(status, "add_callback"):
                 def done(s):
+                    self.monitor.motor_now.set()
                     if s.exception is not None:
-                        self.hub.message("warning", f"{what}: {plain(str(s.exception))}")
-                    elif done_text:
+                        self.hub.message("warning", f"{what}: {describe_error(s.exception)}")
+                        return
+                    if done_text:
                         try:
                             at = _deg(self.rig.stage.actual_deg())
                         except Exception:
                             at = "?"
                         self.hub.message("info", f"{done_text}: at {at} deg")
+                    if after is not None:
+                        after()
                 status.add_callback(done)
+            elif after is not None:
+                after()
         run_in_thread(work, name=f"gui-{what.split()[0]}")
 
     def _survey_busy(self) -> bool:
@@ -535,8 +554,7 @@ class MainWindow(QtWidgets.QMainWindow):
         name = self.stage_panel.names[axis]
         self.hub.message("command", f"jog {name} by {delta:+.3f} deg")
 
-        def go():
-            stage.enable()
+        def go():  # never turns the motors on by itself: Motors on is the operator's
             target = np.asarray(stage.commanded_deg(), dtype=float).copy()
             target[axis] += delta
             return stage.move(target.tolist())
@@ -551,7 +569,6 @@ class MainWindow(QtWidgets.QMainWindow):
         self.hub.message("command", "move to " + ", ".join(f"{n} {v:.3f}" for n, v in zip(names, target)) + " deg")
 
         def go():
-            stage.enable()
             return stage.move(target)
         self._stage_command("move", go, "move done")
 
@@ -562,9 +579,74 @@ class MainWindow(QtWidgets.QMainWindow):
         self.hub.message("command", "home every axis")
 
         def go():
-            stage.enable()
             return stage.home()
-        self._stage_command("home", go, "home done")
+        self._stage_command("home", go, "home done: every axis referenced", after=self._remember_stage)
+
+    # ---- motors
+    def _show_motor_states(self, states) -> None:
+        if states is None:
+            return
+        self.stage_panel.set_motor_states(states)
+        for st in states:  # a change of state is worth a line in Messages (an alarm, a power cycle)
+            now = st.describe()
+            before = self._motor_said.get(st.axis)
+            if before is not None and before != now:
+                level = "fault" if (st.alarm_code or st.position_lost) else "info"
+                self.hub.message(level, f"axis {st.axis}: {now} (was {before})")
+            self._motor_said[st.axis] = now
+
+    def _remember_stage(self) -> None:
+        try:
+            from sail_rig.rig import remember_stage
+
+            remember_stage(self.rig.stage, self.rig.config.stage)
+        except Exception as exc:  # a convenience: never a failure
+            self.hub.message("warning", f"the stage's reference was not remembered: {exc}")
+
+    def motors_on(self) -> None:
+        if self._survey_busy():
+            return
+        self.hub.message("command", "motors on (software limits and speeds sent again)")
+        self._stage_command("motors on", self.rig.stage.enable, after=self._remember_stage)
+
+    def motors_off(self) -> None:
+        if self._survey_busy():
+            return
+        self.hub.message("command", "motors off (the axes are free)")
+        self._stage_command("motors off", self.rig.stage.disable, after=self._remember_stage)
+
+    def clear_alarm(self) -> None:
+        """Reset the drive alarms: the drives' own reset where there is one (Oriental AZ), else the
+        motors on, which clears an axis fault on the ESP301 (docs/protocols.md)."""
+        if self._survey_busy():
+            return
+        stage = self.rig.stage
+        reset = getattr(stage, "reset_alarms", None)
+        if callable(reset):
+            self.hub.message("command", "clear alarm (drive alarm reset)")
+            self._stage_command("clear alarm", reset)
+        else:
+            self.hub.message("command", "clear alarm (motors on: the controller resets an axis fault)")
+            self._stage_command("clear alarm", stage.enable, after=self._remember_stage)
+
+    def _confirm(self, title: str, text: str) -> bool:
+        if self.ask_confirm is not None:
+            return bool(self.ask_confirm(title, text))
+        ans = QtWidgets.QMessageBox.question(self, title, text, QtWidgets.QMessageBox.StandardButton.Yes
+                                             | QtWidgets.QMessageBox.StandardButton.No,
+                                             QtWidgets.QMessageBox.StandardButton.No)
+        return ans == QtWidgets.QMessageBox.StandardButton.Yes
+
+    def mark_referenced(self) -> None:
+        if self._survey_busy():
+            return
+        if not self._confirm("Mark referenced", "Take every axis as referenced without homing?\n\nOnly if the "
+                             "table stands exactly where it was when it was homed (e.g. the controller kept "
+                             "power). Otherwise every angle is off by the difference: click Home instead."):
+            self.hub.message("info", "mark referenced: not done")
+            return
+        self.hub.message("command", "mark referenced: every axis taken as referenced (the operator's word)")
+        self._stage_command("mark referenced", self.rig.stage.mark_referenced, after=self._remember_stage)
 
     def stop_stage(self) -> None:
         """Stop table (Esc): decelerate every axis to rest.  A survey is not ended: it holds at its

@@ -18,9 +18,21 @@ _HINTS = [  # command-line hints of the core's messages, and what the window off
 ]
 
 
+def _window_hints() -> list[tuple[str, str]]:
+    """The drivers' command-line hints and what to click in the window instead."""
+    try:
+        from drivers.errors import NotReadyError, PositionLost
+    except ImportError:  # pragma: no cover
+        return []
+    return [(NotReadyError.HINT, "click Motors on in the Stage box first"),
+            (PositionLost.HINT, "click Home in the Stage box (or Mark referenced if the axes stand where they were)")]
+
+
 def plain(text: str) -> str:
     """``text`` without a leading exception class name or a command-line hint."""
     t = str(text).strip()
+    for hint, instead in _window_hints():
+        t = t.replace(hint, instead)
     m = _CLASS_PREFIX.match(t)
     if m:
         t = t[m.end():]

@@ -41,6 +41,8 @@ class Hub:
         self.joints_deg: np.ndarray | None = None
         self.joints_time = 0.0
         self.moving = False
+        self.motor_states: tuple | None = None  # drivers.stage.MotorState per axis, when the stage reports it
+        self.motor_time = 0.0
         self.analysis: Analysis | None = None  # latest estimated image
         self.point_results: collections.deque[Analysis] = collections.deque()  # every recorded point
         self._seq = 0
@@ -137,8 +139,11 @@ class RigMonitor:
     """Polls the joint angles, and captures live frames while no survey runs."""
 
     def __init__(self, rig, hub: Hub, analysis: AnalysisThread, poll_s: float = 0.05,
-                 live_period_s: float = 0.1):
+                 live_period_s: float = 0.1, motor_period_s: float = 1.0):
         self.rig = rig
+        self.motor_period_s = motor_period_s  # motor state (on/off, reference, alarms): one controller read
+        self._last_motor = -1e9
+        self.motor_now = threading.Event()  # set after a command: read the motor state at once
         self.hub = hub
         self.analysis = analysis
         self.poll_s = poll_s
@@ -177,6 +182,15 @@ class RigMonitor:
             except Exception as exc:
                 self._report("stage", exc)
             now = time.monotonic()
+            read_motors = getattr(self.rig.stage, "motor_state", None)
+            if callable(read_motors) and (self.motor_now.is_set() or now - self._last_motor >= self.motor_period_s):
+                self.motor_now.clear()
+                self._last_motor = now
+                try:
+                    self.hub.motor_states = tuple(read_motors())
+                    self.hub.motor_time = time.time()
+                except Exception as exc:
+                    self._report("motor state", exc)
             if self.live.is_set() and now - self._last_capture >= self.live_period_s:
                 if self.sensor_lock.acquire(blocking=False):
                     try:
