@@ -587,13 +587,13 @@ class MainWindow(QtWidgets.QMainWindow):
         if states is None:
             return
         self.stage_panel.set_motor_states(states)
-        for st in states:  # a change of state is worth a line in Messages (an alarm, a power cycle)
-            now = st.describe()
-            before = self._motor_said.get(st.axis)
+        for ms in states:  # a change of state is worth a line in Messages (an alarm, a power cycle)
+            now = ms.describe()
+            before = self._motor_said.get(ms.axis)
             if before is not None and before != now:
-                level = "fault" if (st.alarm_code or st.position_lost) else "info"
-                self.hub.message(level, f"axis {st.axis}: {now} (was {before})")
-            self._motor_said[st.axis] = now
+                level = "fault" if (ms.alarm_code or ms.position_lost) else "info"
+                self.hub.message(level, f"axis {ms.axis}: {now} (was {before})")
+            self._motor_said[ms.axis] = now
 
     def _remember_stage(self) -> None:
         try:

@@ -155,4 +155,4 @@ def problem(env=None, libraries=None, run_probe: bool = True) -> str:
     hint = ""
     if "xcb" in said:
         hint = ("\nif a library is missing: sudo apt-get install -y " + " ".join(XCB_PACKAGES))
-    return f"the window cannot start: Qt says:\n  " + "\n  ".join(said.splitlines()) + hint
+    return "the window cannot start: Qt says:\n  " + "\n  ".join(said.splitlines()) + hint
