@@ -31,6 +31,7 @@ COMMANDS = [
     "sail_rig.commands.repair",
     "sail_rig.commands.gui",
     "sail_rig.commands.emulate",
+    "sail_rig.commands.study",
 ]
 
 

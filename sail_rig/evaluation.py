@@ -19,9 +19,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .calibration import Calibration, tangent_basis
-from .estimation import PPE_METHODS, TEMPLATE, estimate_peaks, ppe_available, prepare_images
 from .kinematics import sun_vector_from_joints
-from .optics import angle_between, boresight_azimuth, forward_peaks, render, solve_sun_vector
+from .optics import angle_between, boresight_azimuth, render, solve_sun_vector
+from .ppe import METHODS as PPE_METHODS
+from .ppe import estimate_batch, prepare_image
 from .survey import weighted_stats
 
 DEG = 180.0 / np.pi
@@ -34,14 +35,14 @@ PAPER_TABLE3 = {
 }
 PAPER_FIDELITY_PERCENT = 3.2  # Fig. 7: solid-angle-weighted mean rms image difference
 METHOD_LABELS = {"peak": "Peak detection", "centroid": "Centroiding", "linear_phase": "Linear phase",
-                 "nlsq": "NLSQ", "nlsq_model": "NLSQ (model template)", TEMPLATE: "Template (joint-seeded)"}
+                 "nlsq": "NLSQ", "nlsq_model": "NLSQ (model template)"}
 
 
 # evaluate and report refuse a run on which fewer than this share of the planned samples are
 # valid (``--min-valid``): Table 3 over part of the field is not Table 3.
 DEFAULT_MIN_VALID = 0.9
 # The estimator whose reason is quoted for a sample no method could use (the first that ran).
-REASON_ORDER = ("nlsq", "nlsq_model", "linear_phase", "centroid", "peak", TEMPLATE)
+REASON_ORDER = ("nlsq", "nlsq_model", "linear_phase", "centroid", "peak")
 
 
 def data_problems(joints_deg, images) -> np.ndarray:
@@ -112,7 +113,7 @@ def _usability(why, valid, n_planned) -> Usability:
 
 
 def default_methods() -> tuple[str, ...]:
-    return PPE_METHODS if ppe_available() else (TEMPLATE,)
+    return PPE_METHODS
 
 
 @dataclass
@@ -149,23 +150,23 @@ def error_vectors(s_est, s_ref) -> np.ndarray:
     return np.stack([np.sum(s_est * e1, axis=-1), np.sum(s_est * e2, axis=-1)], axis=-1)
 
 
-def estimate_sun_vectors(images, sensor, method: str, prior_peaks=None):
-    """Peaks by ``method`` (``sail_rig.estimation``, i.e. ``sail_rig.ppe``) and the sun vectors of
-    Eqs. 4-8 with ``sensor``: (Peaks, s0 (n, 3) NaN where not valid, valid (n,))."""
-    pk = estimate_peaks(images, sensor, method, prior_peaks=prior_peaks)
+def estimate_sun_vectors(images, sensor, method: str):
+    """Peaks by ``method`` (``sail_rig.ppe``, with the sensor's optics) and the sun vectors of
+    Eqs. 4-8 with ``sensor``: (BatchResult, s0 (n, 3) NaN where not valid, valid (n,))."""
+    pk = estimate_batch(np.asarray(images), sensor, method)
     s_est, ok = solve_sun_vector(sensor, np.where(pk.valid[:, None], pk.peaks, 0.0))
     ok = np.asarray(ok, dtype=bool) & pk.valid
     return pk, np.where(ok[:, None], s_est, np.nan), ok
 
 
 def method_errors(images, s_ref, cal: Calibration, method: str, weights, data_reason=None) -> MethodResult:
-    """Estimate peaks by ``method``, sun vectors with the calibrated sensor, errors to s_ref.
+    """Estimate peaks by ``method`` with the calibrated sensor (its optics too), sun vectors
+    (Eqs. 4-8), errors to s_ref.
 
     ``data_reason`` (n,): samples whose data cannot give a result ("" otherwise, see
     ``data_problems``) are invalid with that reason, whatever the estimator made of them.
     """
-    prior = forward_peaks(cal.sensor, s_ref) if method == TEMPLATE else None
-    pk, s_est, ok = estimate_sun_vectors(images, cal.sensor, method, prior_peaks=prior)
+    pk, s_est, ok = estimate_sun_vectors(images, cal.sensor, method)
     reason = np.asarray(pk.reason, dtype=object)
     if data_reason is not None:
         bad = np.asarray(data_reason, dtype=object) != ""
@@ -173,24 +174,26 @@ def method_errors(images, s_ref, cal: Calibration, method: str, weights, data_re
         reason = np.where(bad, data_reason, reason)
     reason = np.where(ok, "", np.where(reason == "", "beyond critical angle", reason))
     s_est = np.where(ok[:, None], s_est, np.nan)
+    peaks = np.where(ok[:, None], pk.peaks, np.nan)
     s_safe = np.where(ok[:, None], s_est, s_ref)
     err = np.where(ok, angle_between(s_safe, s_ref), np.nan) * DEG
     vec = np.where(ok[:, None], error_vectors(s_safe, s_ref), np.nan) * DEG
     return MethodResult(method=method, errors_deg=err, vectors_deg=vec, valid=ok,
                         weights=np.asarray(weights, dtype=float), reason=reason, sun_vectors=s_est,
-                        peaks=pk.peaks)
+                        peaks=peaks)
 
 
 def image_fidelity(images, s_ref, cal: Calibration) -> np.ndarray:
     """RMS difference (fraction of the peak) between each prepared image and the noise-free
-    paper-model image for the same direction (Fig. 7).
+    model image for the same direction (Fig. 7): the paper's model, with the calibrated slit
+    width, separations, source radius and slit amplitudes when the calibration fitted them.
 
     Raw (integer) images are prepared as the paper does (minimum subtracted, maximum
     scaled to 1); the simulated image then gets the same normalisation, so that the
     comparison is of shapes, not of the unknown gain.  Float images are taken as
     normalised already and compared with the simulation as it is.
     """
-    real = prepare_images(images)
+    real = prepare_image(np.asarray(images))
     sim = render(cal.sensor, s_ref)
     if np.issubdtype(np.asarray(images).dtype, np.integer):
         sim = sim - sim.min(axis=-1, keepdims=True)
@@ -430,9 +433,6 @@ def evaluate(joints_deg, images, cal: Calibration, ring, weights, zeta_hi_deg, m
     zeta, az = boresight_azimuth(s_ref)
     methods = tuple(methods or default_methods())
     unavailable = {}
-    if not ppe_available():
-        for m in PPE_METHODS:
-            unavailable[m] = "sail_rig.ppe not installed"
     run_methods = [m for m in methods if m not in unavailable]
     syn_images = render(cal.sensor, s_ref, rng=np.random.default_rng(seed)) if synthetic else None
     real, syn, truth = {}, {}, {}

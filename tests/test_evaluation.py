@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sail_rig.calibration import Calibration, N_PARAMS
-from sail_rig.estimation import PPE_METHODS, TEMPLATE, ppe_available
+from sail_rig.ppe import METHODS as PPE_METHODS
 from sail_rig.evaluation import (cumulative_error, error_vectors, evaluate, image_fidelity,
                                  reference_sun_vectors)
 from sail_rig.optics import angle_between, render, sun_from_angles
@@ -82,11 +82,10 @@ def _eq50_by_hand(err_deg, ok, grid):
 
 
 def _errors_by_hand(images, s_ref, cal, method):
-    from sail_rig.estimation import estimate_peaks
-    from sail_rig.optics import forward_peaks, inverse_sun_vector
+    from sail_rig.optics import inverse_sun_vector
+    from sail_rig.ppe import estimate_batch
 
-    prior = forward_peaks(cal.sensor, s_ref) if method == TEMPLATE else None
-    pk = estimate_peaks(images, cal.sensor, method, prior_peaks=prior)
+    pk = estimate_batch(images, cal.sensor, method)
     s_est = inverse_sun_vector(cal.sensor, np.where(pk.valid[:, None], pk.peaks, 0.0))
     ok = pk.valid & np.all(np.isfinite(s_est), axis=1)
     err = np.degrees(np.arccos(np.clip(np.sum(np.where(ok[:, None], s_est, s_ref) * s_ref, axis=1), -1, 1)))
@@ -97,7 +96,7 @@ def test_evaluate_table_against_known_truth():
     cal = _true_cal()
     s = survey(0.5, seed=4, n=400)
     images = s.images()
-    methods = (TEMPLATE,) + (("nlsq", "peak") if ppe_available() else ())
+    methods = ("nlsq", "peak")
     ev = evaluate(s.joints_deg, images, cal, s.grid.ring, s.grid.weights, np.degrees(s.grid.zeta_hi),
                   methods=methods, truth_sun_vectors=s.sun_vector, seed=11)
     s_ref = _eq51_by_hand(s.joints_deg, TRUE_LAB)
@@ -119,27 +118,25 @@ def test_evaluate_table_against_known_truth():
         y_err, y_ok, _ = _errors_by_hand(syn_images, s_ref, cal, m)
         y_mean, _ = _eq50_by_hand(y_err, y_ok, s.grid)
         assert ev.synthetic[m].stats.mean == pytest.approx(y_mean, rel=1e-6)
-    t = ev.real[TEMPLATE].stats
+    t = ev.real["nlsq"].stats
     # Errors are measured against Eq. 51 with the logged joints: 0.002 deg joint noise
     # plus the peak estimates (paper-model noise sigma_g).
-    assert 0.001 < t.rms < 0.02 and ev.synthetic[TEMPLATE].stats.rms < 0.02
+    assert 0.001 < t.rms < 0.02 and ev.synthetic["nlsq"].stats.rms < 0.02
     d = ev.to_dict()
     assert d["n"] == 400 and set(PPE_METHODS) <= set(d["methods"])
     assert d["usable"]["n_valid"] >= 395 and d["usable"]["n_planned"] == 400
-    cum = ev.cumulative("real")[TEMPLATE]
+    cum = ev.cumulative("real")["nlsq"]
     inner = s.grid.ring <= 6  # Fig. 11 at ring 6: the samples of rings 0..6 only
-    err, ok, _ = _errors_by_hand(images, s_ref, cal, TEMPLATE)
+    err, ok, _ = _errors_by_hand(images, s_ref, cal, "nlsq")
     w_ring = 2 * np.pi / s.grid.count * (np.cos(s.grid.zeta_lo) - np.cos(s.grid.zeta_hi))
     w = w_ring[s.grid.ring]
     assert cum["mean_deg"][6] == pytest.approx(np.sum((w * err)[inner & ok]) / np.sum(w[inner & ok]), rel=1e-6)
-    assert cum["mean_deg"][-1] == pytest.approx(means[TEMPLATE], rel=1e-6)
+    assert cum["mean_deg"][-1] == pytest.approx(means["nlsq"], rel=1e-6)
     assert 0.8 < d["fidelity"]["weighted_mean_percent"] < 1.2
-    if not ppe_available():
-        assert all(d["methods"][m]["available"] is False for m in PPE_METHODS)
-        assert "unavailable" in ev.table()
-    else:
-        assert d["methods"]["nlsq"]["performance_index"] == pytest.approx(means["peak"] / means["nlsq"], rel=1e-6)
-        assert d["methods"]["nlsq"]["performance_index"] > 2  # NLSQ well ahead of peak detection
+    assert d["methods"]["nlsq"]["performance_index"] == pytest.approx(means["peak"] / means["nlsq"], rel=1e-6)
+    assert d["methods"]["nlsq"]["performance_index"] > 2  # NLSQ well ahead of peak detection
+    # A method not run is listed as such, never silently dropped.
+    assert d["methods"]["linear_phase"]["available"] is False
 
 
 def test_unusable_samples_are_invalid_with_their_reason():
@@ -152,13 +149,13 @@ def test_unusable_samples_are_invalid_with_their_reason():
     images[[5, 6]] = 0.0  # no signal
     images[9, 100] = np.nan
     ev = evaluate(joints, images, cal, s.grid.ring, s.grid.weights, np.degrees(s.grid.zeta_hi),
-                  methods=(TEMPLATE,), synthetic=True, n_planned=150)
-    r = ev.real[TEMPLATE]
+                  methods=("nlsq",), synthetic=True, n_planned=150)
+    r = ev.real["nlsq"]
     assert not r.valid[[3, 40, 77, 5, 6, 9]].any()
     assert list(r.reason[[3, 40, 77]]) == ["non-finite joint angles"] * 3
     assert list(r.reason[[5, 6]]) == ["no signal (flat image)"] * 2 and r.reason[9] == "non-finite pixels"
     assert np.isnan(ev.fidelity[[3, 5, 9]]).all() and np.isfinite(ev.fidelity[0])
-    assert not ev.synthetic[TEMPLATE].valid[[3, 40, 77]].any() and ev.synthetic[TEMPLATE].valid[[5, 6]].all()
+    assert not ev.synthetic["nlsq"].valid[[3, 40, 77]].any() and ev.synthetic["nlsq"].valid[[5, 6]].all()
     u = ev.usability
     assert (u.n_planned, u.n_recorded) == (150, 120) and u.n_valid == r.valid.sum() <= 114
     assert u.not_valid["not recorded"] == 30 and u.not_valid["non-finite joint angles"] == 3

@@ -25,9 +25,12 @@ parameters of Eq. 51, the Table 3 evaluation, a CSV export of the evaluation sur
 and the report (HTML and PDF), into one folder. Each step is the command an operator
 types on the real rig; each is printed before it runs.
 
-The simulated unit is not Table 1's: it has construction and mounting parameters of
-its own, which the calibration has to find, and images with the effects the paper's
-model lacks (use --paper-model for the paper's images).
+The simulated unit is as imperfect as a real one: construction and mounting parameters
+of its own, which the calibration has to find; optics off Table 1 by manufacturing
+tolerances, which the image model fits; encoders that do not read the true angles; a
+lamp that is not the sun; and images with the effects the paper's model lacks.
+--unit-seed N draws another unit within the tolerances; --paper-model keeps the
+paper's model exactly (Table 1 optics, its image and noise, perfect encoders).
 """
 
 
@@ -44,7 +47,10 @@ def add_arguments(parser):
                         help="simulator seed (the evaluation survey uses SEED + 1)")
     add_overwrite(parser, "replace the results of an earlier demo in the output folder (only a folder the "
                           "demo wrote, recognised by its marker file; anything else in it is left alone)")
-    parser.add_argument("--paper-model", action="store_true", help="simulated sensor with the paper's image model only")
+    parser.add_argument("--paper-model", action="store_true",
+                        help="the paper's model: Table 1 optics, its image and noise, perfect encoders, the sun")
+    parser.add_argument("--unit-seed", type=integer(0, 2**31), default=None, metavar="N",
+                        help="simulated unit N drawn within the manufacturing tolerances (default: the reference unit)")
     parser.add_argument("--no-report", action="store_true", help="skip the report (HTML and PDF)")
 
 
@@ -86,6 +92,8 @@ def run(args) -> int:
     prepare_folder(out, args.overwrite)
     cal_run, eval_run, cal = out / "calibration_survey.h5", out / "evaluation_survey.h5", out / "calibration.json"
     common = ["--sim", "--n", str(args.n), "--quiet"] + (["--paper-model"] if args.paper_model else [])
+    if args.unit_seed is not None:
+        common += ["--unit-seed", str(args.unit_seed)]
     steps = [
         ("calibration survey", ["survey", *common, "--seed", str(args.seed), "--out", str(cal_run)]),
         ("evaluation survey", ["survey", *common, "--evaluation", "--seed", str(args.seed + 1),

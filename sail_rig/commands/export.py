@@ -33,7 +33,6 @@ def run(args) -> int:
     import numpy as np
 
     from sail_rig.cli import UserError
-    from sail_rig.estimation import ppe_available
     from sail_rig.export import build, images_dataset, to_dataset, write_csv, write_images_csv, write_netcdf
 
     from ._common import load_calibration, load_run, refuse_overwrite
@@ -53,8 +52,6 @@ def run(args) -> int:
         parent = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(parent):
             raise UserError(f"{path}: no such directory {parent}")
-    if not ppe_available():
-        raise UserError("the estimators (sail_rig.ppe) are not installed in this build; nothing to export")
     cal = load_calibration(args.cal) if args.cal else None
     run_data = load_run(args.run)
     ex = build(run_data, cal, cal_name=os.path.basename(args.cal) if args.cal else "")

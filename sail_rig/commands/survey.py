@@ -67,7 +67,11 @@ def add_arguments(p):
                    help="simulated rig: random seed (default: the configuration's [sim] seed, 1)")
     p.add_argument("--fault-rate", type=number(0, 0.5, hi_open=True), default=0.0, metavar="P",
                    help="with --wire: the share of the emulators' replies dropped or corrupted, e.g. 0.01")
-    p.add_argument("--paper-model", action="store_true", help="simulated sensor: the paper's image model only")
+    p.add_argument("--paper-model", action="store_true",
+                   help="simulated rig: the paper's model (Table 1 optics, its image and noise, perfect encoders)")
+    p.add_argument("--unit-seed", type=seed, default=None, metavar="N",
+                   help="simulated rig: draw unit N within the manufacturing tolerances "
+                        "(default: the reference unit, the same in every survey)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--capture-log", metavar="FILE", help=argparse.SUPPRESS)  # reliability tests: point, sha1
@@ -81,7 +85,7 @@ MAX_SETTLE_S = 600.0
 RESUME_CHECKED = {"n": "n", "zeta_max": "zeta_max_deg", "rings": "n_rings", "az_offset": "az_offset",
                   "settle": "settle_s", "order": "order", "evaluation": "plan", "wire": "wire",
                   "realtime": "realtime", "seed": "seed", "fault_rate": "fault_rate", "paper_model": "paper_model",
-                  "theta1": "theta1_deg", "no_overlap": "overlap_readout"}
+                  "theta1": "theta1_deg", "no_overlap": "overlap_readout", "unit_seed": "unit_seed"}
 NOT_WITH_RESUME = ("out", "overwrite", "note")
 
 
@@ -231,6 +235,17 @@ def _fmt(seconds: float) -> str:
     return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
 
 
+def _print_prediction(plan) -> None:
+    """What a calibration from this plan should give (sail_rig.predicted_accuracy); never stops a survey."""
+    try:
+        from sail_rig.predicted_accuracy import predict_for_plan
+
+        for line in predict_for_plan(plan).lines():
+            print(line)
+    except Exception as exc:  # noqa: BLE001 - a forecast is advice, the survey is the job
+        print(f"predicted calibration: not available ({type(exc).__name__}: {exc})")
+
+
 def _new_run(args):
     """(rig, plan, options, path, lock) of a new run: options checked, the file's writer lock held."""
     from sail_rig.config import load_config, sim_config
@@ -247,12 +262,13 @@ def _new_run(args):
     config = sim_config() if args.sim else load_config(args.config)
     if args.rings > args.n:
         raise UserError(f"--rings {args.rings} is more than --n {args.n} points: every ring needs at least one")
-    if (args.wire or args.realtime or args.paper_model) and config.sensor.driver != "sim":
-        raise UserError("--wire, --realtime and --paper-model are for the simulated rig")
+    if (args.wire or args.realtime or args.paper_model or args.unit_seed is not None) \
+            and config.sensor.driver != "sim":
+        raise UserError("--wire, --realtime, --paper-model and --unit-seed are for the simulated rig")
     if args.fault_rate and not args.wire:
         raise UserError("--fault-rate injects faults on the wire: give --wire pty or --wire tcp")
     options = RigOptions(wire=args.wire, realtime=args.realtime, seed=args.seed, paper_model=args.paper_model,
-                         fault_rate=args.fault_rate)
+                         fault_rate=args.fault_rate, unit_seed=args.unit_seed)
     theta1 = theta1_option(args.theta1)
     v, acc = axis_speeds(config)
     try:  # every value was checked above; this refuses a combination before anything is touched
@@ -344,6 +360,7 @@ def run(args) -> int:
     print(f"plan: {plan.name}, {plan.n} points to {plan.parameters.get('zeta_max_deg', 0):g} deg, order {order}; "
           f"estimated duration on the real rig {_fmt(est.total_s)} for {est.n} points "
           f"(moves {_fmt(est.motion_s)})")
+    _print_prediction(plan)
     progress = Progress(quiet=args.quiet, eta=PlanEta(est))
     observers = [progress]
     if args.capture_log:

@@ -791,10 +791,11 @@ class MainWindow(QtWidgets.QMainWindow):
         self.hub.engine_observer(ev)
         if ev.kind == "recorded":
             joints = np.asarray(ev.data.get("joints_deg"), dtype=float)
-            truth = None
-            world = getattr(self.rig, "world", None)
-            if world is not None:
-                truth = world.true_sun_vector(joints)
+            truth = ev.data.get("truth_sun_vector")  # the simulator's, at the true joints (not the encoders')
+            if truth is None:
+                world = getattr(self.rig, "world", None)
+                if world is not None:
+                    truth = world.true_sun_vector(joints)
             self.analysis.submit(ev.data["image"], joints, truth, ev.point,
                                  exposure=ev.data.get("exposure", float("nan")), sample=ev.n_done)
 
