@@ -55,9 +55,10 @@ DEG = 180.0 / math.pi
 
 # How each parameter is shown to a person (terminal, report, window): unit and factor from SI.
 # One table for every place, so psi is in mrad everywhere (JSON stays SI).
-DISPLAY_UNITS = {"h": ("mm", 1e3), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("mrad", 1e3),
+DISPLAY_UNITS = {"h": ("mm", 1e3), "rho_x": ("µm", 1e6), "rho_y": ("µm", 1e6), "psi": ("mrad", 1e3),
                  "phi": ("mrad", 1e3), "eta1": ("deg", DEG), "eta2": ("deg", DEG)}
-LAMP_DISTANCE_UNIT = ("1e-3 lamp distance", 1e3)  # r1_x, r1_y, r2_x, r2_y, r2_z
+# r1_x, r1_y, r2_x, r2_y, r2_z are offsets over the lamp distance: the angle they subtend, in mrad
+LAMP_DISTANCE_UNIT = ("mrad", 1e3)
 
 
 def display_unit(name: str) -> tuple[str, float]:

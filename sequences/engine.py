@@ -185,6 +185,7 @@ class Engine:
         self.events = Dispatcher(observers)
         self.state = State.IDLE
         self._pause = threading.Event()
+        self._held = threading.Event()  # hold(): the point in progress is taken afresh on resume
         self._abort = threading.Event()
         self._wake = threading.Event()
         self._lock = threading.Lock()
@@ -202,7 +203,16 @@ class Engine:
         """Finish the current point, then hold with the stage stopped."""
         self._pause.set()
 
+    def hold(self) -> None:
+        """Stop the table now (decelerating) and hold the plan: the point in progress is not
+        recorded and is taken afresh on ``resume()``.  Unlike ``abort()`` the run does not end."""
+        self._held.set()
+        self._pause.set()
+        self._wake.set()
+        self._stop_stage()
+
     def resume(self) -> None:
+        self._held.clear()
         self._pause.clear()
         self._wake.set()
 
@@ -340,11 +350,25 @@ class Engine:
     def _check_abort(self) -> None:
         if self._abort.is_set():
             raise _Aborted()
+        if self._held.is_set():
+            raise _Held()
 
     def _stage_retries(self) -> int:
         return int(getattr(self.stage, "retry_count", 0) or 0)
 
     def _run_point(self, point: Point, pending=None, nxt: Point | None = None):
+        """One point; after a hold() it is taken afresh from its move (any move started during
+        its readout was stopped by the hold)."""
+        while True:
+            try:
+                return self._run_point_once(point, pending, nxt)
+            except _Held:
+                pending = None
+                self._wait_while_paused(point, stop=True)
+                if self._abort.is_set():
+                    raise _Aborted() from None
+
+    def _run_point_once(self, point: Point, pending=None, nxt: Point | None = None):
         """Move, settle, capture, record one point.  With ``nxt`` (readout overlap) the move to
         ``nxt`` starts as soon as the measurement has ended and the image is read meanwhile;
         returns that move, ``(nxt, status)``, for the next call to wait on (``pending``)."""
@@ -361,6 +385,7 @@ class Engine:
                 if pending is not None and pending[0] is point and self._wait_pending(point, pending[1]):
                     pending = None
                 else:
+                    self._check_abort()  # a hold() that cancelled the pending move: no move now
                     self._move(point, step)
             elif isinstance(step, Settle):
                 t0 = self._now()
@@ -395,6 +420,8 @@ class Engine:
         except MoveCancelled:
             if self._abort.is_set():
                 raise _Aborted() from None
+            if self._held.is_set():
+                raise _Held() from None
             raise
         finally:
             self.timing["move_s"] += self._now() - t0
@@ -566,32 +593,42 @@ class Engine:
         self.writer.append(sample, truth=truth)
         self.timing["record_s"] += self._now() - t0
         self._emit("recorded", point, joints_deg=actual.tolist(), image=np.asarray(frame.image).copy(),
-                   retries=retries, ring=point.ring,
+                   retries=retries, ring=point.ring, exposure=sample["exposure"],
                    # a simulated rig's true sun vector (the logged joints are the encoders', not the truth)
                    truth_sun_vector=None if not truth else np.asarray(truth["sun_vector"], dtype=float).tolist())
 
     def _checkpoint(self, point: Point, pending=None) -> bool:
         """Hold here if a pause was asked for (True: it held).  A move to the next point started
-        during the readout is let finish first, so the table holds at rest at a point."""
+        during the readout is let finish first, so the table holds at rest at a point (unless a
+        hold() stopped it)."""
         if not self._pause.is_set():
             return False
         if pending is not None:
             try:
                 self._wait_move(pending[1])
-            except MoveCancelled:
+            except (MoveCancelled, _Held):
                 pass
-        self._stop_stage()
-        self._set_state(State.PAUSED, point)
+        self._wait_while_paused(point, stop=True)
+        return True
+
+    def _wait_while_paused(self, point: Point, stop: bool) -> None:
+        if stop:
+            self._stop_stage()
+        self._set_state(State.PAUSED, point, held=self._held.is_set())
         while self._pause.is_set() and not self._abort.is_set():
             self._wake.wait(0.1)
             self._wake.clear()
+        self._held.clear()
         if not self._abort.is_set():
             self._set_state(State.RUNNING, point)
-        return True
 
 
 class _Aborted(Exception):
     pass
+
+
+class _Held(Exception):
+    """hold() was called: leave the point in progress, hold, then take it afresh."""
 
 
 def _truth_from_frame(frame) -> dict | None:

@@ -17,7 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sail_rig.errors import UserError
+
 from .analysis import Analysis, Estimator
+from .wording import describe_error, plain
 
 log = logging.getLogger("sail_rig.gui")
 
@@ -38,6 +41,8 @@ class Hub:
         self.joints_deg: np.ndarray | None = None
         self.joints_time = 0.0
         self.moving = False
+        self.motor_states: tuple | None = None  # drivers.stage.MotorState per axis, when the stage reports it
+        self.motor_time = 0.0
         self.analysis: Analysis | None = None  # latest estimated image
         self.point_results: collections.deque[Analysis] = collections.deque()  # every recorded point
         self._seq = 0
@@ -70,17 +75,29 @@ class AnalysisThread:
         self._points: collections.deque = collections.deque()
         self._live = None
         self._stop = False
+        self.busy = False  # estimating a job now
         self.busy_s = 0.0
         self._thread = threading.Thread(target=self._loop, name="gui-analysis", daemon=True)
         self._thread.start()
 
-    def submit(self, image, joints_deg=None, truth=None, point=None) -> None:
+    def submit(self, image, joints_deg=None, truth=None, point=None, exposure=float("nan"),
+               sample: int | None = None) -> None:
         with self._cond:
             if point is None:
-                self._live = (image, joints_deg, truth, None)
+                self._live = (image, joints_deg, truth, None, exposure, None)
             else:
-                self._points.append((image, joints_deg, truth, point))
+                self._points.append((image, joints_deg, truth, point, exposure, sample))
             self._cond.notify()
+
+    @property
+    def backlog(self) -> int:
+        return len(self._points)
+
+    @property
+    def idle(self) -> bool:
+        """No survey point waiting or being estimated (its result, if any, is in the hub already)."""
+        with self._cond:
+            return not self._points and not self.busy
 
     def _loop(self) -> None:
         while True:
@@ -96,14 +113,19 @@ class AnalysisThread:
                 else:
                     job, self._live = self._live, None
                     with_model = True
+                self.busy = job[3] is not None  # a survey point (live frames never end)
             t0 = time.perf_counter()
             try:
-                image, joints, truth, point = job
-                a = self.estimator.analyse(image, joints, truth, point, with_model=with_model)
+                image, joints, truth, point, exposure, sample = job
+                a = self.estimator.analyse(image, joints, truth, point, with_model=with_model, exposure=exposure,
+                                           sample=sample)
             except Exception as exc:
-                self.hub.message("warning", f"estimation failed: {type(exc).__name__}: {exc}")
+                self.hub.message("warning", f"estimation failed: {exc}")
+                log.exception("estimation failed")
             else:
                 self.hub.set_analysis(a)
+            finally:
+                self.busy = False
             self.busy_s += time.perf_counter() - t0
 
     def close(self, timeout: float = 5.0) -> None:
@@ -117,8 +139,11 @@ class RigMonitor:
     """Polls the joint angles, and captures live frames while no survey runs."""
 
     def __init__(self, rig, hub: Hub, analysis: AnalysisThread, poll_s: float = 0.05,
-                 live_period_s: float = 0.1):
+                 live_period_s: float = 0.1, motor_period_s: float = 1.0):
         self.rig = rig
+        self.motor_period_s = motor_period_s  # motor state (on/off, reference, alarms): one controller read
+        self._last_motor = -1e9
+        self.motor_now = threading.Event()  # set after a command: read the motor state at once
         self.hub = hub
         self.analysis = analysis
         self.poll_s = poll_s
@@ -137,7 +162,8 @@ class RigMonitor:
         now = time.monotonic()
         if now - self._errors.get(what, -1e9) > 5.0:  # at most one message per 5 s per source
             self._errors[what] = now
-            self.hub.message("fault", f"{what}: {type(exc).__name__}: {exc}")
+            self.hub.message("fault", f"{what}: {plain(str(exc))}")
+            log.warning("%s: %r", what, exc)
 
     def _truth(self, frame, joints):
         world = getattr(self.rig, "world", None)
@@ -156,6 +182,15 @@ class RigMonitor:
             except Exception as exc:
                 self._report("stage", exc)
             now = time.monotonic()
+            read_motors = getattr(self.rig.stage, "motor_state", None)
+            if callable(read_motors) and (self.motor_now.is_set() or now - self._last_motor >= self.motor_period_s):
+                self.motor_now.clear()
+                self._last_motor = now
+                try:
+                    self.hub.motor_states = tuple(read_motors())
+                    self.hub.motor_time = time.time()
+                except Exception as exc:
+                    self._report("motor state", exc)
             if self.live.is_set() and now - self._last_capture >= self.live_period_s:
                 if self.sensor_lock.acquire(blocking=False):
                     try:
@@ -164,7 +199,8 @@ class RigMonitor:
                             frame = self.rig.sensor.capture()
                             self.captures += 1
                             joints = self.hub.joints_deg
-                            self.analysis.submit(frame.image, joints, self._truth(frame, joints))
+                            self.analysis.submit(frame.image, joints, self._truth(frame, joints),
+                                                 exposure=getattr(frame, "exposure", float("nan")))
                     except Exception as exc:
                         self._report("sensor", exc)
                         self._last_capture = now + 1.0  # back off
@@ -181,7 +217,7 @@ class RigMonitor:
 
 
 # ------------------------------------------------------------------------- survey
-class SurveySetupError(Exception):
+class SurveySetupError(UserError):
     pass
 
 
@@ -194,12 +230,7 @@ def build_survey(rig, plan, out_path, observers=(), note: str = "", overwrite: b
     """
     from sail_rig.session import RigOptions, create_run, make_engine
 
-    names = [a.name for a in rig.config.stage.axes]
-    bad = plan.preflight(rig.stage.limits(), names)
-    if bad:
-        more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
-        raise SurveySetupError(f"pre-flight check: {len(bad)} target(s) outside the software limits, nothing "
-                               "moved: " + "; ".join(map(str, bad[:3])) + more)
+    _preflight(rig, plan)
     if options is None:
         world = getattr(rig, "world", None)
         options = RigOptions(realtime=bool(world is not None and world.realtime))
@@ -210,6 +241,60 @@ def build_survey(rig, plan, out_path, observers=(), note: str = "", overwrite: b
         writer.close()
         raise
     return engine, writer
+
+
+def _preflight(rig, plan) -> None:
+    names = [a.name for a in rig.config.stage.axes]
+    bad = plan.preflight(rig.stage.limits(), names)
+    if bad:
+        more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
+        raise SurveySetupError(f"{len(bad)} survey target(s) are outside the software limits, nothing "
+                               "moved: " + "; ".join(map(str, bad[:3])) + more)
+
+
+def build_resume(rig, path, observers=()):
+    """Continue an interrupted run on the window's rig, as ``sail-rig survey --resume`` does
+    (``sail_rig.session``: the plan rebuilt from the file, ``RunWriter.reopen``, the same engine).
+
+    Returns (Resumed, engine, writer).  Raises ``SurveySetupError`` (in plain words) when the run is
+    complete, or was recorded on another rig or simulated unit than this window's.
+    """
+    from pathlib import Path
+
+    from sail_rig.runfile import RunWriter
+    from sail_rig.runlock import WriterLock
+    from sail_rig.session import continue_clock_after, make_engine, read_resume_info, resume_mismatch
+
+    from .runs import describe_run
+
+    path = Path(path)
+    # The writer lock first, as the survey command does: a run another process writes is refused
+    # (RunFileLocked, naming it) before anything is read or moved.
+    lock = WriterLock.acquire(path, "resume in the window")
+    try:
+        info = read_resume_info(path)
+        if info.n_recorded >= info.plan.n:
+            raise SurveySetupError(f"{path.name}: all {info.plan.n} points are recorded already; nothing to resume")
+        try:
+            sensor_id = rig.sensor.identify()
+        except Exception:
+            sensor_id = None
+        why = resume_mismatch(info, rig, sensor_id, describe_run(path).sensor_id)
+        if why:
+            raise SurveySetupError(f"{path.name} cannot be continued on this rig: {why}")
+        _preflight(rig, info.plan)
+        if info.last_time is not None:
+            continue_clock_after(rig, info.last_time)  # a modelled clock never runs behind the file's times
+        writer = RunWriter.reopen(path, lock=lock)
+    except BaseException:
+        lock.release()
+        raise
+    try:
+        engine = make_engine(rig, info.plan, writer, observers=list(observers))
+    except BaseException:
+        writer.close()
+        raise
+    return info, engine, writer
 
 
 class SurveyRunner:
@@ -242,7 +327,8 @@ class SurveyRunner:
             self.summary = self.engine.run()
         except BaseException as exc:  # the engine reports faults as events; this is the last resort
             self.error = exc
-            self.hub.message("fault", f"survey stopped: {type(exc).__name__}: {exc}")
+            self.hub.message("fault", f"survey stopped: {describe_error(exc)}")
+            log.exception("survey runner")
         finally:
             try:
                 self.writer.close()
