@@ -126,6 +126,9 @@ def check_stage(stage, config, notes=(), referencing: bool = False) -> list[Chec
                                      f"`{_stage_cmd(config)} home --enable`")
         elif all(s.referenced for s in states):
             add("reference", "ok", "every axis referenced" + (f" ({'; '.join(notes)})" if notes else ""))
+        elif referencing:
+            add("reference", "info", "not referenced yet: " + ", ".join(s.axis for s in states if not s.referenced)
+                + "; homed (or taken as referenced) before the first move")
         else:
             add("reference", "warn", "not referenced: " + ", ".join(s.axis for s in states if not s.referenced)
                 + " (positions count from where the table stood at power-up; a run recorded after "

@@ -97,21 +97,27 @@ def recall(stage, stage_config) -> list[str]:
     states = stage.motor_state()
     actual = np.asarray(stage.actual_deg(), dtype=float)
     tol = max(float(getattr(stage_config, "position_tolerance_deg", 0.05)), 0.01)
-    keep, lost = [], []
+    keep, cycled, still = [], [], []
     for i, s in enumerate(states):
         was_on, ref = bool(entry["enabled"][i]), bool(entry["referenced"][i])
-        if (was_on and not s.enabled) or (entry["lost"][i] and not s.referenced):
-            lost.append(s.axis)
+        if was_on and not s.enabled:
+            cycled.append(s.axis)
+        elif entry["lost"][i] and not s.referenced:
+            still.append(s.axis)
         elif ref and was_on and s.enabled and abs(actual[i] - float(entry["actual_deg"][i])) <= tol:
             keep.append(s.axis)
     notes = []
     if keep:
         stage.mark_referenced(keep)
         notes.append(f"axes {', '.join(keep)} referenced (homed earlier; motors on since, positions as left)")
-    if lost and hasattr(stage, "mark_lost"):
-        stage.mark_lost(lost)
-        notes.append(f"axes {', '.join(lost)}: positions lost since the last session (motors found off that "
+    if cycled and hasattr(stage, "mark_lost"):
+        stage.mark_lost(cycled)
+        notes.append(f"axes {', '.join(cycled)}: positions lost since the last session (motors found off that "
                      "were left on: a power cycle?); home them")
+    if still and hasattr(stage, "mark_lost"):
+        stage.mark_lost(still)
+        notes.append(f"axes {', '.join(still)}: positions lost (an earlier session saw the controller restart) "
+                     "and not homed since; home them")
     return notes
 
 
@@ -171,7 +177,7 @@ def plan_resume(stage, attrs: dict, n_recorded: int, *, home: bool, assume: bool
         except ValueError:
             reasons.append("the run file says so")
     if any(s.position_lost for s in states):
-        reasons.append("the stage lost its positions (motors found off that were left on)")
+        reasons.append("the stage says its positions were lost and not homed since")
     if not all(s.referenced for s in states) and all(not s.enabled for s in states):
         actual = np.asarray(stage.actual_deg(), dtype=float)
         if np.all(np.abs(actual) < 1e-3):

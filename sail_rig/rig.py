@@ -145,8 +145,9 @@ def diagnose(exc: PortError, port: str, baudrate: int | None, expected: str, key
     if found is None:
         return exc
     if found.kind != expected:
-        return exc.with_cause(f"{found.describe()} here, not {probe.KIND_NAMES.get(expected, expected)}: "
-                              "are the stage and sensor ports swapped?")
+        question = ("are the stage and sensor ports swapped?" if "ss330" in (found.kind, expected)
+                    else f"is `{key.split('.')[0]}.driver` right?")
+        return exc.with_cause(f"{found.describe()} here, not {probe.KIND_NAMES.get(expected, expected)}: {question}")
     if found.baudrate and baudrate and found.baudrate != baudrate:
         return exc.with_cause(f"{found.describe()}, not at the configured {baudrate}: set {key} = {found.baudrate}")
     return exc

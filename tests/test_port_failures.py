@@ -244,7 +244,7 @@ def test_modbus_refused_and_no_reply(tmp_path, capsys, esp_pty, nsp_pty):
     cfg = rig_file(tmp_path, esp_pty[1], nsp_pty[1], stage_driver="modbus")  # the ESP301 where the drives should be
     line = one_line(capsys, main(["stage", "--config", str(cfg), "status"]))
     assert line.startswith(f"sail-rig stage: stage (AZ Modbus) on {esp_pty[1]}: station 1 does not answer (2 tries")
-    assert "an ESP301 controller answers" in line and "swapped" in line
+    assert "an ESP301 controller answers" in line and line.endswith("not Modbus RTU drives: is `stage.driver` right?)")
 
 
 # ------------------------------------------------------------------ one line from a fresh process, and the window

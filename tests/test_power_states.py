@@ -181,3 +181,50 @@ def test_a_position_jump_at_rest_is_lost_positions():
     st.zero[0] += 10.0  # the reading now says 0 where it said 10
     with pytest.raises(PositionLost, match="reads 0.0000 deg at rest"):
         st.move([12, 0, 0])
+
+
+# ------------------------------------------------------------------ the reference between processes
+def test_the_reference_is_remembered_between_sessions_and_lapses_with_a_power_cycle(tmp_path):
+    from sail_rig.config import parse_config
+    from sail_rig.rig import close_stage, open_stage
+    from sim_backends.link import TcpServer
+
+    emu = Esp301Emulator(real_model(5))
+    with TcpServer(emu) as srv:
+        cfg = parse_config(f'[stage]\ndriver = "esp301"\nport = "{srv.url}"\ntimeout_s = 0.2\n'
+                           '[stage.axes.X]\nvelocity_deg_s = 100\nacceleration_deg_s2 = 400\n'
+                           '[sensor]\ndriver = "ss330"\nport = "/dev/null"\n')
+
+        def session():
+            st, notes = open_stage(cfg)
+            return st, notes, st.motor_state()
+
+        st, notes, states = session()
+        assert not any(s.referenced for s in states) and notes == []  # nothing remembered yet
+        st.enable()
+        st.home().wait(30)
+        close_stage(st, cfg.stage)
+        st, notes, states = session()  # the next process
+        assert all(s.referenced for s in states) and "homed earlier" in notes[0]
+        st.move([0.5, 0, 0]).wait(30)
+        close_stage(st, cfg.stage)
+        st, notes, states = session()
+        assert all(s.referenced for s in states)  # moved by sail-rig: still the same frame
+        close_stage(st, cfg.stage)
+        emu.power_cycle()  # while no sail-rig runs
+        st, notes, states = session()
+        assert all(s.position_lost and not s.referenced for s in states) and "power cycle" in notes[0]
+        with pytest.raises(PositionLost):
+            st.enable(), st.move([1, 0, 0])
+        close_stage(st, cfg.stage)
+        st, notes, states = session()
+        assert all(s.position_lost for s in states) and "not homed since" in notes[0]  # still lost
+        st.enable()
+        st.disable()  # motors off by hand: the reference lapses (a power cycle could not be told)
+        st.enable()
+        st.home().wait(30)
+        st.disable()
+        close_stage(st, cfg.stage)
+        st, notes, states = session()
+        assert not any(s.referenced or s.position_lost for s in states)
+        close_stage(st, cfg.stage)

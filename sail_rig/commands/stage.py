@@ -118,7 +118,7 @@ def run(args) -> int:
                         print(f"alarm {s.axis}: {s.alarm_code:#x} {s.alarm_text}")
                 for n in notes:
                     print(f"note: {n}")
-                if not all(s.referenced for s in states):
+                if not all(s.referenced for s in states) and not any(s.position_lost for s in states):
                     print("note: axes not referenced count from where the table stood at power-up; "
                           "`home` references them")
             return 0

@@ -507,7 +507,8 @@ def _note_lost_positions(summary, writer, engine) -> bool:
         return False
     point = engine.current_point.index if engine.current_point is not None else None
     try:
-        writer.set_attrs(stage_positions_lost=positions_lost_attr(str(err), point))
+        writer.set_attrs(stage_positions_lost=positions_lost_attr(
+            f"positions lost on axis {', '.join(err.axes)}: {err.detail}", point))
     except Exception:  # the file stays consistent without the note; --resume still checks the stage
         pass
     return True
