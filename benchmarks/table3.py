@@ -6,13 +6,14 @@ several noise seeds), for every algorithm: the solid-angle-weighted mean angle e
 the max over all seeds and the valid count.
 
 The paper's algorithms, as written (labelled "paper"):
-  * linear phase: one pass of Eq. 31 (no refinement), overlapping peaks ignored in three-peak
-    images only (no setting-aside of partial overlaps in four-peak images);
+  * linear phase: one pass of Eq. 31 (no refinement) over the low-frequency bins k = 1..64
+    (N/4; the paper names no band), overlapping peaks ignored in three-peak images only (no
+    setting-aside of partial overlaps in four-peak images);
   * NLSQ: the Gaussian of Eq. 39 with the width "determined empirically" -- the least-squares
     Gaussian to the model's pixel response -- fitted (Eqs. 42-47) to the whole image for a fixed
     number of Gauss-Newton iterations from the centroid starts.
-The enhanced ones (labelled "enhanced", the project's defaults): linear phase refined three times
-with partial overlaps set aside; NLSQ with the Gaussian width that removes the pixel-phase bias,
+The enhanced ones (labelled "enhanced", the project's defaults): linear phase over every bin below
+Nyquist, refined three times, with partial overlaps set aside; NLSQ with the Gaussian width that removes the pixel-phase bias,
 fitted within 5 pixels of each peak; and the model-template NLSQ (the illumination model's own
 pixel response as template), which the paper does not have.
 
@@ -42,6 +43,7 @@ from sail_rig.ppe.nlsq import gaussian_sigma  # noqa: E402
 from sail_rig.survey import ring_grid, weighted_stats  # noqa: E402
 
 PAPER = {"peak": 0.260, "centroid": 0.085, "linear_phase": 0.021, "nlsq": 0.025}
+PAPER_LP_BINS = 64  # "low-frequency" bins of the paper's linear phase (N/4: our reading; the paper names none)
 
 
 def variants(p: SensorParams) -> dict:
@@ -49,7 +51,7 @@ def variants(p: SensorParams) -> dict:
     return {
         "peak": ("peak", {}, "Peak detection", 0.260, 2.0),
         "centroid": ("centroid", {}, "Centroiding", 0.085, 2.0),
-        "linear_phase_paper": ("linear_phase", {"iterations": 1, "exclude_px": 0.0},
+        "linear_phase_paper": ("linear_phase", {"iterations": 1, "exclude_px": 0.0, "n_bins": PAPER_LP_BINS},
                                "Linear phase (paper: 1 pass)", 0.021, None),
         "linear_phase": ("linear_phase", {}, "Linear phase (enhanced)", 0.021, 0.1),
         "nlsq_paper": ("nlsq", {"sigma": gaussian_sigma(p, how="fit"), "half_width": None, "iterations": 4},
@@ -118,9 +120,10 @@ def ablation(p: SensorParams, grid, seed: int) -> dict:
     sf = gaussian_sigma(p, how="fit")
     out = {"nlsq_paper_sigma_factor": {f"{f:g}": mean("nlsq", sigma=sf * f, half_width=None, iterations=4)
                                        for f in SIGMA_FACTORS}}
-    out["linear_phase"] = {f"passes {it}, partial overlaps {'set aside' if ex else 'kept'}":
-                           mean("linear_phase", iterations=it, **({} if ex else {"exclude_px": 0.0}))
-                           for it in (1, 3) for ex in (False, True)}
+    out["linear_phase"] = {f"bins 1..{nb if nb else p.n_pixels // 2 - 1}, passes {it}, partial overlaps "
+                           f"{'set aside' if ex else 'kept'}":
+                           mean("linear_phase", iterations=it, n_bins=nb, **({} if ex else {"exclude_px": 0.0}))
+                           for nb in (PAPER_LP_BINS, None) for it in (1, 3) for ex in (False, True)}
     return out
 
 
@@ -148,11 +151,14 @@ def verdicts(res):
 EXPLANATION = """\
 What separates the paper's 0.021 (LP) and 0.025 (NLSQ) from this implementation (see the
 ablation above, on the first survey):
-  * Linear phase: the mean is dominated by a few gross errors in four-peak images whose peaks of the
-    two axes partly overlap: the paper's LP (which ignores overlapping peaks only when detection
-    merged them into three) keeps such a peak in its sub-image.  Setting those peaks aside is what
-    brings the mean down; the refinement passes change little.  With them kept, the paper's own
-    algorithm gives {lp_paper:.4f} deg here against its 0.021: most of the paper's figure is explained.
+  * Linear phase: with the slope fitted over the low-frequency bins (1..64), the mean is dominated
+    by a few gross errors in four-peak images whose peaks of the two axes partly overlap: the
+    paper's LP (which ignores overlapping peaks only when detection merged them into three) keeps
+    such a peak in its sub-image.  Setting those peaks aside brings the mean down; the refinement
+    passes change little.  With them kept, the paper's own algorithm gives {lp_paper:.4f} deg here
+    against its 0.021: most of the paper's figure is explained.  The enhanced LP also fits every bin
+    below Nyquist: the magnitude weight gives each bin its share of the pattern's power, and the
+    bins above N/4 (the pattern is about a pixel wide) carry a third of the slope's information.
   * NLSQ: the Gaussian's width "determined empirically".  With the least-squares Gaussian to the
     model's pixel response (sigma {ps:.3f} px; the enhanced NLSQ uses {es:.3f} px, the width without a
     pixel-phase bias) the paper's NLSQ gives {nl_paper:.4f} deg, far below 0.025.  The error grows fast
@@ -198,7 +204,7 @@ def main():
               f"median {r['median_error_deg']:.4f}, max {r['max_error_deg']:.3f}")
     print("Ablation (first survey): linear phase")
     for k, r in ab["linear_phase"].items():
-        print(f"  {k:40s} mean {r['mean_error_deg']:.4f} deg, median {r['median_error_deg']:.4f}, "
+        print(f"  {k:52s} mean {r['mean_error_deg']:.4f} deg, median {r['median_error_deg']:.4f}, "
               f"max {r['max_error_deg']:.3f}")
     sweep = ab["nlsq_paper_sigma_factor"]
     fs = np.array([float(f) for f in sweep if float(f) >= 1])

@@ -41,7 +41,10 @@ def test_slit_amplitudes_enter_linear_phase_and_the_nlsq_ties():
     s0 = _directions(300, 5)
     imgs = render(q, s0)
     np.testing.assert_allclose(imgs, render_peaks(P, forward_peaks(P, s0), amplitudes=q.slit_amplitudes))
-    lp_own, lp_eq = _mean_err(imgs, q, s0, "linear_phase"), _mean_err(imgs, P, s0, "linear_phase")
+    # (medians: over every bin below Nyquist the reference's amplitude ratio moves a typical image's
+    # estimate by ~2e-4 deg, while a few images, alike either way, carry most of the mean)
+    lp_own, lp_eq = (np.median(np.degrees(angle_between(estimate_batch(imgs, p, "linear_phase").sun_vector, s0)))
+                     for p in (q, P))
     assert lp_own < 0.5 * lp_eq
     # the model template is exact on its own noiseless images once the overlap ties follow the ratio
     assert _mean_err(imgs, q, s0, "nlsq_model") < 1e-6 < _mean_err(imgs, P, s0, "nlsq_model")
