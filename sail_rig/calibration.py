@@ -18,11 +18,14 @@ Optimiser (nlopt).  Parameters are scaled to O(1) steps (``SCALE``).
 2. A gradient polish with LD_LBFGS.  The gradient is exact for the residuals'
    central-difference Jacobian (all 2p perturbed parameter sets go through the
    vectorised residual in one call).  The polish runs in coordinates whitened by
-   the SVD of the Jacobian at the seed (z = z_seed + V S^-1 y), where the
-   Gauss-Newton Hessian is the identity: the strongly correlated parameters
-   (|r| > 0.99) would otherwise leave L-BFGS crawling along narrow valleys.
-   It is repeated (re-whitened) until a Gauss-Newton step from the result
-   would move no parameter by more than a hundredth of its standard error.
+   the SVD of the Jacobian at the seed (z = z_seed + |r| V S^-1 y, y in units of
+   the residual norm), where the Gauss-Newton Hessian of the normalised objective
+   is 2 I: the strongly correlated parameters (|r| > 0.99) would otherwise leave
+   L-BFGS crawling along narrow valleys.  It is repeated (re-whitened) until a
+   Gauss-Newton step from the result would move no parameter by more than a
+   hundredth of its standard error; a round whose L-BFGS failed or stopped on its
+   own tolerances short of that takes the Gauss-Newton step itself when it lowers
+   the sum of squares.
 
 Uncertainties: sigma^2 (J^T J)^-1 with sigma^2 the residual sum of squares over
 (2 n - p) and J the Jacobian of the (tangent) residuals at the optimum.
@@ -299,14 +302,18 @@ def fit(problem: Problem, x0, fixed=(), global_evals: int = 300, local_evals: in
     # Stage 2: L-BFGS in whitened coordinates, re-whitened until the GN step vanishes.
     z = z_seed
     message, converged, step_sigma = "", False, float("inf")
-    for _ in range(max_rounds):
+    for round_ in range(max_rounds):
         r, jac = problem.jacobian(x_of(z), free)
         evals["jacobians"] += 1
         _, s_, vt = np.linalg.svd(jac, full_matrices=False)
         s_ = np.maximum(s_, s_[0] * 1e-12)
-        tmat = vt.T / s_  # z = z_c + tmat @ y
+        r_norm = max(float(np.sqrt(np.sum(r ** 2))), 1e-300)
+        # z = z_c + tmat @ y, y in units of the residual norm: f = |r|^2 / |r_c|^2 has the Gauss-Newton
+        # Hessian 2 I in y (unscaled, its curvature 2 / |r_c|^2 ~ 1e8 sent L-BFGS's first step far out
+        # and its line search sometimes gave up at the start)
+        tmat = vt.T / s_ * r_norm
         z_c = z.copy()
-        f_scale = _objective_scale(float(np.sqrt(np.sum(r ** 2))))
+        f_scale = _objective_scale(r_norm)
 
         best_l = _Best()
 
@@ -343,6 +350,22 @@ def fit(problem: Problem, x0, fixed=(), global_evals: int = 300, local_evals: in
         if step_sigma < 0.01:
             converged = True
             break
+        # Not there yet, and not for want of evaluations (L-BFGS failed or stopped on its own
+        # tolerances): take the Gauss-Newton step itself when it lowers the sum of squares, so that
+        # every round gets at least that far.  (A round that ran out of --local-evals stays short.)
+        z_gn = z + step
+        if code != nlopt.MAXEVAL_REACHED and np.sum(problem.residuals(x_of(z_gn)) ** 2) < np.sum(r ** 2):
+            z = z_gn
+            message = f"{message}; then a Gauss-Newton step"
+            if round_ == max_rounds - 1:  # the last round: say where that step left the fit
+                r, jac = problem.jacobian(x_of(z), free)
+                evals["jacobians"] += 1
+                step = np.linalg.lstsq(jac, -r, rcond=None)[0]
+                sigma2 = float(np.sum(r ** 2)) * problem.n / dof
+                cov = sigma2 / problem.n * np.linalg.pinv(jac.T @ jac)
+                se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+                step_sigma = float(np.max(np.abs(step) / np.maximum(se, 1e-300)))
+                converged = step_sigma < 0.01
     x = x_of(z)
     stderr = np.zeros(N_PARAMS)
     stderr[idx] = se * SCALE[idx]
@@ -618,6 +641,8 @@ def load(path) -> Calibration:
 # ---------------------------------------------------------------------------
 
 OUTLIER_FACTOR = 8.0  # residuals beyond this times the (robust) rms are rejected, and the fit repeated
+# calibrate(method="auto"): the Gaussian NLSQ first, the model template once the image model has fitted it
+AUTO_METHOD, AUTO_FIRST, AUTO_REFINED = "auto", "nlsq", "nlsq_model"
 OUTLIER_FLOOR_DEG = 0.01
 MAX_OUTLIER_ROUNDS = 5
 
@@ -718,7 +743,7 @@ def _weighted(values, weights):
 
 
 def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabParams = LabParams(),
-              method: str = "nlsq", zeta_max_deg=None, fixed=(), weights=None,
+              method: str = "auto", zeta_max_deg=None, fixed=(), weights=None,
               global_evals: int = 300, local_evals: int = 400, max_rounds: int = 4,
               max_iterations: int | None = None, name: str = "run", image_model: bool = True,
               fit_sun_radius: bool = True, budget: bool = True) -> Calibration:
@@ -728,6 +753,11 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
     directions.  The peaks are re-estimated with the calibrated sensor (psi and the optics set
     the pair spacing and the templates) and both fits repeated until no parameter moves by more
     than a tenth of its standard error.
+
+    ``method`` ``"auto"`` (the default): Gaussian NLSQ until the image model has fitted the
+    optics, then the model-template NLSQ with them (the estimator at the Cramer-Rao bound: its
+    peaks carry ~20 % less noise into the 12); with the image model off, Gaussian NLSQ
+    throughout.  Any other method (``sail_rig.ppe.METHODS``) is used in every round.
 
     ``joints_deg`` (n, 3) logged joint angles, ``images`` (n, N) as read; ``base`` and
     ``lab`` are the prior (and ``base`` holds the optics not calibrated); ``fixed`` names
@@ -743,8 +773,8 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
     from .ppe import METHODS, estimate_batch
 
     t0 = time.perf_counter()
-    if method not in METHODS:
-        raise ValueError(f"unknown peak method {method!r} (choose from {', '.join(METHODS)})")
+    if method not in METHODS + (AUTO_METHOD,):
+        raise ValueError(f"unknown peak method {method!r} (choose from {', '.join(METHODS + (AUTO_METHOD,))})")
     joints_deg = np.asarray(joints_deg, dtype=float)
     images = np.asarray(images)
     n = joints_deg.shape[0]
@@ -762,11 +792,12 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
     sensor, lab_cur = base, lab
     x_prev, o_prev, result, total = None, None, None, {"global": 0, "local": 0, "local_rounds": 0, "jacobians": 0,
                                                        "residual_sets": 0, "peak_estimates": 0}
-    settled, failed_round, kept_pk, optics_moved = False, "", None, False
+    settled, failed_round, kept_pk, kept_method, optics_moved = False, "", None, method, False
     im_fit, im_fail, family, im_rounds, im_time, im_builds = None, "", None, 0, 0.0, 0
     for it in range(1, max_iterations + 1):
+        round_method = method if method != AUTO_METHOD else (AUTO_REFINED if im_fit is not None else AUTO_FIRST)
         try:
-            pk = estimate_batch(images, sensor, method)
+            pk = estimate_batch(images, sensor, round_method)
         except ValueError as exc:
             raise CalibrationError(f"{name}: {exc}") from None
         total["peak_estimates"] += n
@@ -789,7 +820,7 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
             failed_round = str(exc)
             break
         result, use, rejected = fitted
-        kept_pk = pk
+        kept_pk, kept_method = pk, round_method
         for k in result.evaluations:
             total[k] += result.evaluations[k]
         sensor, lab_cur = split_vector(result.x, sensor)
@@ -849,7 +880,7 @@ def calibrate(joints_deg, images, base: SensorParams = SensorParams(), lab: LabP
         max_error_deg=float(np.degrees(ang.max())), mean_error_deg=float(np.degrees(_weighted(ang, w[use]))),
         n_used=int(use.sum()), n_rejected=int(n - use.sum()), rejected=rejected, evaluations=total,
         converged=converged, message=msg, iterations=it, gn_step_sigma=result.gn_step_sigma,
-        method=method, zeta_max_deg=zeta_max_deg,
+        method=kept_method, zeta_max_deg=zeta_max_deg,
         source=name, created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         wall_time_s=float("nan"), peaks=np.where(pk.valid[:, None], pk.peaks, np.nan), used=use,
         residual_angles=result.angles, rejected_reason=result.reasons, image_model=im_record)

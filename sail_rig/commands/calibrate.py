@@ -55,8 +55,10 @@ def add_arguments(parser):
     parser.add_argument("--json", action="store_true", help="print the result as JSON (format: docs/conventions.md)")
     parser.add_argument("--out", metavar="CAL", type=output_file, help="write the calibration file (JSON) here")
     add_overwrite(parser, "replace an existing --out file")
-    parser.add_argument("--method", choices=METHODS, default="nlsq",
-                        help="peak-position method (the paper's calibration uses nlsq)")
+    parser.add_argument("--method", choices=("auto",) + METHODS, default="auto",
+                        help="peak-position method of the fit: auto (default) is nlsq until the image model has "
+                             "fitted the optics, then nlsq_model with them (nlsq throughout with --image-model "
+                             "off); the paper's calibration uses nlsq")
     parser.add_argument("--image-model", choices=("on", "off"), default="on",
                         help="fit the optics that shape the image (w, d_x, d_y, source radius, slit amplitudes, "
                              "background) to the survey's images; off: Table 1's optics (or the prior's)")
