@@ -47,6 +47,7 @@ Full ``[stage]`` example::
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -121,12 +122,22 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """The simulated rig: noise seed; speeds, when given, replace every axis's for driver "sim"."""
+    """The simulated rig: noise seed; speeds, when given, replace every axis's for driver "sim";
+    the simulated unit (``sim_backends.unit.sim_unit``): drawn (``unit_seed``, within
+    ``tolerances``) or the reference unit, the paper's model, the lamp's apparent radius and the
+    detector noise (``sigma_g`` alone, or read and shot noise)."""
 
     seed: int = 1
     velocity_deg_s: float | None = None
     acceleration_deg_s2: float | None = None
     settle_s: float | None = None
+    unit_seed: int | None = None  # draw the unit within the tolerances (None: the reference unit)
+    paper_model: bool = False  # the unit's construction and mounting, the paper's model for the rest
+    lamp_radius_deg: float | None = None  # the lamp's apparent radius (None: 0.285; the paper model's 0.26)
+    sigma_g: float | None = None  # white Gaussian noise, fraction of the auto-exposure target (no shot noise)
+    read_noise_counts: float | None = None  # read noise, counts rms (default 32: 1 % of the target)
+    electrons_per_count: float | None = None  # shot noise: variance = signal / this (default 8; inf: none)
+    tolerances: dict = field(default_factory=dict)  # [sim.tolerances]: sim_backends.unit.Tolerances fields
 
 
 @dataclass(frozen=True)
@@ -207,6 +218,7 @@ class _Reader:
             "str": isinstance(value, str),
             "str | None": isinstance(value, str),
             "int": isinstance(value, int) and not isinstance(value, bool),
+            "int | None": isinstance(value, int) and not isinstance(value, bool),
             "float": isinstance(value, (int, float)) and not isinstance(value, bool),
             "float | None": isinstance(value, (int, float)) and not isinstance(value, bool),
             "bool": isinstance(value, bool),
@@ -214,7 +226,7 @@ class _Reader:
         if ok is None:  # pragma: no cover - a field type the table does not know
             raise self.error(dotted, f"cannot read a value of type {t}")
         if not ok:
-            want = {"str | None": "a string", "str": "a string", "int": "an integer",
+            want = {"str | None": "a string", "str": "a string", "int": "an integer", "int | None": "an integer",
                     "float": "a number", "float | None": "a number", "bool": "true or false"}[t]
             raise self.error(dotted, f"expected {want}, got {type(value).__name__} {value!r}")
         return float(value) if t.startswith("float") else value
@@ -247,7 +259,7 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
     for k in ("address", "host_address"):
         if not 0 <= getattr(sensor, k) <= 255:
             raise r.error(f"sensor.{k}", "must be 0..255")
-    sim = r.build(SimConfig, data.get("sim", {}), "sim")
+    sim = _parse_sim(r, data.get("sim", {}))
     for k, mk in (("velocity_deg_s", "max_velocity_deg_s"), ("acceleration_deg_s2", "max_acceleration_deg_s2")):
         v = getattr(sim, k)
         if v is not None and not v > 0:
@@ -259,6 +271,51 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
     if sim.settle_s is not None and sim.settle_s < 0:
         raise r.error("sim.settle_s", "must be >= 0")
     return RigConfig(stage=stage, sensor=sensor, sim=sim, path=path)
+
+
+def _parse_sim(r: _Reader, data: dict) -> SimConfig:
+    """[sim] and [sim.tolerances]; the unit's settings checked as the simulator would use them."""
+    tol_data = data.get("tolerances", {})
+    if not isinstance(tol_data, dict):
+        raise r.error("sim.tolerances", "expected a table of tolerances ([sim.tolerances])")
+    sim = r.build(SimConfig, data, "sim", skip=("tolerances",))
+    for k in ("unit_seed", "seed"):
+        if getattr(sim, k) is not None and getattr(sim, k) < 0:
+            raise r.error(f"sim.{k}", "must be >= 0")
+    if sim.sigma_g is not None:
+        if not (math.isfinite(sim.sigma_g) and 0 < sim.sigma_g < 1):
+            raise r.error("sim.sigma_g", f"must be a fraction of the peak in (0, 1), got {sim.sigma_g!r}")
+        for k in ("read_noise_counts", "electrons_per_count"):
+            if getattr(sim, k) is not None:
+                raise r.error(f"sim.{k}", "give either sigma_g (the paper's white Gaussian noise alone) or the "
+                                          "read and shot noise, not both")
+    if sim.read_noise_counts is not None and not (math.isfinite(sim.read_noise_counts)
+                                                  and 0 <= sim.read_noise_counts < 4095):
+        raise r.error("sim.read_noise_counts", f"must be 0..4095 counts rms, got {sim.read_noise_counts!r}")
+    if sim.electrons_per_count is not None and not sim.electrons_per_count > 0:
+        raise r.error("sim.electrons_per_count", f"must be > 0 (inf: no shot noise), got {sim.electrons_per_count!r}")
+    if sim.lamp_radius_deg is not None and not (math.isfinite(sim.lamp_radius_deg) and 0 < sim.lamp_radius_deg < 5):
+        raise r.error("sim.lamp_radius_deg", f"must be in (0, 5) deg, got {sim.lamp_radius_deg!r}")
+    if tol_data:
+        from sim_backends.unit import Tolerances, tolerance_problem
+
+        known = [f.name for f in dataclasses.fields(Tolerances) if f.name != "lamp_radius_deg"]
+        tol = {}
+        for k, v in tol_data.items():
+            key = f"sim.tolerances.{k}"
+            if k == "lamp_radius_deg":
+                raise r.error(key, "the lamp's radius is not drawn: set sim.lamp_radius_deg")
+            if k not in known:
+                raise r.error(key, f"unknown tolerance (known: {', '.join(known)})")
+            why = tolerance_problem(k, v)
+            if why:
+                raise r.error(key, why)
+            tol[k] = float(v)
+        if sim.unit_seed is None:
+            raise r.error("sim.tolerances", "tolerances are what a unit is drawn within: set sim.unit_seed to draw "
+                                            "one (--unit-seed then overrides it); the reference unit is not drawn")
+        sim = dataclasses.replace(sim, tolerances=tol)
+    return sim
 
 
 def _check_axis(r: _Reader, a: AxisConfig, key: str) -> None:

@@ -242,8 +242,11 @@ def axis_speeds(config: RigConfig) -> tuple[list[float], list[float]]:
 
 
 def open_rig(config: RigConfig, *, wire: str | None = None, realtime: bool = False, unit=None,
-             seed: int | None = None, stage_faults=None, sensor_faults=None, measurement_s: float = 0.02) -> Rig:
-    """Build the rig that ``config`` names. ``wire``: None, "pty" or "tcp" (simulated rigs only)."""
+             unit_origin: dict | None = None, seed: int | None = None, stage_faults=None, sensor_faults=None,
+             measurement_s: float = 0.02) -> Rig:
+    """Build the rig that ``config`` names. ``wire``: None, "pty" or "tcp" (simulated rigs only).
+    A simulated rig's unit: ``unit`` (with ``unit_origin``, how it was made), else the ``[sim]``
+    table's (``sim_backends.unit.sim_unit``)."""
     if not config.stage.driver or not config.sensor.driver:
         raise ConfigError("missing: the rig needs a stage and a sensor driver", key="stage.driver"
                           if not config.stage.driver else "sensor.driver", path=config.path)
@@ -273,7 +276,12 @@ def open_rig(config: RigConfig, *, wire: str | None = None, realtime: bool = Fal
 
     axis_params = sim_axis_params(config)
     clock = RealClock() if (realtime or wire) else None
-    world = World(unit, seed=config.sim.seed if seed is None else seed, clock=clock, axis_params=axis_params)
+    if unit is None:
+        from sim_backends.unit import sim_unit
+
+        unit, unit_origin = sim_unit(config.sim)
+    world = World(unit, seed=config.sim.seed if seed is None else seed, clock=clock, axis_params=axis_params,
+                  unit_origin=unit_origin)
     notes = [SIM_REFERENCE_NOTE]
     if not wire:
         stage = world.stage(_limits(config), [a.name for a in config.stage.axes],

@@ -57,18 +57,14 @@ def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None 
     """The rig a session runs on.  ``not_before``: POSIX time of the last sample already
     recorded (resume): a simulated rig's modelled clock starts after it, so that a run
     file's /samples/time never goes backwards."""
-    unit = None
+    unit = origin = None
     if config.sensor.driver == "sim":
-        import numpy as np
-
-        from sim_backends.world import TrueUnit, draw_unit
+        from sim_backends.unit import TrueUnit, sim_unit
 
         if truth is not None and "sensor_params" in truth:
-            unit = TrueUnit.from_dict(truth)
-        else:
-            unit = TrueUnit() if options.unit_seed is None else draw_unit(np.random.default_rng(options.unit_seed))
-            if options.paper_model:
-                unit = unit.as_paper_model()
+            unit, origin = TrueUnit.from_dict(truth), truth.get("unit_origin")
+        else:  # the [sim] table's unit; --unit-seed and --paper-model over it
+            unit, origin = sim_unit(config.sim, unit_seed=options.unit_seed, paper_model=options.paper_model)
     stage_faults = sensor_faults = None
     if options.fault_rate:
         from sim_backends.esp301_emulator import WireFaults
@@ -78,7 +74,8 @@ def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None 
         seed = 7 if options.seed is None else options.seed
         stage_faults = WireFaults(drop_p=p, garble_p=p, seed=seed)
         sensor_faults = Faults(drop_p=p, crc_error_p=p, seed=seed + 1)
-    rig = open_rig(config, wire=options.wire, realtime=options.realtime, unit=unit, seed=options.seed,
+    rig = open_rig(config, wire=options.wire, realtime=options.realtime, unit=unit, unit_origin=origin,
+                   seed=options.seed,
                    measurement_s=options.measurement_s, stage_faults=stage_faults, sensor_faults=sensor_faults)
     if not_before is not None:
         continue_clock_after(rig, not_before)
@@ -261,8 +258,10 @@ def resume_mismatch(info: Resumed, rig: Rig, sensor_id: str | None = None, run_s
         here = "a simulated rig" if rig.simulated else "the real rig"
         return f"it was recorded on {made}, and this window runs {here}"
     if simulated:
+        # the unit itself, not the record of how it was made (files before it was kept have none)
         here = json.loads(json.dumps(rig.world.describe(), sort_keys=True, default=str))
         there = json.loads(json.dumps(info.truth or {}, sort_keys=True, default=str))
+        here.pop("unit_origin", None), there.pop("unit_origin", None)
         if here != there:
             return (f"it was recorded on another simulated unit (seed {there.get('seed', '?')}; this "
                     f"window's is seed {here.get('seed', '?')}): its points would mix two units")

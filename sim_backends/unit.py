@@ -67,17 +67,54 @@ class Tolerances:
 
     def __post_init__(self):
         for f in fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"Tolerances.{f.name} must be a finite number >= 0, got {v!r}")
-        if not 0 < self.lamp_radius_deg < 5:
-            raise ValueError(f"Tolerances.lamp_radius_deg must be in (0, 5) deg, got {self.lamp_radius_deg!r}")
+            why = tolerance_problem(f.name, getattr(self, f.name))
+            if why:
+                raise ValueError(f"Tolerances.{f.name} {why}")
 
     @classmethod
     def none(cls, lamp_radius_deg: float = math.degrees(SensorParams().xi_max)) -> "Tolerances":
         """Every tolerance zero (a Table 1 unit under the sun, nominal mounting)."""
         zero = {f.name: 0.0 for f in fields(cls) if f.name != "lamp_radius_deg"}
         return cls(lamp_radius_deg=lamp_radius_deg, **zero)
+
+
+_NOM = SensorParams()
+# Largest tolerance that still draws a physical unit (exclusive), with what it would break.
+TOLERANCE_LIMITS = {
+    "n_glass": (_NOM.n_glass - 1.0, "the glass index would reach 1"),
+    "w_rel": (1.0, "the slit half-width would reach 0"),
+    "d_x": (_NOM.d_x, "the y slits would meet"),
+    "d_y": (_NOM.d_y, "the x slits would meet"),
+    "pixel_pitch_rel": (1.0, "the pixel pitch would reach 0"),
+    "slit_width_rel": (0.5, "a slit would be half or twice the unit's width (the simulator models 0.5..2)"),
+    "slit_amplitude_rel": (1.0, "a slit's transmission would reach 0"),
+    "h": (_NOM.h, "the mask would reach the detector"),
+    "rho": (_NOM.pixel_pitch * _NOM.n_pixels / 2, "the detector would be offset by half its length"),
+    "psi": (math.pi / 4, "the slit axes would be drawn beyond 45 deg of their nominal clock"),
+    "phi": (math.pi / 4, "the clock angle would be drawn beyond 45 deg"),
+    "eta": (math.radians(10.0), "the mount would tilt by 10 deg or more"),
+    "r1": (0.1, "the lamp would be offset by a tenth of its distance or more"),
+    "r2": (0.1, "the sensor would sit a tenth of the lamp distance or more off the centre of rotation"),
+    "cyclic_deg": (1.0, "an encoder error of 1 deg or more"),
+    "cyclic2_deg": (1.0, "an encoder error of 1 deg or more"),
+    "backlash_deg": (1.0, "backlash of 1 deg or more"),
+    "repeatability_deg": (1.0, "repeatability of 1 deg or worse"),
+    "lamp_gradient_per_mm": (0.5, "the lamp would be dark within 2 mm of the beam's centre"),
+}
+LAMP_RADIUS_RANGE_DEG = (0.0, 5.0)  # apparent radius of the lamp, exclusive
+
+
+def tolerance_problem(name: str, value) -> str:
+    """Why ``value`` cannot be tolerance ``name`` of ``Tolerances`` ("" if it can)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return f"must be a finite number, got {value!r}"
+    if name == "lamp_radius_deg":
+        lo, hi = LAMP_RADIUS_RANGE_DEG
+        return "" if lo < value < hi else f"must be in ({lo:g}, {hi:g}) deg, got {value!r}"
+    if value < 0:
+        return f"must be >= 0 (a tolerance is drawn within +-value), got {value!r}"
+    top, why = TOLERANCE_LIMITS.get(name, (math.inf, ""))
+    return "" if value < top else f"must be below {top:.6g} ({why}), got {value!r}"
 
 
 @dataclass(frozen=True)
@@ -157,6 +194,18 @@ class TrueUnit:
         """The reference unit seen through the paper's model (see ``as_paper_model``)."""
         return cls().as_paper_model()
 
+    @classmethod
+    def issue_example(cls, sigma_g: float = 0.01) -> "TrueUnit":
+        """Issue 13's example as the issue measured it: the reference unit's construction,
+        mounting and optics off Table 1 by manufacturing tolerances (slit half-width +2 %,
+        slit separations 1 um off, glass index +2e-4) and otherwise the paper's model (Table 1
+        pixel pitch, the sun's 0.26 deg, equal slits, white Gaussian noise ``sigma_g`` of the
+        peak and nothing else, perfect encoders, a uniform lamp)."""
+        ref, nominal = cls(), SensorParams()
+        optics = {f: getattr(ref.params, f) for f in ("n_glass", "w", "d_x", "d_y")}
+        return cls(params=ref.as_paper_model().params.replace(**optics), lab=ref.lab,
+                   realism=Realism.paper(sigma_g), encoders=(EncoderError(),) * N_AXES, lamp=Lamp())
+
     def as_paper_model(self) -> "TrueUnit":
         """This unit's construction and mounting with the paper's model of everything else:
         Table 1 optics, the sun's 0.26 deg, equal slits, the paper's noise, perfect encoders,
@@ -201,13 +250,10 @@ class TrueUnit:
 
 def width_gains(params: SensorParams, realism: Realism) -> tuple[float, ...]:
     """Peak intensity of each slit's pattern relative to a slit of the mean width: a wider
-    slit passes more light (the unnormalised Eq. 18 peak, i.e. the ratio of the V_S)."""
-    from sail_rig.optics import sun_scale
+    slit passes more light (``sail_rig.optics.slit_width_gains``)."""
+    from sail_rig.optics import slit_width_gains
 
-    if all(f == 1.0 for f in realism.slit_widths):
-        return (1.0, 1.0, 1.0, 1.0)
-    vs0 = sun_scale(params)
-    return tuple(vs0 / sun_scale(params.replace(w=params.w * f)) for f in realism.slit_widths)
+    return tuple(float(g) for g in slit_width_gains(params, realism.slit_widths))
 
 
 def draw_unit(rng: np.random.Generator, tolerances: Tolerances = Tolerances(),
@@ -249,3 +295,57 @@ def draw_unit(rng: np.random.Generator, tolerances: Tolerances = Tolerances(),
     ang = float(rng.uniform(0, 2 * np.pi))
     lamp = Lamp(gradient_x_per_mm=g * math.cos(ang), gradient_y_per_mm=g * math.sin(ang))
     return TrueUnit(params=params, lab=lab, realism=real, encoders=encoders, lamp=lamp)
+
+
+def sim_unit(sim=None, unit_seed: int | None = None, paper_model: bool = False) -> tuple[TrueUnit, dict]:
+    """The unit a simulated rig runs, from its ``[sim]`` settings (a ``sail_rig.config.SimConfig``;
+    None: the defaults), and a record of how it was made (for the run file's /truth).
+
+    ``unit_seed`` (default ``sim.unit_seed``) draws the unit within ``sim.tolerances`` (over
+    ``Tolerances()``); without one it is the reference unit ``TrueUnit()``.  ``paper_model`` (or
+    ``sim.paper_model``) keeps its construction and mounting and takes the paper's model for the
+    rest.  Then ``sim.lamp_radius_deg`` sets the lamp's apparent radius (``xi_max``), and the noise:
+    ``sim.sigma_g`` white Gaussian noise of that fraction of the auto-exposure target alone (the
+    paper's sigma_G), or ``sim.read_noise_counts`` / ``sim.electrons_per_count`` the read and shot
+    noise (inf electrons per count: none).
+    """
+    def get(name, default=None):
+        return getattr(sim, name, default) if sim is not None else default
+
+    seed = get("unit_seed") if unit_seed is None else unit_seed
+    paper = bool(paper_model or get("paper_model", False))
+    tol_over = dict(get("tolerances") or {})
+    lamp = get("lamp_radius_deg")
+    if seed is None:
+        unit = TrueUnit()
+        kind = "reference"
+    else:
+        tol = Tolerances(**{**tol_over, **({"lamp_radius_deg": lamp} if lamp is not None else {})})
+        unit = draw_unit(np.random.default_rng(int(seed)), tol)
+        kind = "drawn"
+    if paper:
+        unit = unit.as_paper_model()
+    if lamp is not None:
+        unit = replace(unit, params=unit.params.replace(xi_max=math.radians(float(lamp))))
+    sigma_g, read, epc = get("sigma_g"), get("read_noise_counts"), get("electrons_per_count")
+    r = unit.realism
+    if sigma_g is not None:
+        if r.paper_noise_sigma is not None:
+            r = replace(r, paper_noise_sigma=float(sigma_g))
+        else:  # the detector effects stay; the noise is white, sigma_g of the target, no shot noise
+            r = replace(r, read_noise=float(sigma_g) * r.target_brightness, electrons_per_count=math.inf)
+    elif read is not None or epc is not None:
+        d = Realism()
+        r = replace(r, paper_noise_sigma=None, read_noise=float(d.read_noise if read is None else read),
+                    electrons_per_count=float(d.electrons_per_count if epc is None else epc))
+    unit = replace(unit, realism=r)
+    origin = {"kind": kind, "paper_model": paper}
+    if seed is not None:
+        origin["unit_seed"] = int(seed)
+        origin["tolerances"] = asdict(Tolerances(**{**tol_over, **({"lamp_radius_deg": lamp} if lamp is not None
+                                                                    else {})}))
+    for k, v in (("lamp_radius_deg", lamp), ("sigma_g", sigma_g), ("read_noise_counts", read),
+                 ("electrons_per_count", epc)):
+        if v is not None:
+            origin[k] = float(v)
+    return unit, origin

@@ -32,8 +32,9 @@ class World:
     """The simulated rig. ``clock``: a ``SimClock`` (default: modelled time, instant) or ``RealClock``."""
 
     def __init__(self, unit: TrueUnit | None = None, *, seed: int = 1, clock=None,
-                 axis_params: list[AxisParams] | None = None, lamp_on: bool = True):
+                 axis_params: list[AxisParams] | None = None, lamp_on: bool = True, unit_origin: dict | None = None):
         self.unit = unit or TrueUnit()
+        self.unit_origin = dict(unit_origin) if unit_origin else None  # how the unit was made (sim_unit)
         self.clock = clock if clock is not None else SimClock(start=time.time())
         self.seed = seed
         self.motion = MotionModel(axis_params, clock=self.clock, rng=np.random.default_rng(seed),
@@ -128,4 +129,11 @@ class World:
         return NspEmulator(self, faults=faults, ident=f"SS-330 sim (NSP emulator, world seed {self.seed})", **kw)
 
     def describe(self) -> dict:
-        return {"seed": self.seed, **self.unit.as_dict()}
+        """The run file's /truth parameters: the noise seed, the unit (every value the simulator uses:
+        optics, construction, mounting, detector and noise, encoders, lamp radius and gradient) and,
+        when known, how the unit was made ("unit_origin": reference or drawn, its seed and tolerances,
+        the [sim] settings applied over it)."""
+        d = {"seed": self.seed, **self.unit.as_dict()}
+        if self.unit_origin:
+            d["unit_origin"] = self.unit_origin
+        return d

@@ -213,3 +213,57 @@ def test_sim_speeds_are_checked_against_the_maximum():
     with pytest.raises(ConfigError) as ei:
         parse_config('[stage]\ndriver = "sim"\n[sensor]\ndriver = "sim"\n[sim]\nvelocity_deg_s = 1000\n', "r.toml")
     assert ei.value.key == "sim.velocity_deg_s" and ei.value.line == 6
+
+
+# ------------------------------------------------------------------ the simulated unit ([sim])
+SIM_UNIT = """\
+[stage]
+driver = "sim"
+[sensor]
+driver = "sim"
+[sim]
+unit_seed = 12
+lamp_radius_deg = 0.3
+read_noise_counts = 20
+electrons_per_count = inf
+[sim.tolerances]
+n_glass = 1e-4
+w_rel = 0.01
+slit_width_rel = 0.0
+"""
+
+
+def test_sim_unit_keys():
+    s = parse_config(SIM_UNIT, "rig.toml").sim
+    assert (s.unit_seed, s.paper_model, s.lamp_radius_deg, s.read_noise_counts, s.sigma_g) == (12, False, 0.3, 20.0, None)
+    assert s.electrons_per_count == float("inf")
+    assert s.tolerances == {"n_glass": 1e-4, "w_rel": 0.01, "slit_width_rel": 0.0}
+    assert parse_config(AXIS.format(body="")).sim.tolerances == {}  # none: the defaults
+
+
+@pytest.mark.parametrize("old,new,key,line,words", [
+    ("w_rel = 0.01", "w_rel = 1.5", "sim.tolerances.w_rel", 12, "below 1"),
+    ("w_rel = 0.01", "w_rel = -0.01", "sim.tolerances.w_rel", 12, ">= 0"),
+    ("w_rel = 0.01", "wrel = 0.01", "sim.tolerances.wrel", 12, "unknown tolerance"),
+    ("w_rel = 0.01", "w_rel = \"2 %\"", "sim.tolerances.w_rel", 12, "finite number"),
+    ("w_rel = 0.01", "lamp_radius_deg = 0.3", "sim.tolerances.lamp_radius_deg", 12, "sim.lamp_radius_deg"),
+    ("slit_width_rel = 0.0", "slit_width_rel = 0.6", "sim.tolerances.slit_width_rel", 13, "below 0.5"),
+    ("unit_seed = 12\n", "", "sim.tolerances", 9, "sim.unit_seed"),
+    ("unit_seed = 12", "unit_seed = 1.5", "sim.unit_seed", 6, "integer"),
+    ("unit_seed = 12", "unit_seed = -3", "sim.unit_seed", 6, ">= 0"),
+    ("lamp_radius_deg = 0.3", "lamp_radius_deg = 0", "sim.lamp_radius_deg", 7, "(0, 5)"),
+    ("read_noise_counts = 20", "read_noise_counts = -1", "sim.read_noise_counts", 8, "0..4095"),
+    ("electrons_per_count = inf", "electrons_per_count = 0", "sim.electrons_per_count", 9, "> 0"),
+    ("read_noise_counts = 20", "sigma_g = 0.01", "sim.electrons_per_count", 9, "not both"),
+    ("read_noise_counts = 20\nelectrons_per_count = inf", "sigma_g = 1.5", "sim.sigma_g", 8, "(0, 1)"),
+    ("lamp_radius_deg = 0.3", "paper_model = 1", "sim.paper_model", 7, "true or false"),
+    ("[sim.tolerances]\nn_glass = 1e-4\nw_rel = 0.01\nslit_width_rel = 0.0\n", "tolerances = 3\n", "sim.tolerances",
+     10, "table"),
+])
+def test_sim_unit_errors_name_key_and_line(old, new, key, line, words):
+    text = SIM_UNIT.replace(old, new)
+    assert text != SIM_UNIT
+    with pytest.raises(ConfigError) as ei:
+        parse_config(text, "rig.toml")
+    assert (ei.value.key, ei.value.line) == (key, line), str(ei.value)
+    assert words in str(ei.value) and f"line {line}" in str(ei.value)

@@ -2,6 +2,7 @@
 the encoder errors of the motion model and the lamp's non-uniformity."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -160,3 +161,59 @@ def test_lamp_gradient_lights_the_slits_differently_as_the_table_turns():
     # a quarter turn of Z puts the y pair (1.5 mm apart) along the gradient instead
     assert abs(g90[3] - g90[2]) == pytest.approx(0.003 * 2e3 * p.d_x, rel=1e-6)
     assert np.all(Lamp().slit_gains(p, LabParams(), (0.0, -30.0, 40.0)) == 1.0)
+
+
+def _frames(unit, n=300, seed=0):
+    phys = SensorPhysics(unit.params, unit.realism)
+    rng = np.random.default_rng(seed)
+    s0 = np.array([0.0, 0.0, -1.0])
+    return np.array([phys.expose(s0, rng).image.astype(float) for _ in range(n)])
+
+
+def test_sim_settings_set_the_noise_the_lamp_and_the_tolerances():
+    from sail_rig.config import SimConfig
+    from sim_backends.unit import sim_unit
+
+    # sigma_g: white Gaussian noise of that fraction of the peak, no shot noise (the paper's, for any unit)
+    for base in (SimConfig(sigma_g=0.02), SimConfig(sigma_g=0.02, paper_model=True)):
+        unit, origin = sim_unit(base)
+        f = _frames(unit)
+        peak = f.mean(axis=0).max() - f.mean(axis=0).min()
+        noise = f.std(axis=0)
+        assert np.median(noise) == pytest.approx(0.02 * peak, rel=0.1)
+        assert np.median(noise[f.mean(axis=0) > f.mean(axis=0).min() + 0.8 * peak]) == pytest.approx(0.02 * peak, rel=0.15)
+        assert origin["sigma_g"] == 0.02 and origin["paper_model"] == base.paper_model
+    # read and shot noise: inf electrons per count is no shot noise, only the read noise
+    unit, _ = sim_unit(SimConfig(read_noise_counts=10.0, electrons_per_count=float("inf")))
+    assert np.median(_frames(unit).std(axis=0)) == pytest.approx(10.0, rel=0.1)
+    # the lamp's radius, over the reference unit and a drawn one; the tolerances a unit is drawn within
+    ref, origin = sim_unit(SimConfig(lamp_radius_deg=0.31))
+    assert ref == replace(TrueUnit(), params=TrueUnit().params.replace(xi_max=math.radians(0.31)))
+    assert origin["kind"] == "reference"
+    tol = {"n_glass": 0.0, "w_rel": 0.05, "slit_width_rel": 0.0}
+    drawn, origin = sim_unit(SimConfig(unit_seed=9, tolerances=tol, lamp_radius_deg=0.31))
+    assert drawn == draw_unit(np.random.default_rng(9), Tolerances(**tol, lamp_radius_deg=0.31))
+    assert drawn.params.n_glass == NOM.n_glass and drawn.realism.slit_widths == (1.0,) * 4
+    assert origin["unit_seed"] == 9 and origin["tolerances"]["w_rel"] == 0.05
+    # --unit-seed over the table's
+    assert sim_unit(SimConfig(unit_seed=9), unit_seed=4)[0] == draw_unit(np.random.default_rng(4))
+
+
+def test_a_rig_toml_unit_is_in_the_run_files_truth_and_resumes():
+    from sail_rig.config import parse_config
+    from sail_rig.session import RigOptions, open_session_rig, resume_mismatch
+
+    cfg = parse_config('[stage]\ndriver = "sim"\n[sensor]\ndriver = "sim"\n[sim]\nunit_seed = 3\n'
+                       'lamp_radius_deg = 0.27\nsigma_g = 0.015\n[sim.tolerances]\nw_rel = 0.03\n', "rig.toml")
+    with open_session_rig(cfg, RigOptions()) as rig:
+        truth = rig.world.describe()  # what create_run stores in /truth
+        unit = rig.world.unit
+    assert truth["unit_origin"]["tolerances"]["w_rel"] == 0.03 and truth["unit_origin"]["unit_seed"] == 3
+    assert truth["sensor_params"]["xi_max"] == pytest.approx(math.radians(0.27))
+    assert truth["realism"]["read_noise"] == pytest.approx(0.015 * truth["realism"]["target_brightness"])
+    with open_session_rig(cfg, RigOptions(), truth) as again:  # as --resume does
+        assert again.world.unit == unit and again.world.describe() == truth
+        # a run file from before the origin was kept: the same unit still continues in this rig
+        old = {k: v for k, v in truth.items() if k != "unit_origin"}
+        info = type("Info", (), {"config": cfg, "truth": old})()
+        assert resume_mismatch(info, again) == ""

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fast import SlitResponse, render_peaks_fast, slit_response
+from .fast import SlitResponse, render_peaks_fast, render_peaks_slits, slit_response, slit_width_gains
 from .geometry import (
     InvalidPeaks,
     angle_between,
@@ -28,7 +28,8 @@ __all__ = [
     "AMPLITUDE_FIELDS", "CONSTRUCTION_FIELDS", "IMAGE_MODEL_FIELDS", "InvalidPeaks", "SensorParams", "SlitResponse", "add_noise",
     "angle_between", "boresight_azimuth", "check_sun_vector", "forward_peaks", "forward_peaks_checked",
     "inverse_sun_vector", "peaks_on_array", "refract", "render", "render_peaks",
-    "render_peaks_direct", "render_peaks_fast", "slit_pattern", "slit_response",
+    "render_peaks_direct", "render_peaks_fast", "render_peaks_slits", "slit_pattern", "slit_response",
+    "slit_width_gains",
     "solve_sun_vector", "sun_bands", "sun_from_angles", "sun_scale",
 ]
 

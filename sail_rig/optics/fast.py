@@ -146,3 +146,31 @@ def render_peaks_fast(p: SensorParams, m, amplitudes=None, response: SlitRespons
         return np.einsum("...sn,s->...n", g, np.asarray(p.slit_amplitudes))
     a = np.asarray(amplitudes, dtype=float)
     return np.einsum("...sn,...s->...n", g, np.broadcast_to(a, m.shape))
+
+
+def slit_width_gains(p: SensorParams, widths) -> np.ndarray:
+    """Peak intensity (4,) of slits of half-width ``w * widths[s]`` relative to one of ``w``: a wider
+    slit passes more light (the unnormalised Eq. 18 peak, the ratio of the V_S)."""
+    f = np.asarray(widths, dtype=float)
+    if np.all(f == 1.0):
+        return np.ones(f.shape)
+    vs0 = sun_scale(p)
+    return np.array([vs0 / sun_scale(p.replace(w=p.w * float(x))) for x in f])
+
+
+def render_peaks_slits(p: SensorParams, m, widths, amplitudes=None) -> np.ndarray:
+    """Noiseless image (..., N) for peaks m (..., 4) whose slits differ in width: slit s's pattern
+    from its own half-width ``w * widths[s]`` and brighter as it is wider (``slit_width_gains``),
+    times ``amplitudes`` (..., 4) (default ``p.slit_amplitudes``)."""
+    m = np.asarray(m, dtype=float)
+    f = np.asarray(widths, dtype=float)
+    if f.shape != (4,) or not np.all((f > 0.5) & (f < 2.0)):
+        raise ValueError(f"slit widths must be 4 factors of w in (0.5, 2), got {widths!r}")
+    amp = np.broadcast_to(np.asarray(p.slit_amplitudes if amplitudes is None else amplitudes, dtype=float), m.shape)
+    amp = amp * slit_width_gains(p, f)
+    n = pixel_indices(p).astype(float)
+    out = np.zeros(m.shape[:-1] + (n.size,))
+    for s in range(4):
+        resp = slit_response(p.replace(w=p.w * float(f[s])))
+        out += amp[..., s, None] * resp(n - m[..., s, None])
+    return out
