@@ -1,7 +1,7 @@
 """Calibration benchmark: a population of simulated units, each calibrated and checked against
 its truth on a second survey; plus, on the reference unit, wall time and a scipy cross-check.
 
-    python benchmarks/calibration.py [--units 20] [--seed 1] [--method nlsq] [--no-off] [--json]
+    python benchmarks/calibration.py [--units 20] [--seed 1] [--method auto] [--no-off] [--json]
 
 Population.  ``--units`` units are drawn with the simulator's tolerances
 (``sim_backends.unit.draw_unit``: optics, slits, construction, mounting, encoders, lamp).  Each
@@ -58,13 +58,19 @@ from sim_backends.unit import TrueUnit, draw_unit  # noqa: E402
 TARGET_MEDIAN, TARGET_P90 = 0.010, 0.015
 
 
+def estimator_of(method: str) -> str:
+    """The estimator the end-to-end figures use for a calibration ``method`` ("auto": the Gaussian
+    NLSQ, whose figure the issue's targets name; the model template is reported beside it)."""
+    return "nlsq" if method == C.AUTO_METHOD else method
+
+
 def evaluate(cal: C.Calibration, ev, method: str) -> dict:
     s_model, ok = solve_sun_vector(cal.sensor, ev.true_peaks)
     err = np.degrees(angle_between(np.where(ok[:, None], s_model, ev.sun_vector), ev.sun_vector))
     model = weighted_stats(err, ev.weights, ok)
     out = {"converged": bool(cal.converged), "model_rms_deg": model.rms, "model_max_deg": model.max,
            "calibration_rms_deg": cal.rms_error_deg, "wall_s": cal.wall_time_s}
-    for m in dict.fromkeys((method, "nlsq_model")):
+    for m in dict.fromkeys((estimator_of(method), "nlsq_model")):
         r = estimate_batch(ev.images, cal.sensor, m)
         e = np.degrees(angle_between(np.where(r.valid[:, None], r.sun_vector, ev.sun_vector), ev.sun_vector))
         st = weighted_stats(e, ev.weights, r.valid)
@@ -127,7 +133,8 @@ def reference_unit_check(method: str, seeds: int) -> dict:
             first, first_cs = cal, cs
         off = C.calibrate(cs.joints_deg, cs.images, method=method, weights=cs.weights, image_model=False,
                           budget=False)
-        true_cal = C.calibrate(cs.joints_deg, cs.images, method=method, weights=cs.weights,
+        true_cal = C.calibrate(cs.joints_deg, cs.images, method="nlsq_model" if method == C.AUTO_METHOD else method,
+                               weights=cs.weights,
                                base=unit.true_optics(), image_model=False, budget=False)
         rows["image_model"].append(_means(cal.sensor, ev))
         rows["off"].append(_means(off.sensor, ev))
@@ -159,11 +166,14 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--units", type=int, default=20, help="units drawn within the tolerances (default 20)")
     ap.add_argument("--seed", type=int, default=1, help="first unit seed")
-    ap.add_argument("--method", default="nlsq", choices=METHODS, help="peak method of the calibration")
+    ap.add_argument("--method", default=C.AUTO_METHOD, choices=(C.AUTO_METHOD,) + METHODS,
+                    help="peak method of the calibration (default auto, as calibrate; the end-to-end figures "
+                         "are then the Gaussian NLSQ's)")
     ap.add_argument("--no-off", action="store_true", help="skip the image-model-off calibrations")
     ap.add_argument("--ref-seeds", type=int, default=3, help="survey pairs of the reference unit (default 3)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    est = estimator_of(args.method)
     ref = reference_unit_check(args.method, args.ref_seeds)
     if not args.json:
         acc = ref["accuracy"]
@@ -190,7 +200,7 @@ def main():
               f"{ref['scipy_dev_stderr']:.2e} standard errors ({ref['scipy_nfev']} evaluations, {ref['scipy_s']:.2f} s)\n")
         print(f"population: {args.units} units from draw_unit (seeds {args.seed}..{args.seed + args.units - 1}), "
               f"peak method {args.method}; each calibrated on one survey, evaluated on another against the truth")
-        print(f"{'unit':>4s}  {'model':^19s} {'model rms / ' + args.method + ' mean (deg)':^44s}")
+        print(f"{'unit':>4s}  {'model':^19s} {'model rms / ' + est + ' mean (deg)':^44s}")
         print(f"{'':4s}  {'paper':>9s}  {'':9s} {'imperfect':>10s}  {'':8s} {'paper, off':>12s} {'':8s} "
               f"{'imperfect, off':>14s}")
     rows = []
@@ -206,7 +216,7 @@ def main():
                 if "error" in x:
                     return f"{'FAILED':>20s}"
                 flag = "" if x["converged"] else "*"
-                return f"{x['model_rms_deg']:8.4f} / {x[args.method + '_mean_deg']:.4f}{flag:1s}"
+                return f"{x['model_rms_deg']:8.4f} / {x[est + '_mean_deg']:.4f}{flag:1s}"
             print(f"{args.seed + k:4d}  {cell('paper')}  {cell('imperfect')}  {cell('paper_off')}  "
                   f"{cell('imperfect_off')}", flush=True)
     elapsed = time.perf_counter() - t0
@@ -215,7 +225,7 @@ def main():
             print(json.dumps({"reference_unit": ref}, indent=1, default=float))
         return
     labels = ["paper", "imperfect"] + ([] if args.no_off else ["paper_off", "imperfect_off"])
-    keys = ["model_rms_deg", "model_max_deg", f"{args.method}_mean_deg", "nlsq_model_mean_deg", "calibration_rms_deg",
+    keys = ["model_rms_deg", "model_max_deg", f"{est}_mean_deg", "nlsq_model_mean_deg", "calibration_rms_deg",
             "wall_s"]
     table = {lbl: {k: summary(rows, lbl, k) for k in keys} for lbl in labels}
     for lbl in labels:
@@ -230,7 +240,7 @@ def main():
         return
     print(f"\n{'':28s} {'median':>8s} {'p90':>8s} {'worst':>8s}   (deg; {len(rows)} units, {elapsed:.0f} s)")
     names = {"model_rms_deg": "model error rms", "model_max_deg": "model error max",
-             f"{args.method}_mean_deg": f"{args.method} mean vs truth", "nlsq_model_mean_deg": "nlsq_model mean vs truth",
+             f"{est}_mean_deg": f"{est} mean vs truth", "nlsq_model_mean_deg": "nlsq_model mean vs truth",
              "calibration_rms_deg": "calibration residual rms", "wall_s": "calibration wall (s)"}
     for lbl in labels:
         print(f"{lbl} (not converged: {100 * table[lbl]['not_converged_share']:.0f} %)")
@@ -241,8 +251,8 @@ def main():
           f"{'PASS' if verdict['median_ok'] else 'FAIL'}), p90 <= {TARGET_P90} ({imp['p90']:.4f}: "
           f"{'PASS' if verdict['p90_ok'] else 'FAIL'}), non-converged share 0 "
           f"({100 * table['imperfect']['not_converged_share']:.0f} %: {'PASS' if verdict['converged_ok'] else 'FAIL'})")
-    e2e = table["imperfect"][f"{args.method}_mean_deg"]
-    print(f"end to end ({args.method} on the evaluation images vs truth), for information: median {e2e['median']:.4f}, "
+    e2e = table["imperfect"][f"{est}_mean_deg"]
+    print(f"end to end ({est} on the evaluation images vs truth), for information: median {e2e['median']:.4f}, "
           f"p90 {e2e['p90']:.4f}, worst {e2e['worst']:.4f} deg")
 
 

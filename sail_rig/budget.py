@@ -22,6 +22,13 @@ optimum and survey:
    parameters that absorbed it (their shift in standard errors) and how much of it
    still shows in the residuals.
 
+Two entries are not single optics and nothing fits them, so they are always in the budget: the
+slits' widths about their mean (each +-1 %; the image model fits the mean as w), in the worst of
+the three zero-mean sign patterns, and the lamp's irradiance gradient (0.3 %/mm, which lights the
+four slits differently as the table turns the sensor), along lab x or y, whichever is worse.  Both
+act through the estimators, like the image-shape optics: noise-free images with the widths or the
+gradient, against the calibration's own.  They are not in the identifiability (not parameters).
+
 Identifiability.  The Jacobian of the residuals in the 12 parameters and the fixed
 optics together, whitened (residuals by their noise, each parameter by its prior
 scale: the global stage's half-width for the 12, the tolerance for an optic): its
@@ -51,38 +58,86 @@ OPTICS_TOLERANCES = {
     "d_x": 1e-6,
     "d_y": 1e-6,
     "xi_max": math.radians(0.03),  # a lamp's apparent radius, set by an iris (about 10 %)
+    # not single optics: never fitted, in the budget always
+    "slit_widths": 0.01,  # each slit's half-width about the unit's w (relative)
+    "lamp_gradient": 0.003,  # the lamp's irradiance gradient across the beam, fraction per mm
 }
 GEOMETRIC = ("n_glass", "pixel_pitch")  # move the pair means (Eqs. 1-3)
 SHAPE = ("w", "xi_max", "d_x", "d_y")  # act through the estimators (template shape, tied pair spacing)
+# Act through the estimators too, but are patterns rather than one number: the slits' widths about
+# their mean (which the image model fits as w), in the worst of the zero-mean sign patterns; and the
+# lamp's gradient, which lights the four slits differently as the table turns, along lab x or y.
+UNFITTED = ("slit_widths", "lamp_gradient")
+SLIT_WIDTH_PATTERNS = ((1, 1, -1, -1), (1, -1, 1, -1), (1, -1, -1, 1))  # x pair vs y pair; within each pair
+GRADIENT_DIRECTIONS = ((1.0, 0.0), (0.0, 1.0))
 UNSEPARABLE_SIGMA = 0.5  # a combination known no better than this many prior scales is "not separable"
 ABSORB_SIGMA = 1.0  # a parameter moved by more standard errors than this "absorbs" the optic
 
 
 def fixed_optics(cal: Calibration) -> tuple[str, ...]:
-    """The optics the calibration held fixed (the image model, when it ran, fitted the rest)."""
+    """The optics the calibration held fixed (the image model, when it ran, fitted the rest), and
+    the per-slit widths and the lamp's gradient, which nothing fits."""
+    if image_model_fitted(cal):
+        return ("n_glass", "pixel_pitch") + (() if cal.image_model.get("fit_sun_radius") else ("xi_max",)) + UNFITTED
+    return ("n_glass", "pixel_pitch", "w", "d_x", "d_y", "xi_max") + UNFITTED
+
+
+def image_model_fitted(cal: Calibration) -> bool:
     im = cal.image_model
-    if im and im.get("fitted", True):
-        return ("n_glass", "pixel_pitch") + (() if im.get("fit_sun_radius") else ("xi_max",))
-    return ("n_glass", "pixel_pitch", "w", "d_x", "d_y", "xi_max")
+    return bool(im and im.get("fitted", True))
 
 
 def _moved_peaks_geometric(sensor: SensorParams, s_true, name: str, delta: float):
     return forward_peaks(sensor.replace(**{name: getattr(sensor, name) + delta}), s_true)
 
 
-def _moved_peaks_shape(sensor: SensorParams, s_true, peaks, name: str, delta: float, method: str, cache: dict):
-    """The calibration's peaks moved by the change of their estimates when the images are
-    rendered with the optic moved (at the peaks a unit with it would show)."""
+def _moved_by_images(sensor: SensorParams, s_true, peaks, images, method: str, cache: dict):
+    """The calibration's peaks moved by the change of their estimates on ``images`` (noise-free,
+    of a unit with something moved) against the sensor's own noise-free images."""
     from .ppe import estimate_batch
 
-    moved = sensor.replace(**{name: getattr(sensor, name) + delta})
     if "est0" not in cache:
         cache["est0"] = estimate_batch(render_peaks(sensor, forward_peaks(sensor, s_true)), sensor, method)
     est0 = cache["est0"]
-    est1 = estimate_batch(render_peaks(moved, forward_peaks(moved, s_true)), sensor, method)
+    est1 = estimate_batch(images, sensor, method)
     ok = est0.valid & est1.valid
     dm = np.where(ok[:, None], est1.peaks - est0.peaks, 0.0)
     return peaks + dm, ok
+
+
+def _moved_peaks_shape(sensor: SensorParams, s_true, peaks, name: str, delta: float, method: str, cache: dict):
+    """The calibration's peaks moved by the change of their estimates when the images are
+    rendered with the optic moved (at the peaks a unit with it would show)."""
+    moved = sensor.replace(**{name: getattr(sensor, name) + delta})
+    return _moved_by_images(sensor, s_true, peaks, render_peaks(moved, forward_peaks(moved, s_true)), method, cache)
+
+
+def _unfitted_variants(cal: Calibration, sensor: SensorParams, s_true, joints_deg, name: str, delta: float):
+    """(label, noise-free images) of a unit like ``sensor`` but for ``name`` moved by ``delta``:
+    each slit-width sign pattern (brightness as the widths make it; with the image model, the
+    slits' brightness is what it fitted, so only the shapes differ), or the gradient along lab x
+    and y at each sample's joints."""
+    from .optics import render_peaks_slits, slit_width_gains
+
+    m = forward_peaks(sensor, s_true)
+    out = []
+    if name == "slit_widths":
+        for pat in SLIT_WIDTH_PATTERNS:
+            f = 1.0 + delta * np.asarray(pat, dtype=float)
+            amp = np.asarray(sensor.slit_amplitudes, dtype=float)
+            if image_model_fitted(cal):
+                amp = amp / slit_width_gains(sensor, f)
+            out.append(("widths " + " ".join(f"{v:+d}" for v in pat), render_peaks_slits(sensor, m, f, amp)))
+    elif name == "lamp_gradient":
+        from .kinematics import lamp_slit_gains
+
+        for gx, gy in GRADIENT_DIRECTIONS:
+            g = lamp_slit_gains(sensor, cal.lab, joints_deg, delta * gx, delta * gy)
+            out.append(("along lab " + ("x" if gx else "y"),
+                        render_peaks(sensor, m, amplitudes=np.asarray(sensor.slit_amplitudes) * g)))
+    else:  # pragma: no cover - the callers name only UNFITTED
+        raise ValueError(f"{name!r} is not an unfitted optic ({', '.join(UNFITTED)})")
+    return out
 
 
 def error_budget(cal: Calibration, joints_deg, weights=None, optics=None, tolerances=None) -> dict:
@@ -93,7 +148,8 @@ def error_budget(cal: Calibration, joints_deg, weights=None, optics=None, tolera
     optics = tuple(optics) if optics is not None else fixed_optics(cal)
     use = np.asarray(cal.used, dtype=bool)
     peaks = np.asarray(cal.peaks, dtype=float)[use]
-    joints = np.radians(np.asarray(joints_deg, dtype=float)[use])
+    joints_deg_used = np.asarray(joints_deg, dtype=float)[use]
+    joints = np.radians(joints_deg_used)
     w = np.ones(use.sum()) if weights is None else np.asarray(weights, dtype=float)[use]
     sensor = cal.sensor
     x = cal.vector
@@ -107,17 +163,13 @@ def error_budget(cal: Calibration, joints_deg, weights=None, optics=None, tolera
     d_res = {}
     s_safe = np.where(ok_true[:, None], s_true, [0.0, 0.0, -1.0])
     cache: dict = {}
-    for name in optics:
-        delta = tol[name]
-        if name in GEOMETRIC:
-            moved, ok = _moved_peaks_geometric(sensor, s_safe, name, delta), ok_true
-        else:
-            moved, ok = _moved_peaks_shape(sensor, s_safe, peaks, name, delta, cal.method or "nlsq", cache)
-            ok = ok & ok_true
+    method = cal.method or "nlsq"
+
+    def recalibrated(moved, ok):
+        """The linearised re-calibration's model error for peaks ``moved`` (valid where ``ok``)."""
         moved = np.where(ok[:, None], moved, peaks)
         pm = Problem(moved, joints, sensor)
         dr = pm.residuals(x)[0] - r0
-        d_res[name] = dr
         dz = -jtj_inv @ (jac.T @ dr)
         dx = np.zeros(len(PARAM_NAMES))
         dx[free] = dz * SCALE[free]
@@ -135,9 +187,28 @@ def error_budget(cal: Calibration, joints_deg, weights=None, optics=None, tolera
         r_new = pm.residuals(x + dx)[0]
         res_rms = float(np.degrees(np.sqrt(np.sum(r_new ** 2))))
         res_rms0 = float(np.degrees(np.sqrt(np.sum(r0 ** 2))))
-        budget[name] = {"tolerance": delta, "model_error_rms_deg": rms, "model_error_max_deg": mx,
-                        "absorbed_by": absorbed, "residual_rms_change_deg": res_rms - res_rms0,
-                        "n": int(good.sum()), "route": "geometry" if name in GEOMETRIC else "image shape"}
+        return dr, {"model_error_rms_deg": rms, "model_error_max_deg": mx, "absorbed_by": absorbed,
+                    "residual_rms_change_deg": res_rms - res_rms0, "n": int(good.sum())}
+
+    for name in optics:
+        delta = tol[name]
+        if name in UNFITTED:
+            worst = None
+            for label, images in _unfitted_variants(cal, sensor, s_safe, joints_deg_used, name, delta):
+                moved, ok = _moved_by_images(sensor, s_safe, peaks, images, method, cache)
+                _, e = recalibrated(moved, ok & ok_true)
+                e["pattern"] = label
+                if worst is None or e["model_error_rms_deg"] > worst["model_error_rms_deg"]:
+                    worst = e
+            budget[name] = {"tolerance": delta, **worst, "route": "image shape (not fitted)"}
+            continue
+        if name in GEOMETRIC:
+            moved, ok = _moved_peaks_geometric(sensor, s_safe, name, delta), ok_true
+        else:
+            moved, ok = _moved_peaks_shape(sensor, s_safe, peaks, name, delta, method, cache)
+            ok = ok & ok_true
+        d_res[name], e = recalibrated(moved, ok)
+        budget[name] = {"tolerance": delta, **e, "route": "geometry" if name in GEOMETRIC else "image shape"}
     ident = identifiability(cal, jac, r0, d_res, free, tol)
     return {"error_budget": budget, "identifiability": ident}
 
@@ -201,13 +272,15 @@ def budget_lines(eb: dict) -> list[str]:
     out = ["  error budget: model error over the surveyed field after re-calibration, each fixed optic "
            "moved by its tolerance"]
     units = {"n_glass": ("", 1.0), "pixel_pitch": ("um", 1e6), "w": ("um", 1e6), "d_x": ("um", 1e6),
-             "d_y": ("um", 1e6), "xi_max": ("deg", DEG)}
+             "d_y": ("um", 1e6), "xi_max": ("deg", DEG), "slit_widths": ("% per slit", 100.0),
+             "lamp_gradient": ("%/mm", 100.0)}
     for k, e in eb.items():
         u, f = units.get(k, ("", 1.0))
         ab = ", ".join(_fmt_shift(a) for a in e["absorbed_by"]) or "nothing (not absorbed)"
-        out.append(f"    {k:11s} +-{e['tolerance'] * f:.3g}{(' ' + u) if u else ''}: rms {e['model_error_rms_deg']:.4f} deg, "
-                   f"max {e['model_error_max_deg']:.4f} deg; absorbed by {ab}; residual rms "
-                   f"{e['residual_rms_change_deg']:+.5f} deg")
+        how = f" (worst: {e['pattern']}; not fitted)" if e.get("pattern") else ""
+        out.append(f"    {k:11s} +-{e['tolerance'] * f:.3g}{(' ' + u) if u else ''}{how}: rms "
+                   f"{e['model_error_rms_deg']:.4f} deg, max {e['model_error_max_deg']:.4f} deg; absorbed by {ab}; "
+                   f"residual rms {e['residual_rms_change_deg']:+.5f} deg")
     return out
 
 

@@ -256,3 +256,21 @@ def joint_candidates(s0, lab: LabParams = LabParams(), theta1=0.0, limits_rad=No
                     cands.append(c)
         out.append(np.array(cands).reshape(-1, 3))
     return out
+
+
+def slit_positions_lab_mm(params, lab: LabParams, joints_deg) -> np.ndarray:
+    """Where the four slits (x1, x2, y1, y2) are in the lab frame, mm about the sensor origin, for
+    joint angles (..., 3) in degrees: (..., 4, 3).  The slits sit at -+D_y on the sensor's x axis
+    (the x pair) and -+D_x on its y axis (Eqs. 2-3) in the mask plane z = h; the sensor frame is
+    R_x(eta1) R_y(eta2) K^-1 of the lab's (Eq. 51), so its transpose carries them to the lab."""
+    h = params.h
+    pos = 1e3 * np.array([[-params.d_y, 0.0, h], [params.d_y, 0.0, h], [0.0, -params.d_x, h], [0.0, params.d_x, h]])
+    rot = r1(lab.eta1) @ r2(lab.eta2) @ k_inverse(np.radians(np.asarray(joints_deg, dtype=float)))
+    return pos @ rot  # rows: rot^T p
+
+
+def lamp_slit_gains(params, lab: LabParams, joints_deg, gradient_x_per_mm: float, gradient_y_per_mm: float):
+    """Irradiance (..., 4) at each slit of a lamp whose field is 1 + g . (x, y) across the beam (lab
+    x/y, per mm), for joint angles (..., 3) in degrees."""
+    p = slit_positions_lab_mm(params, lab, joints_deg)
+    return 1.0 + gradient_x_per_mm * p[..., 0] + gradient_y_per_mm * p[..., 1]

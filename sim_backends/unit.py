@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 import numpy as np
 
 from sail_rig.budget import OPTICS_TOLERANCES
-from sail_rig.kinematics import LabParams, k_inverse, r1, r2
+from sail_rig.kinematics import LabParams, lamp_slit_gains
 from sail_rig.optics import SensorParams
 
 from .motion import EncoderError
@@ -45,7 +45,7 @@ class Tolerances:
     d_x: float = OPTICS_TOLERANCES["d_x"]  # 1 um
     d_y: float = OPTICS_TOLERANCES["d_y"]
     pixel_pitch_rel: float = OPTICS_TOLERANCES["pixel_pitch"] / SensorParams().pixel_pitch  # 0.02 %
-    slit_width_rel: float = 0.01  # each slit's width about the unit's mean
+    slit_width_rel: float = OPTICS_TOLERANCES["slit_widths"]  # 1 %, each slit's width about the unit's mean
     slit_amplitude_rel: float = 0.05  # each slit's transmission
     # construction and mounting (the calibration's 12 parameters; drawn so that units differ)
     h: float = 0.08e-3
@@ -63,7 +63,7 @@ class Tolerances:
     repeatability_deg: float = 0.001
     # the lamp: apparent radius (not drawn: the lab's iris setting) and field non-uniformity
     lamp_radius_deg: float = LAMP_RADIUS_DEG
-    lamp_gradient_per_mm: float = 0.003  # largest irradiance gradient across the beam, fraction per mm
+    lamp_gradient_per_mm: float = OPTICS_TOLERANCES["lamp_gradient"]  # largest gradient across the beam, per mm
 
     def __post_init__(self):
         for f in fields(self):
@@ -134,13 +134,7 @@ class Lamp:
         """Relative irradiance (4,) of slits x1, x2, y1, y2 at the (true) joint angles."""
         if self.uniform:
             return np.ones(4)
-        # slit centres in the sensor frame (Eqs. 2-3: x slits at -+D_y on x, y slits at -+D_x on y), mm
-        h = params.h
-        pos = 1e3 * np.array([[-params.d_y, 0.0, h], [params.d_y, 0.0, h], [0.0, -params.d_x, h], [0.0, params.d_x, h]])
-        # sensor <- lab is R_x(eta1) R_y(eta2) K^-1 (Eq. 51); its transpose takes the slits to the lab
-        rot = r1(lab.eta1) @ r2(lab.eta2) @ k_inverse(np.radians(np.asarray(joints_deg, dtype=float)))
-        lab_pos = pos @ rot  # rows: rot^T p
-        return 1.0 + self.gradient_x_per_mm * lab_pos[:, 0] + self.gradient_y_per_mm * lab_pos[:, 1]
+        return lamp_slit_gains(params, lab, joints_deg, self.gradient_x_per_mm, self.gradient_y_per_mm)
 
 
 def _reference_params() -> SensorParams:

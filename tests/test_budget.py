@@ -71,3 +71,48 @@ def test_identifiability_names_glass_index_with_h(case):
     weakest = ident["weakest"][0]
     assert not weakest["separable"] and weakest["members"][0]["param"] == "n_glass"
     assert len(ident["singular_values"]) == 13
+
+
+@pytest.mark.parametrize("name", ["slit_widths", "lamp_gradient"])
+def test_unfitted_entries_agree_with_recalibrating_a_unit_that_has_them(name):
+    # What nothing fits, through the images: noise-free images of a unit whose slits differ in width
+    # (or under a lamp with a gradient), their NLSQ peaks calibrated as always, against the same unit
+    # without; the budget's linearised figure for its worst pattern says the same.
+    from sail_rig.budget import GRADIENT_DIRECTIONS, SLIT_WIDTH_PATTERNS
+    from sail_rig.kinematics import lamp_slit_gains
+    from sail_rig.optics import render_peaks, render_peaks_slits
+    from sail_rig.ppe import estimate_batch
+
+    s = survey(0.0, seed=5)
+    m = forward_peaks(TRUE_SENSOR, s.sun_vector)
+
+    def calibrated(images):
+        pk = estimate_batch(images, TRUE_SENSOR, "nlsq")
+        res, use, _ = C.calibrate_peaks(np.where(pk.valid[:, None], pk.peaks, np.nan), s.joints_deg, pk.valid)
+        sensor, lab = C.split_vector(res.x, SensorParams())
+        cal = C.Calibration(sensor=sensor, lab=lab, stderr=dict(zip(C.PARAM_NAMES, res.stderr)),
+                            correlation=res.correlation, converged=res.converged, n_used=int(use.sum()),
+                            peaks=np.where(use[:, None], pk.peaks, np.nan), used=use, method="nlsq")
+        return cal, solve_sun_vector(sensor, np.where(use[:, None], pk.peaks, 0.0))[0], use
+
+    cal0, s0, use0 = calibrated(render_peaks(TRUE_SENSOR, m))
+    b = error_budget(cal0, s.joints_deg, weights=s.grid.weights, optics=(name,))["error_budget"][name]
+    tol = OPTICS_TOLERANCES[name]
+    if name == "slit_widths":
+        variants = {"widths " + " ".join(f"{v:+d}" for v in pat):
+                    render_peaks_slits(TRUE_SENSOR, m, 1 + tol * np.array(pat, dtype=float)) for pat in SLIT_WIDTH_PATTERNS}
+    else:
+        variants = {"along lab " + ("x" if gx else "y"): render_peaks(TRUE_SENSOR, m, amplitudes=lamp_slit_gains(
+            TRUE_SENSOR, cal0.lab, s.joints_deg, tol * gx, tol * gy)) for gx, gy in GRADIENT_DIRECTIONS}
+    w = s.grid.weights
+    actual = {}
+    for label, images in variants.items():
+        _, s1, use1 = calibrated(images)
+        ok = use0 & use1
+        err = np.degrees(angle_between(s1[ok], s0[ok]))
+        actual[label] = np.sqrt(np.sum(w[ok] * err**2) / w[ok].sum())
+    worst = max(actual, key=actual.get)
+    assert b["pattern"] == worst, (b, actual)
+    assert b["model_error_rms_deg"] == pytest.approx(actual[worst], rel=0.2)
+    # small against the glass index's 0.005 deg: worth a line in the budget, not four fitted widths
+    assert b["model_error_rms_deg"] < 0.003 and b["route"].startswith("image shape")

@@ -57,7 +57,10 @@ def test_minimal_run_calibrates_with_conventions_json(calibrated):
     assert d["params"]["d_x"] == pytest.approx(nominal.d_x, abs=0.1e-6)
     assert d["params"]["d_y"] == pytest.approx(nominal.d_y, abs=0.1e-6)
     assert d["params"]["xi_max"] == pytest.approx(nominal.xi_max, rel=0.05)
-    assert set(d["error_budget"]) == {"n_glass", "pixel_pitch"} and d["identifiability"]["singular_values"]
+    # the optics held fixed, and what nothing fits (per-slit widths, the lamp's gradient); only the
+    # optics are in the identifiability
+    assert set(d["error_budget"]) == {"n_glass", "pixel_pitch", "slit_widths", "lamp_gradient"}
+    assert set(d["identifiability"]["optics"]) == {"n_glass", "pixel_pitch"} and d["identifiability"]["singular_values"]
     assert isinstance(d["rms_error_deg"], float) and d["rms_error_deg"] < 0.02
     assert d["n_used"] >= 390 and d["n_used"] + d["n_rejected"] == 400
     assert d["converged"] is True and d["evaluations"]["global"] > 0 and d["evaluations"]["local"] > 0
