@@ -86,7 +86,11 @@ def test_second_survey_more_accurate_with_the_image_model(calibrations, surveys)
 def test_error_budget_names_the_glass_index_and_h(calibrations):
     on, _ = calibrations
     eb = on.budget["error_budget"]
-    assert set(eb) == {"n_glass", "pixel_pitch"}
+    assert set(eb) == {"n_glass", "pixel_pitch", "slit_widths", "lamp_gradient"}
+    # what nothing fits (the slits' widths about their mean, the lamp's gradient) is in the budget,
+    # well below the glass index's share
+    for k in ("slit_widths", "lamp_gradient"):
+        assert 0 < eb[k]["model_error_rms_deg"] < 0.5 * eb["n_glass"]["model_error_rms_deg"], (k, eb[k])
     ng = eb["n_glass"]
     assert 0.002 < ng["model_error_rms_deg"] < 0.01
     assert ng["absorbed_by"][0]["param"] == "h"
