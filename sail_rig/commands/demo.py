@@ -35,7 +35,8 @@ paper's model exactly (Table 1 optics, its image and noise, perfect encoders).
 
 
 MARKER = ".sail-rig-demo"  # written first into the demo's folder: only such a folder is ever replaced
-OUTPUTS = ("calibration_survey.h5", "evaluation_survey.h5", "calibration.json", "report")
+OUTPUTS = ("calibration_survey.h5", "evaluation_survey.h5", "calibration.json", "evaluation_samples.csv",
+           "report")  # every file and folder the steps write (demo_steps; a test holds the two together)
 
 
 def add_arguments(parser):
@@ -80,17 +81,9 @@ def prepare_folder(out: Path, overwrite: bool) -> None:
                                           "outputs": list(OUTPUTS)}) + "\n")
 
 
-def run(args) -> int:
-    from sail_rig.cli import main
-    from sail_rig.runlock import current_holder
-
-    out = Path(args.out)
-    for name in OUTPUTS[:2]:
-        h = current_holder(out / name)
-        if h is not None:
-            raise UserError(f"{out / name}: being written by {h.describe()}; not replacing it")
-    prepare_folder(out, args.overwrite)
-    cal_run, eval_run, cal = out / "calibration_survey.h5", out / "evaluation_survey.h5", out / "calibration.json"
+def demo_steps(out: Path, args) -> list[tuple[str, list[str]]]:
+    """(title, sail-rig argv) of each step, writing only ``OUTPUTS`` in ``out``."""
+    cal_run, eval_run, cal = out / OUTPUTS[0], out / OUTPUTS[1], out / OUTPUTS[2]
     common = ["--sim", "--n", str(args.n), "--quiet"] + (["--paper-model"] if args.paper_model else [])
     if args.unit_seed is not None:
         common += ["--unit-seed", str(args.unit_seed)]
@@ -100,17 +93,32 @@ def run(args) -> int:
                                "--out", str(eval_run)]),
         ("calibration", ["calibrate", str(cal_run), "--out", str(cal)]),
         ("evaluation", ["evaluate", str(eval_run), "--cal", str(cal)]),
-        ("export", ["export", str(eval_run), "--cal", str(cal), "--csv", str(out / "evaluation_samples.csv")]),
+        ("export", ["export", str(eval_run), "--cal", str(cal), "--csv", str(out / OUTPUTS[3])]),
     ]
     if not args.no_report:
-        steps.append(("report", ["report", str(eval_run), "--cal", str(cal), "--out", str(out / "report"),
+        steps.append(("report", ["report", str(eval_run), "--cal", str(cal), "--out", str(out / OUTPUTS[4]),
                                  "--pdf", "--no-table"]))
+    return steps
+
+
+def run(args) -> int:
+    import sys
+
+    from sail_rig.cli import main
+    from sail_rig.runlock import current_holder
+
+    out = Path(args.out)
+    for name in OUTPUTS[:2]:
+        h = current_holder(out / name)
+        if h is not None:
+            raise UserError(f"{out / name}: being written by {h.describe()}; not replacing it")
+    prepare_folder(out, args.overwrite)
     t0 = time.monotonic()
-    for title, argv in steps:
+    for title, argv in demo_steps(out, args):
         print(f"\n=== {title}: sail-rig {' '.join(argv)}", flush=True)
         rc = main(argv)
         if rc:
-            print(f"demo: {title} failed (exit {rc})")
+            print(f"sail-rig demo: {title} failed (exit {rc}); the steps before it are in {out}/", file=sys.stderr)
             return rc
     print(f"\ndemo finished in {time.monotonic() - t0:.0f} s; results in {out}/"
           + ("" if args.no_report else f" (open {out / 'report' / 'index.html'})"))
