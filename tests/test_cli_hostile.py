@@ -32,3 +32,43 @@ def test_demo_overwrite_replaces_every_file_its_steps_write(tmp_path):
         (tmp_path / name).write_text("earlier demo")
     prepare_folder(tmp_path, overwrite=True)
     assert not any((tmp_path / name).exists() for name in OUTPUTS)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """A small run file and a nominal calibration file (module-wide: a survey takes a second or two)."""
+    import json
+
+    from sail_rig.calibration import PARAM_NAMES
+    from sail_rig.kinematics import LabParams
+    from sail_rig.optics import SensorParams
+
+    d = tmp_path_factory.mktemp("hostile")
+    run = d / "run.h5"
+    assert main(["survey", "--sim", "--n", "30", "--rings", "4", "--quiet", "--out", str(run)]) == 0
+    sp, lab = SensorParams(), LabParams()
+    params = {k: getattr(sp, k) if hasattr(sp, k) else getattr(lab, k) for k in PARAM_NAMES}
+    cal = d / "cal.json"
+    cal.write_text(json.dumps({"format": "sail-rig-calibration", "format_version": 1, "params": params}))
+    return d, run, cal
+
+
+def test_no_output_replaces_a_run_file_or_an_input_even_with_overwrite(files, capsys, tmp_path):
+    # `calibrate RUN.h5 --out RUN.h5 --overwrite` replaced the measured run file with JSON;
+    # `export ... --cal CAL --csv CAL --overwrite` replaced its own input.
+    d, run, cal = files
+    other = tmp_path / "other.nc"
+    other.write_bytes(run.read_bytes())  # another run file, under a netCDF name
+    before = {p: p.read_bytes() for p in (run, cal, other)}
+    cases = [
+        (["calibrate", str(run), "--out", str(run), "--overwrite"], "is also what this command reads"),
+        (["calibrate", str(run), "--out", str(other), "--overwrite"], "is a sail-rig run file (measured data)"),
+        (["export", str(run), "--cal", str(cal), "--csv", str(cal), "--overwrite"], "is also what this command reads"),
+        (["export", str(run), "--netcdf", str(other), "--overwrite"], "is a sail-rig run file (measured data)"),
+        (["study", "estimators", "--directions", "10", "--noise", "0.01", "--in-process", "--out", str(other),
+          "--overwrite"], "is a sail-rig run file (measured data)"),
+    ]
+    for argv, expect in cases:
+        assert main(argv) == 2, argv
+        one_line(capsys, expect)
+    assert {p: p.read_bytes() for p in before} == before

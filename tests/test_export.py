@@ -157,7 +157,7 @@ def test_bad_requests_are_refused(run_and_cal, tmp_path):
     rc, _, err = _main(["export", str(path), "--csv", str(out)])
     assert rc == 2 and "--overwrite" in err and out.read_bytes() == before
     rc, _, err = _main(["export", str(path), "--csv", str(path)])
-    assert rc == 2 and "run file itself" in err
+    assert rc == 2 and "is also what this command reads" in err
     rc, _, err = _main(["export", str(tmp_path / "missing.h5"), "--csv", str(tmp_path / "b.csv")])
     assert rc == 2 and "no such file" in err
     rc, _, err = _main(["export", str(path), "--csv", str(out), "--netcdf", str(tmp_path / "c.nc")])

@@ -150,8 +150,50 @@ def input_dir(text: str) -> str:
     return text
 
 
-def refuse_overwrite(path, overwrite: bool, what: str = "file") -> None:
-    if path and os.path.exists(path) and not overwrite:
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def holds_measurements(path) -> bool:
+    """True when ``path`` is (or may be) a sail-rig run file: an HDF5 file whose root says
+    format = "sail-rig-run", or one that cannot be opened to tell (e.g. left open by a crash)."""
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(8) != HDF5_SIGNATURE:
+                return False
+    except OSError:
+        return False
+    import h5py
+
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            fmt = f.attrs.get("format")
+    except OSError:
+        return True
+    return (fmt.decode() if isinstance(fmt, bytes) else fmt) == "sail-rig-run"
+
+
+def _same_file(a, b) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
+
+
+def refuse_overwrite(path, overwrite: bool, what: str = "file", inputs=()) -> None:
+    """UserError unless ``path`` may be written: a new file, or an existing one with ``overwrite``.
+    Never, even with ``overwrite``: one of the command's ``inputs`` (the file it reads), or a run
+    file (measured data) replaced by anything but a survey."""
+    if not path:
+        return
+    for src in inputs:
+        if src and _same_file(path, src):
+            raise UserError(f"{path} is also what this command reads; choose another output name")
+    if not os.path.exists(path):
+        return
+    if holds_measurements(path):
+        raise UserError(f"{path} is a sail-rig run file (measured data); not replacing it with the {what}, "
+                        "even with --overwrite: choose another name")
+    if not overwrite:
         raise UserError(f"{path} exists; not overwriting the {what} (use --overwrite)")
 
 

@@ -89,7 +89,7 @@ def run(args) -> int:
 
     from ._common import dumps, load_calibration, load_run, recorded_on, refuse_overwrite
 
-    refuse_overwrite(args.out, args.overwrite, "calibration")
+    refuse_overwrite(args.out, args.overwrite, "calibration", inputs=(args.run, args.prior))
     fixed = [n.strip() for item in args.fix for n in item.split(",") if n.strip()]
     unknown = [n for n in fixed if n not in PARAM_NAMES]
     if unknown:

@@ -46,9 +46,7 @@ def run(args) -> int:
         if os.path.abspath(args.images) == os.path.abspath(target):
             raise UserError("--images must name another file than the table")
     for path in outputs:
-        if os.path.abspath(path) == os.path.abspath(args.run):
-            raise UserError(f"{path} is the run file itself; choose another output name")
-        refuse_overwrite(path, args.overwrite, "export")
+        refuse_overwrite(path, args.overwrite, "export", inputs=(args.run, args.cal))
         parent = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(parent):
             raise UserError(f"{path}: no such directory {parent}")

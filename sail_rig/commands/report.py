@@ -41,7 +41,7 @@ def run(args) -> int:
     from sail_rig.cli import UserError
     from sail_rig.report import report_header, terminal_summary, write_report
 
-    from ._common import load_calibration, load_run, output_file
+    from ._common import load_calibration, load_run, output_file, refuse_overwrite
     from .evaluate import parse_methods, usable_evaluation
 
     if os.path.exists(os.path.join(args.out, "index.html")) and not args.overwrite:
@@ -55,8 +55,7 @@ def run(args) -> int:
             output_file(args.pdf)
         except argparse.ArgumentTypeError as exc:
             raise UserError(f"--pdf {args.pdf}: {exc}") from None
-        if os.path.exists(args.pdf) and not args.overwrite:
-            raise UserError(f"{args.pdf} exists; not overwriting it (use --overwrite)")
+        refuse_overwrite(args.pdf, args.overwrite, "report's PDF", inputs=(args.run, args.cal))
     parse_methods(args.methods)
     cal = load_calibration(args.cal)
     run_data = load_run(args.run)

@@ -110,6 +110,11 @@ def _check_out(path: str, overwrite: bool) -> None:
     parent = os.path.dirname(os.path.abspath(path.rstrip("/")))
     if not os.path.isdir(parent):
         raise UserError(f"{path}: the folder {parent} does not exist")
+    from ._common import holds_measurements
+
+    if os.path.isfile(path) and holds_measurements(path):
+        raise UserError(f"{path} is a sail-rig run file (measured data); not replacing it with a study, "
+                        "even with --overwrite: choose another name")
     if os.path.exists(path) and not overwrite:
         raise UserError(f"{path} exists; not overwriting a study (use --overwrite)")
 
