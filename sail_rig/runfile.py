@@ -63,7 +63,8 @@ REQUIRED = {
     "rings/zeta_hi_deg": (1, None),
     "rings/count": (1, None),
 }
-
+# Datasets read as indices: integer dtypes only (docs/conventions.md section 8: int32).
+INTEGER_DATASETS = ("samples/ring", "rings/count")
 
 log = logging.getLogger("sail_rig.runfile")
 
@@ -445,9 +446,17 @@ def read_run(path) -> RunData:
             if name not in f:
                 raise RunFileError(path, f"has no dataset /{name}")
             ds = f[name]
-            if not isinstance(ds, h5py.Dataset) or ds.ndim != ndim or (width and ds.shape[-1] != width):
-                want = f"({'n, ' if ndim == 2 else ''}{width or 'n'})" if ndim == 2 else "(n,)"
-                raise RunFileError(path, f"/{name} has shape {getattr(ds, 'shape', '?')}, expected {want}")
+            if name == "samples/image":
+                width = N_PIXELS
+            if not isinstance(ds, h5py.Dataset):
+                raise RunFileError(path, f"/{name} is a group, not a dataset")
+            if ds.ndim != ndim or (width and ds.shape[-1] != width):
+                want = f"(n, {width or 'n'})" if ndim == 2 else "(n,)"
+                raise RunFileError(path, f"/{name} has shape {ds.shape}, expected {want}")
+            kinds = "iu" if name in INTEGER_DATASETS else "iuf"
+            if ds.dtype.kind not in kinds:
+                want = "integers" if kinds == "iu" else "numbers"
+                raise RunFileError(path, f"/{name} holds {ds.dtype} values, expected {want}")
         s = f["samples"]
         image = s["image"][...]
         if image.ndim != 2 or image.shape[1] != N_PIXELS:

@@ -4,6 +4,7 @@ nothing measured lost.  One test per bug fixed (docs: /work/notes/qa.md)."""
 import argparse
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sail_rig.cli import main
@@ -72,3 +73,35 @@ def test_no_output_replaces_a_run_file_or_an_input_even_with_overwrite(files, ca
         assert main(argv) == 2, argv
         one_line(capsys, expect)
     assert {p: p.read_bytes() for p in before} == before
+
+
+def _variant(run, path, name, value):
+    import shutil
+
+    import h5py
+
+    shutil.copy(run, path)
+    with h5py.File(path, "r+") as f:
+        del f[name]
+        if value is None:
+            f.create_group(name)
+        else:
+            f[name] = value
+    return path
+
+
+@pytest.mark.parametrize("name, value, expect", [
+    ("samples/image", np.full((30, 256), b"a", "S1"), "/samples/image holds |S1 values, expected numbers"),
+    ("samples/joints_deg", np.full((30, 3), b"x", "S1"), "/samples/joints_deg holds |S1 values, expected numbers"),
+    ("samples/ring", np.full(30, 0.5), "/samples/ring holds float64 values, expected integers"),
+    ("samples/image", np.float64(5), "/samples/image has shape (), expected (n, 256)"),
+    ("samples/image", None, "/samples/image is a group, not a dataset"),
+], ids=["string-image", "string-joints", "float-ring", "scalar-image", "group-image"])
+def test_run_file_with_wrong_dtypes_or_shapes(files, capsys, tmp_path, name, value, expect):
+    # Strings where numbers belong ended calibrate, evaluate and export in a traceback.
+    _, run, cal = files
+    bad = _variant(run, tmp_path / "bad.h5", name, value)
+    for argv in (["calibrate", str(bad)], ["evaluate", str(bad), "--cal", str(cal)],
+                 ["export", str(bad), "--csv", str(tmp_path / "x.csv")]):
+        assert main(argv) == 2
+        one_line(capsys, expect)
