@@ -83,6 +83,37 @@ class CalibrationError(ValueError):
     """The data cannot be calibrated (too few samples, no convergence, bad file)."""
 
 
+def _is_number(v) -> bool:
+    """A JSON number (not a string that looks like one, not true/false)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+# What a unit of this class can be (Table 1 within a factor of 2; rho within the array's length;
+# a light source below 5 deg): a calibration file outside is not of this sensor, or is corrupt.
+PLAUSIBLE_FACTOR = 2.0
+
+
+def implausible_optics(sensor: SensorParams) -> str:
+    """'' when ``sensor`` could be an SS-330-class unit, else which values are not and why."""
+    nominal, out = SensorParams(), []
+    for k in ("h", "w", "d_x", "d_y", "pixel_pitch", "lambda0"):
+        v, v0 = getattr(sensor, k), getattr(nominal, k)
+        if not v0 / PLAUSIBLE_FACTOR <= v <= v0 * PLAUSIBLE_FACTOR:
+            out.append(f"{k} = {v:.4g} m (Table 1 {v0:.4g} m)")
+    span = sensor.n_pixels * sensor.pixel_pitch
+    for k in ("rho_x", "rho_y"):
+        if abs(getattr(sensor, k)) > span:
+            out.append(f"{k} = {getattr(sensor, k):.4g} m (beyond the array's length {span:.4g} m)")
+    if not sensor.xi_max < math.radians(5.0):
+        out.append(f"xi_max = {math.degrees(sensor.xi_max):.3g} deg (a light source below 5 deg)")
+    if not sensor.n_glass <= 2.5:
+        out.append(f"n_glass = {sensor.n_glass:g} (glass below 2.5)")
+    if not out:
+        return ""
+    return (", ".join(out) + f": not a sensor of this class (each within a factor {PLAUSIBLE_FACTOR:g} of "
+            "Table 1)")
+
+
 # ---------------------------------------------------------------------------
 # Residuals
 # ---------------------------------------------------------------------------
@@ -455,54 +486,76 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, d: dict, name: str = "calibration") -> "Calibration":
-        if not isinstance(d, dict) or "params" not in d:
+        """A Calibration from its JSON object; CalibrationError, naming the key, for anything unusable.
+        Keys it does not know are ignored (docs/conventions.md section 9)."""
+        if not isinstance(d, dict) or not isinstance(d.get("params"), dict):
             raise CalibrationError(f"{name}: not a sail-rig calibration (no \"params\" object)")
         if d.get("format", CAL_FORMAT) != CAL_FORMAT:
             raise CalibrationError(f"{name}: format is {d.get('format')!r}, expected {CAL_FORMAT!r}")
+        version = d.get("format_version", CAL_FORMAT_VERSION)
+        if not _is_number(version) or version > CAL_FORMAT_VERSION:
+            raise CalibrationError(f"{name}: has format_version {version!r}, newer than this sail-rig reads "
+                                   f"({CAL_FORMAT_VERSION}): update sail-rig")
         params = d["params"]
         missing = [k for k in PARAM_NAMES if k not in params]
         if missing:
             raise CalibrationError(f"{name}: \"params\" lacks {', '.join(missing)}")
-        bad = {}
-        for k in PARAM_NAMES:
-            try:
-                v = float(params[k])
-            except (TypeError, ValueError):
-                v = None
-            if v is None or not math.isfinite(v):
-                bad[k] = params[k]
+        bad = {k: params[k] for k in PARAM_NAMES if not (_is_number(params[k]) and math.isfinite(params[k]))}
         if bad:
             raise CalibrationError(f"{name}: not a usable calibration: parameter(s) "
                                    + ", ".join(f"{k} = {v!r}" for k, v in bad.items()) + " not finite numbers")
+        known = {f.name for f in dataclasses.fields(SensorParams)} - set(CONSTRUCTION_FIELDS)
+        optics = {k: params[k] for k in params if k in known}
+        fixed_optics = d.get("sensor_fixed") or {}
+        if not isinstance(fixed_optics, dict):
+            raise CalibrationError(f"{name}: \"sensor_fixed\" is malformed (expected an object)")
+        bad = [f"{k} = {v!r}" for k, v in {**fixed_optics, **optics}.items()
+               if k in known and not (_is_number(v) and math.isfinite(v))]
+        if bad:
+            raise CalibrationError(f"{name}: not a usable calibration: optics {', '.join(bad)} not finite numbers")
         try:
             x = np.array([float(params[k]) for k in PARAM_NAMES])
-            base = SensorParams(**(d.get("sensor_fixed") or {}))
+            base = SensorParams(**{k: v for k, v in fixed_optics.items() if k in known})
             # Optics in "params" under SensorParams names (docs/conventions.md section 9) win over sensor_fixed.
-            known = {f.name for f in dataclasses.fields(SensorParams)} - set(CONSTRUCTION_FIELDS)
-            optics = {k: params[k] for k in params if k in known}
             if optics:
                 base = base.replace(**{k: (int(v) if isinstance(getattr(base, k), int) else float(v))
                                        for k, v in optics.items()})
             sensor, lab = split_vector(x, base)
         except (TypeError, ValueError) as exc:
             raise CalibrationError(f"{name}: not a usable calibration: {exc}") from None
-        corr = d.get("correlation")
-        corr = (np.array([[np.nan if c is None else c for c in row] for row in corr], dtype=float)
-                if corr is not None else np.full((N_PARAMS, N_PARAMS), np.nan))
+        implausible = implausible_optics(sensor)
+        if implausible:
+            raise CalibrationError(f"{name}: not a usable calibration: {implausible}")
+
+        def opt(key, conv, default):
+            v = d.get(key)
+            if v is None:
+                return default
+            try:
+                return conv(v)
+            except (TypeError, ValueError, AttributeError):
+                raise CalibrationError(f"{name}: \"{key}\" is malformed ({type(v).__name__} "
+                                       f"{str(v)[:40]!r})") from None
+
+        corr = opt("correlation", lambda c: np.array([[np.nan if x is None else float(x) for x in row]
+                                                     for row in c], dtype=float), None)
+        if corr is None:
+            corr = np.full((N_PARAMS, N_PARAMS), np.nan)
         if corr.shape != (N_PARAMS, N_PARAMS):
             raise CalibrationError(f"{name}: correlation matrix has shape {corr.shape}, expected (12, 12)")
-        fnum = lambda k: float(d[k]) if d.get(k) is not None else float("nan")  # noqa: E731
-        return cls(sensor=sensor, lab=lab, stderr={k: float(v) for k, v in (d.get("stderr") or {}).items()},
-                   correlation=corr, fixed=tuple(d.get("fixed", ())), rms_error_deg=fnum("rms_error_deg"),
-                   max_error_deg=fnum("max_error_deg"), mean_error_deg=fnum("mean_error_deg"),
-                   n_used=int(d.get("n_used", 0)), n_rejected=int(d.get("n_rejected", 0)),
-                   rejected=dict(d.get("rejected", {})), evaluations=dict(d.get("evaluations", {})),
-                   converged=bool(d.get("converged", True)), message=str(d.get("message", "")),
-                   iterations=int(d.get("iterations", 0)), method=str(d.get("method", "")),
-                   gn_step_sigma=fnum("gn_step_sigma"),
-                   zeta_max_deg=d.get("zeta_max_deg"), source=str(d.get("source", "")),
-                   created=str(d.get("created", "")), wall_time_s=fnum("wall_time_s"),
-                   image_model=d.get("image_model"),
+        nan = float("nan")
+        return cls(sensor=sensor, lab=lab, stderr=opt("stderr", lambda v: {str(k): float(x) for k, x in v.items()}, {}),
+                   correlation=corr, fixed=opt("fixed", lambda v: tuple(str(x) for x in v), ()),
+                   rms_error_deg=opt("rms_error_deg", float, nan), max_error_deg=opt("max_error_deg", float, nan),
+                   mean_error_deg=opt("mean_error_deg", float, nan),
+                   n_used=opt("n_used", int, 0), n_rejected=opt("n_rejected", int, 0),
+                   rejected=opt("rejected", dict, {}), evaluations=opt("evaluations", dict, {}),
+                   converged=opt("converged", bool, True), message=opt("message", str, ""),
+                   iterations=opt("iterations", int, 0), method=opt("method", str, ""),
+                   gn_step_sigma=opt("gn_step_sigma", float, nan),
+                   zeta_max_deg=opt("zeta_max_deg", float, None), source=opt("source", str, ""),
+                   created=opt("created", str, ""), wall_time_s=opt("wall_time_s", float, nan),
+                   image_model=d.get("image_model") if isinstance(d.get("image_model"), dict) else None,
                    budget=({"error_budget": d.get("error_budget"), "identifiability": d.get("identifiability")}
                            if d.get("error_budget") is not None or d.get("identifiability") is not None else None))
 

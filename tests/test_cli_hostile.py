@@ -105,3 +105,40 @@ def test_run_file_with_wrong_dtypes_or_shapes(files, capsys, tmp_path, name, val
                  ["export", str(bad), "--csv", str(tmp_path / "x.csv")]):
         assert main(argv) == 2
         one_line(capsys, expect)
+
+
+@pytest.mark.parametrize("change, expect", [
+    (lambda c: c["params"].update(h="4.37e-3"), "parameter(s) h = '4.37e-3' not finite numbers"),
+    (lambda c: c["params"].update(h=4.37), "h = 4.37 m (Table 1 0.00437 m): not a sensor of this class"),
+    (lambda c: c["params"].update(h=1e300), "h = 1e+300 m"),
+    (lambda c: c["params"].update(rho_x=0.5), "rho_x = 0.5 m (beyond the array's length"),
+    (lambda c: c.update(stderr="x"), '"stderr" is malformed'),
+    (lambda c: c.update(format_version=2), "has format_version 2, newer than this sail-rig reads (1)"),
+], ids=["string", "metres-for-mm", "huge", "rho-off-array", "malformed-stderr", "newer-version"])
+def test_calibration_file_values_checked(files, capsys, tmp_path, change, expect):
+    # A string "4.37e-3" was read as a number, h = 1e300 ended evaluate in ZeroDivisionError and a
+    # malformed "stderr" in AttributeError; a newer format_version was read silently.
+    import json
+
+    _, run, cal = files
+    c = json.loads(cal.read_text())
+    change(c)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(c))
+    assert main(["evaluate", str(run), "--cal", str(bad)]) == 2
+    one_line(capsys, expect)
+
+
+def test_calibration_file_unknown_keys_are_ignored(files):
+    import json
+
+    from sail_rig.calibration import load
+
+    _, _, cal = files
+    c = json.loads(cal.read_text())
+    c["params"]["future_optic"] = 1.0
+    c["sensor_fixed"] = {"n_glass": 1.52, "future_optic": 2.0}
+    c["future_section"] = {"a": [1, 2]}
+    cal2 = cal.parent / "future.json"
+    cal2.write_text(json.dumps(c))
+    assert load(cal2).sensor.n_glass == 1.52
