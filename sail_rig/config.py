@@ -47,6 +47,7 @@ Full ``[stage]`` example::
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -247,6 +248,7 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
     for k in ("address", "host_address"):
         if not 0 <= getattr(sensor, k) <= 255:
             raise r.error(f"sensor.{k}", "must be 0..255")
+    _check_ranges(r, sensor, "sensor", SENSOR_RANGES)
     sim = r.build(SimConfig, data.get("sim", {}), "sim")
     for k, mk in (("velocity_deg_s", "max_velocity_deg_s"), ("acceleration_deg_s2", "max_acceleration_deg_s2")):
         v = getattr(sim, k)
@@ -263,6 +265,13 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
 
 def _check_axis(r: _Reader, a: AxisConfig, key: str) -> None:
     """Physical sanity of one axis; each error names the key (and its line)."""
+    for f in dataclasses.fields(a):
+        v = getattr(a, f.name)
+        if isinstance(v, float) and not math.isfinite(v):
+            raise r.error(f"{key}.{f.name}", f"must be a finite number, got {v!r}")
+    if not 1 <= a.number <= 247:
+        raise r.error(f"{key}.number", f"must be 1..247 (an axis or station number; 0 is Modbus broadcast), "
+                                       f"got {a.number}")
     if not a.travel_lo_deg < a.travel_hi_deg:
         raise r.error(f"{key}.travel_lo_deg", "travel_lo_deg must be below travel_hi_deg")
     if not a.lo_deg < a.hi_deg:
@@ -285,6 +294,22 @@ def _check_axis(r: _Reader, a: AxisConfig, key: str) -> None:
             raise r.error(f"{key}.{k}", f"{v:g} is above the device's maximum {top:g} ({key}.{mk})")
     if not a.steps_per_deg > 0:
         raise r.error(f"{key}.steps_per_deg", "must be > 0")
+
+
+# (key, low, high, low open): what each number may be; an error names the key and its line.
+STAGE_RANGES = (("baudrate", 1, 4_000_000, False), ("timeout_s", 0, 3600, True), ("retries", 0, 10, False),
+                ("poll_interval_s", 0, 10, True), ("timeout_factor", 1, 100, False),
+                ("timeout_margin_s", 0, 3600, False), ("position_tolerance_deg", 0, 10, True),
+                ("home_mode", 0, 6, False))  # ESP301 nOR modes 0..6
+SENSOR_RANGES = (("baudrate", 1, 4_000_000, False), ("timeout_s", 0, 3600, True), ("retries", 0, 10, False))
+
+
+def _check_ranges(r: _Reader, cfg, section: str, ranges) -> None:
+    for k, lo, hi, lo_open in ranges:
+        v = getattr(cfg, k)
+        if not (math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi):
+            raise r.error(f"{section}.{k}", f"must be {'above' if lo_open else 'at least'} {lo} and at most "
+                                            f"{hi}, got {v!r}")
 
 
 def _parse_stage(r: _Reader, data: dict) -> StageConfig:
@@ -311,10 +336,11 @@ def _parse_stage(r: _Reader, data: dict) -> StageConfig:
         raise r.error("stage.port", f"missing: driver {st.driver!r} needs a port")
     if st.parity not in ("N", "E", "O"):
         raise r.error("stage.parity", "must be \"N\", \"E\" or \"O\"")
-    if st.timeout_s <= 0:
-        raise r.error("stage.timeout_s", "must be > 0")
-    if not 0 <= st.retries <= 10:
-        raise r.error("stage.retries", "must be 0..10")
+    _check_ranges(r, st, "stage", STAGE_RANGES)
+    if st.driver == "esp301":
+        bad = [a for a in st.axes if not 1 <= a.number <= 3]
+        if bad:
+            raise r.error(f"stage.axes.{bad[0].name}.number", f"must be 1..3 (the ESP301's axes), got {bad[0].number}")
     numbers = [a.number for a in st.axes]
     if len(set(numbers)) != len(numbers):
         raise r.error("stage.axes", f"axis numbers must differ, got {numbers}")
@@ -327,4 +353,7 @@ def load_config(path: str | Path) -> RigConfig:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", path=str(p)) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not a TOML text file (not UTF-8: byte {exc.object[exc.start]:#04x} at offset "
+                          f"{exc.start})", path=str(p)) from None
     return parse_config(text, str(p))

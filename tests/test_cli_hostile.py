@@ -1,5 +1,5 @@
 """Hostile input found by the qa round: each case one line on stderr, a non-zero exit, no traceback,
-nothing measured lost.  One test per bug fixed (docs: /work/notes/qa.md)."""
+nothing measured lost.  One test per bug fixed."""
 
 import argparse
 from pathlib import Path
@@ -142,3 +142,25 @@ def test_calibration_file_unknown_keys_are_ignored(files):
     cal2 = cal.parent / "future.json"
     cal2.write_text(json.dumps(c))
     assert load(cal2).sensor.n_glass == 1.52
+
+
+@pytest.mark.parametrize("text, expect", [
+    (b"\xff\xfe[stage]", "not a TOML text file (not UTF-8: byte 0xff at offset 0)"),
+    (b'[stage]\ndriver = "sim"\n[stage.axes.Y]\nlo_deg = nan\n[sensor]\ndriver = "sim"\n',
+     "line 4: stage.axes.Y.lo_deg: must be a finite number, got nan"),
+    (b'[stage]\ndriver = "sim"\n[stage.axes.Z]\nnumber = 0\n[sensor]\ndriver = "sim"\n',
+     "line 4: stage.axes.Z.number: must be 1..247"),
+    (b'[stage]\ndriver = "esp301"\nport = "/dev/null"\n[stage.axes.Z]\nnumber = 4\n[sensor]\ndriver = "sim"\n',
+     "stage.axes.Z.number: must be 1..3 (the ESP301's axes), got 4"),
+    (b'[stage]\ndriver = "sim"\nposition_tolerance_deg = 0\n[sensor]\ndriver = "sim"\n',
+     "line 3: stage.position_tolerance_deg: must be above 0 and at most 10, got 0.0"),
+    (b'[stage]\ndriver = "sim"\nhome_mode = 99\n[sensor]\ndriver = "sim"\n', "stage.home_mode: must be at least 0"),
+    (b'[stage]\ndriver = "sim"\n[sensor]\ndriver = "sim"\nbaudrate = 0\n', "line 5: sensor.baudrate: must be at least 1"),
+], ids=["not-utf8", "nan-limit", "station-0", "esp301-axis-4", "tolerance-0", "home-mode", "baud-0"])
+def test_rig_toml_values_checked(tmp_path, capsys, text, expect):
+    # A non-UTF-8 file was a traceback; NaN limits were "lo_deg must be below hi_deg"; station 0 (the
+    # Modbus broadcast address), a zero tolerance, home mode 99 and baud rate 0 were accepted.
+    rig = tmp_path / "rig.toml"
+    rig.write_bytes(text)
+    assert main(["check", "--config", str(rig)]) == 2
+    one_line(capsys, expect)
