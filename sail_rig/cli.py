@@ -232,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    undo = _guard_streams()
     try:
         return int(args._run(args) or 0)
     except UserError as exc:
@@ -243,6 +244,61 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"sail-rig {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        sys.stdout.flush()  # here, where a closed pipe is caught, not at exit
+        undo()
+
+
+class _PipeSafe:
+    """A text stream whose reader may go away (``sail-rig survey ... | less``, then q): the first write
+    that finds the pipe closed points the descriptor at /dev/null and the command carries on (a survey
+    is not stopped because its output has no reader any more)."""
+
+    def __init__(self, stream):
+        self._stream, self.broken = stream, False
+
+    def _break(self) -> None:
+        self.broken = True
+        import os
+
+        try:
+            fd = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(fd, self._stream.fileno())
+            os.close(fd)
+        except (OSError, ValueError, AttributeError):
+            pass
+
+    def write(self, text):
+        if not self.broken:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._break()
+        return len(text)
+
+    def flush(self):
+        if not self.broken:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._break()
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _guard_streams():
+    """Wrap stdout and stderr in ``_PipeSafe`` (once: ``demo`` calls ``main`` again); returns the undo."""
+    saved = (sys.stdout, sys.stderr)
+    if not isinstance(sys.stdout, _PipeSafe):
+        sys.stdout = _PipeSafe(sys.stdout)
+    if not isinstance(sys.stderr, _PipeSafe):
+        sys.stderr = _PipeSafe(sys.stderr)
+
+    def undo():
+        sys.stdout, sys.stderr = saved
+
+    return undo
 
 
 if __name__ == "__main__":

@@ -164,3 +164,21 @@ def test_rig_toml_values_checked(tmp_path, capsys, text, expect):
     rig.write_bytes(text)
     assert main(["check", "--config", str(rig)]) == 2
     one_line(capsys, expect)
+
+
+def test_output_reader_going_away_neither_stops_a_survey_nor_prints_a_traceback(tmp_path):
+    # `sail-rig calibrate ... --json | head` ended in a BrokenPipeError traceback, and a survey piped
+    # into a pager that was quit stopped at the next line it printed.
+    import subprocess
+    import sys
+
+    from sail_rig.runfile import read_run
+
+    root = Path(__file__).resolve().parents[1]
+    run = tmp_path / "run.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "survey", "--sim", "--n", "30", "--rings", "4",
+                             "--out", str(run)], cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the first line
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and b"Traceback" not in err and b"BrokenPipe" not in err, err
+    assert read_run(run).n == 30
