@@ -182,3 +182,11 @@ def test_output_reader_going_away_neither_stops_a_survey_nor_prints_a_traceback(
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0 and b"Traceback" not in err and b"BrokenPipe" not in err, err
     assert read_run(run).n == 30
+
+
+def test_calibrate_with_every_parameter_fixed(files, capsys):
+    # --fix of all 12 ended in "ValueError: every parameter is held fixed" with a traceback.
+    _, run, _ = files
+    assert main(["calibrate", str(run), "--fix", "h,rho_x,rho_y,psi,phi,eta1,eta2", "--fix",
+                 "r1_x,r1_y,r2_x,r2_y,r2_z"]) == 2
+    one_line(capsys, "--fix holds every one of the 12 parameters fixed: nothing to calibrate")

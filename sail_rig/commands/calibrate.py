@@ -94,6 +94,9 @@ def run(args) -> int:
     unknown = [n for n in fixed if n not in PARAM_NAMES]
     if unknown:
         raise UserError(f"--fix: unknown parameter(s) {', '.join(unknown)} (choose from {', '.join(PARAM_NAMES)})")
+    if set(fixed) >= set(PARAM_NAMES):
+        raise UserError("--fix holds every one of the 12 parameters fixed: nothing to calibrate "
+                        "(leave at least one free)")
     run_data = load_run(args.run)
     base, lab = SensorParams(), LabParams()
     if args.prior:
