@@ -44,7 +44,12 @@ def test_plan_names_targets_outside_the_limits(tmp_path, capsys):
 
 @pytest.mark.parametrize("args, message", [(["--velocity", "-3"], "--velocity must be a positive"),
                                            (["--theta1", "abc"], "--theta1 must be"),
-                                           (["--start", "1,2"], "--start must be three")])
+                                           (["--start", "1,2"], "--start must be three"),
+                                           # accepted before the qa round: a speed past the device's, a
+                                           # start beyond the travel
+                                           (["--velocity", "1e9"], "--velocity 1e+09 is above the stage's maximum 360"),
+                                           (["--acceleration", "5000"], "is above the stage's maximum 3600"),
+                                           (["--start", "500,0,0"], "axis X at 500 deg is beyond the stage's travel")])
 def test_plan_refuses_bad_options(args, message, capsys):
     assert main(["plan", "--sim", "--n", "20", "--rings", "3", *args]) == 2
     assert message in capsys.readouterr().err

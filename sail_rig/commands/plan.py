@@ -71,6 +71,17 @@ def build(args):
     config = load_config(args.config) if args.config else sim_config()
     velocity = _positive("--velocity", args.velocity)
     acceleration = _positive("--acceleration", args.acceleration)
+    axes = config.stage.axes
+    for opt, value, key in (("--velocity", velocity, "max_velocity_deg_s"),
+                            ("--acceleration", acceleration, "max_acceleration_deg_s2")):
+        top = min(getattr(a, key) for a in axes)
+        if value is not None and value > top:
+            raise UserError(f"{opt} {value:g} is above the stage's maximum {top:g} (stage.axes.*.{key})")
+    start = _start(args.start)
+    for a, x in zip(axes, start):
+        if not a.travel_lo_deg <= x <= a.travel_hi_deg:
+            raise UserError(f"--start: axis {a.name} at {x:g} deg is beyond the stage's travel "
+                            f"{a.travel_lo_deg:g}..{a.travel_hi_deg:g} deg")
     timing = rig_timing(config, RigOptions(), overlap=not args.no_overlap, velocity_deg_s=velocity,
                         acceleration_deg_s2=acceleration)
     v, acc = axis_speeds(config)
@@ -81,7 +92,7 @@ def build(args):
         plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
                            az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
                            order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc,
-                           theta1_deg=theta1_option(args.theta1), start_deg=_start(args.start),
+                           theta1_deg=theta1_option(args.theta1), start_deg=start,
                            limits_deg=[[lim.lo_deg, lim.hi_deg] for lim in limits],
                            overlap_readout=not args.no_overlap,
                            name="evaluation_survey" if args.evaluation else "ring_survey")
