@@ -23,7 +23,9 @@ def test_plan_syntax_and_passes():
     assert sorted(p.index for p in plan.points) == list(range(plan.n))
     assert int(np.sum(plan.rings["count"])) == plan.n
     for bad, msg in [("n=400,rings=13,zeta=70,colour=red", "unknown key 'colour'"), ("n=ten", "not a number"),
-                     ("n=400,theta1=75", "below the zeta limit"), ("n=5", "at least 20 points")]:
+                     ("n=400,theta1=75", "below the zeta limit"), ("n=5", "at least 20 points"),
+                     # accepted before the qa round (the default plan ran; the last value won):
+                     ("", "an empty plan"), ("n=40,zeta=70,zeta=60", "zeta is given twice")]:
         with pytest.raises(ValueError, match=msg):
             parse_plan(bad)
 

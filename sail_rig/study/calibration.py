@@ -64,7 +64,9 @@ class PlanSpec:
 
 def parse_plan(text: str) -> PlanSpec:
     """``n=400,rings=13,zeta=70[,theta1=0+30]`` -> PlanSpec (missing keys: the default survey's)."""
-    kw = {}
+    kw, seen = {}, set()
+    if not text.strip():
+        raise ValueError("an empty plan: give KEY=VALUE pairs, e.g. n=400,rings=13,zeta=70")
     for item in text.split(","):
         if not item.strip():
             continue
@@ -72,6 +74,9 @@ def parse_plan(text: str) -> PlanSpec:
         key = key.strip()
         if not sep:
             raise ValueError(f"plan {text!r}: {item!r} is not KEY=VALUE (keys n, rings, zeta, theta1)")
+        if key in seen:
+            raise ValueError(f"plan {text!r}: {key} is given twice")
+        seen.add(key)
         try:
             if key == "n":
                 kw["n"] = int(val)
