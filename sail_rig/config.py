@@ -259,6 +259,7 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
     for k in ("address", "host_address"):
         if not 0 <= getattr(sensor, k) <= 255:
             raise r.error(f"sensor.{k}", "must be 0..255")
+    _check_ranges(r, sensor, "sensor", SENSOR_RANGES)
     sim = _parse_sim(r, data.get("sim", {}))
     for k, mk in (("velocity_deg_s", "max_velocity_deg_s"), ("acceleration_deg_s2", "max_acceleration_deg_s2")):
         v = getattr(sim, k)
@@ -268,8 +269,6 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
             top = min(getattr(a, mk) for a in stage.axes)
             if v > top:
                 raise r.error(f"sim.{k}", f"{v:g} is above the stage's maximum {top:g} (stage.axes.*.{mk})")
-    if sim.settle_s is not None and sim.settle_s < 0:
-        raise r.error("sim.settle_s", "must be >= 0")
     return RigConfig(stage=stage, sensor=sensor, sim=sim, path=path)
 
 
@@ -279,23 +278,14 @@ def _parse_sim(r: _Reader, data: dict) -> SimConfig:
     if not isinstance(tol_data, dict):
         raise r.error("sim.tolerances", "expected a table of tolerances ([sim.tolerances])")
     sim = r.build(SimConfig, data, "sim", skip=("tolerances",))
-    for k in ("unit_seed", "seed"):
-        if getattr(sim, k) is not None and getattr(sim, k) < 0:
-            raise r.error(f"sim.{k}", "must be >= 0")
+    _check_ranges(r, sim, "sim", SIM_RANGES)
     if sim.sigma_g is not None:
-        if not (math.isfinite(sim.sigma_g) and 0 < sim.sigma_g < 1):
-            raise r.error("sim.sigma_g", f"must be a fraction of the peak in (0, 1), got {sim.sigma_g!r}")
         for k in ("read_noise_counts", "electrons_per_count"):
             if getattr(sim, k) is not None:
                 raise r.error(f"sim.{k}", "give either sigma_g (the paper's white Gaussian noise alone) or the "
                                           "read and shot noise, not both")
-    if sim.read_noise_counts is not None and not (math.isfinite(sim.read_noise_counts)
-                                                  and 0 <= sim.read_noise_counts < 4095):
-        raise r.error("sim.read_noise_counts", f"must be 0..4095 counts rms, got {sim.read_noise_counts!r}")
-    if sim.electrons_per_count is not None and not sim.electrons_per_count > 0:
-        raise r.error("sim.electrons_per_count", f"must be > 0 (inf: no shot noise), got {sim.electrons_per_count!r}")
-    if sim.lamp_radius_deg is not None and not (math.isfinite(sim.lamp_radius_deg) and 0 < sim.lamp_radius_deg < 5):
-        raise r.error("sim.lamp_radius_deg", f"must be in (0, 5) deg, got {sim.lamp_radius_deg!r}")
+    if sim.electrons_per_count is not None and not sim.electrons_per_count > 0:  # inf: no shot noise
+        raise r.error("sim.electrons_per_count", f"must be above 0 (inf: no shot noise), got {sim.electrons_per_count!r}")
     if tol_data:
         from sim_backends.unit import Tolerances, tolerance_problem
 
@@ -320,6 +310,13 @@ def _parse_sim(r: _Reader, data: dict) -> SimConfig:
 
 def _check_axis(r: _Reader, a: AxisConfig, key: str) -> None:
     """Physical sanity of one axis; each error names the key (and its line)."""
+    for f in dataclasses.fields(a):
+        v = getattr(a, f.name)
+        if isinstance(v, float) and not math.isfinite(v):
+            raise r.error(f"{key}.{f.name}", f"must be a finite number, got {v!r}")
+    if not 1 <= a.number <= 247:
+        raise r.error(f"{key}.number", f"must be 1..247 (an axis or station number; 0 is Modbus broadcast), "
+                                       f"got {a.number}")
     if not a.travel_lo_deg < a.travel_hi_deg:
         raise r.error(f"{key}.travel_lo_deg", "travel_lo_deg must be below travel_hi_deg")
     if not a.lo_deg < a.hi_deg:
@@ -342,6 +339,29 @@ def _check_axis(r: _Reader, a: AxisConfig, key: str) -> None:
             raise r.error(f"{key}.{k}", f"{v:g} is above the device's maximum {top:g} ({key}.{mk})")
     if not a.steps_per_deg > 0:
         raise r.error(f"{key}.steps_per_deg", "must be > 0")
+
+
+# (key, low, high, low open): what each number may be; an error names the key and its line.
+STAGE_RANGES = (("baudrate", 1, 4_000_000, False), ("timeout_s", 0, 3600, True), ("retries", 0, 10, False),
+                ("poll_interval_s", 0, 10, True), ("timeout_factor", 1, 100, False),
+                ("timeout_margin_s", 0, 3600, False), ("position_tolerance_deg", 0, 10, True),
+                ("home_mode", 0, 6, False))  # ESP301 nOR modes 0..6
+SENSOR_RANGES = (("baudrate", 1, 4_000_000, False), ("timeout_s", 0, 3600, True), ("retries", 0, 10, False))
+# [sim]: a key left out (None) keeps the simulator's default; the speeds are checked against the stage's maximum
+SIM_RANGES = (("seed", 0, 2**63 - 1, False), ("unit_seed", 0, 2**63 - 1, False), ("settle_s", 0, 3600, False),
+              ("lamp_radius_deg", 0, 5, True),  # deg: the sun is 0.26
+              ("sigma_g", 0, 1, True),  # fraction of the auto-exposure target
+              ("read_noise_counts", 0, 4095, False))  # counts rms (12-bit)
+
+
+def _check_ranges(r: _Reader, cfg, section: str, ranges) -> None:
+    for k, lo, hi, lo_open in ranges:
+        v = getattr(cfg, k)
+        if v is None:  # not given: the default
+            continue
+        if not (math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi):
+            raise r.error(f"{section}.{k}", f"must be {'above' if lo_open else 'at least'} {lo} and at most "
+                                            f"{hi}, got {v!r}")
 
 
 def _parse_stage(r: _Reader, data: dict) -> StageConfig:
@@ -368,10 +388,11 @@ def _parse_stage(r: _Reader, data: dict) -> StageConfig:
         raise r.error("stage.port", f"missing: driver {st.driver!r} needs a port")
     if st.parity not in ("N", "E", "O"):
         raise r.error("stage.parity", "must be \"N\", \"E\" or \"O\"")
-    if st.timeout_s <= 0:
-        raise r.error("stage.timeout_s", "must be > 0")
-    if not 0 <= st.retries <= 10:
-        raise r.error("stage.retries", "must be 0..10")
+    _check_ranges(r, st, "stage", STAGE_RANGES)
+    if st.driver == "esp301":
+        bad = [a for a in st.axes if not 1 <= a.number <= 3]
+        if bad:
+            raise r.error(f"stage.axes.{bad[0].name}.number", f"must be 1..3 (the ESP301's axes), got {bad[0].number}")
     numbers = [a.number for a in st.axes]
     if len(set(numbers)) != len(numbers):
         raise r.error("stage.axes", f"axis numbers must differ, got {numbers}")
@@ -384,4 +405,7 @@ def load_config(path: str | Path) -> RigConfig:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", path=str(p)) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not a TOML text file (not UTF-8: byte {exc.object[exc.start]:#04x} at offset "
+                          f"{exc.start})", path=str(p)) from None
     return parse_config(text, str(p))
