@@ -217,7 +217,7 @@ class Stage(Protocol):
     (motor off, drive not ready) before anything is sent, and ``PositionLost`` when the
     controller lost its positions; ``stop`` and ``abort`` always work, also with the motors off.
     ``enable`` turns the motors on and sends the software limits and speeds again (a controller
-    forgets them at power-up).
+    forgets them at power-up); ``disable`` turns them off, and the axes' reference lapses.
     """
 
     names: tuple[str, ...]
@@ -354,10 +354,15 @@ class PolledStage:
             self._enabled_by_us[:] = True
 
     def disable(self) -> None:
+        """Motors off: the axes are free and their reference lapses (a power cycle, or an axis turned
+        by hand, while the motors are off cannot be told from the wire; as ``sail_rig.reference``
+        treats a motor found off in the next process).  Positions then count as from power-up until
+        homed; a move in progress fails first."""
         self._end_move(MoveCancelled("motors disabled"))
         with self._io:
             self._enabled_by_us[:] = False
             self._rest_deg = None
+            self._referenced[:] = False  # before the wire: a failed command must not keep the claim
             self._hw_enable(False)
 
     def motor_state(self) -> tuple[MotorState, ...]:

@@ -143,7 +143,13 @@ def positions_lost_attr(message: str, point: int | None) -> str:
 
 
 class ReferenceRefused(Exception):
-    """A resume that would move on positions that may be lost: the message says what to do."""
+    """A resume that would move on positions that may be lost: the message says what to do;
+    ``why`` what was found, ``frame`` what the run's positions count from ("home", "power-up")."""
+
+    def __init__(self, message: str, why: str = "", frame: str = ""):
+        super().__init__(message)
+        self.why = why
+        self.frame = frame
 
 
 @dataclass(frozen=True)
@@ -194,9 +200,40 @@ def plan_resume(stage, attrs: dict, n_recorded: int, *, home: bool, assume: bool
         raise ReferenceRefused(
             f"positions may be lost ({why}): the {n_recorded} points recorded count from the stage's home, so "
             f"home the axes first: `sail-rig survey --resume {path} --home` (or `{stage_cmd} home --enable`, then "
-            f"--resume), or, if they stand where they were, `--assume-referenced`; nothing moved")
+            f"--resume), or, if they stand where they were, `--assume-referenced`; nothing moved", why, frame)
     raise ReferenceRefused(
         f"positions may be lost ({why}): the {n_recorded} points recorded count from where the table stood at "
         f"power-up (the run was not started after a home), so a home cannot bring that frame back.  If the "
         f"table stands at that zero again, say `--assume-referenced`; otherwise start a new run (after "
-        f"`{stage_cmd} home --enable`, so that it can be resumed after a power cycle); nothing moved")
+        f"`{stage_cmd} home --enable`, so that it can be resumed after a power cycle); nothing moved", why, frame)
+
+
+def rereference(rig, action: str, why: str = "", writer=None, *, say=print, words=None) -> None:
+    """Home, or take the axes as referenced, before a run (re)starts; nothing happens for "continue".
+
+    ``action``: "home" | "assume" | "continue" (a ``ResumePlan.action``, or what a new run asked
+    for); ``why``: what ``plan_resume`` found lost ("" when nothing).  A run file whose positions
+    were lost (``writer`` open) is told how they were found again (``stage_rereferenced``), and its
+    lost-positions marker is cleared.  ``say`` prints each line; ``words`` names the operator's
+    choice in them (the command line's ``--home`` / ``--assume-referenced``, the window's buttons).
+    Shared by ``sail-rig survey`` and the window.
+    """
+    words = {"home": "--home", "assume": "--assume-referenced", **(words or {})}
+    if why:
+        say(f"resume: positions may have been lost ({why})")
+    if action == "assume":
+        rig.stage.mark_referenced()
+        say(f"the axes are taken as referenced ({words['assume']}): the run goes on from the positions the "
+            "controller reads")
+    elif action == "home":
+        done = rig.enable_motors(words["home"])
+        if done:
+            say(done)
+        say(f"homing every axis ({words['home']})...")
+        rig.stage.home().wait(None)
+        say("homed: every axis referenced")
+    if writer is not None and why:
+        how = {"home": f"homed ({words['home']})", "assume": words["assume"]}.get(
+            action, "homed since (the stage says every axis is referenced)")
+        writer.set_attrs(stage_positions_lost="", stage_rereferenced=json.dumps(
+            {"time": time.time(), "how": how, "why": why}))

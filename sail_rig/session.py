@@ -22,7 +22,7 @@ from sail_rig.rig import Rig, open_rig
 from sail_rig.runfile import RunFileError, RunWriter, read_run
 from sequences.engine import Engine, EngineSettings
 from sequences.estimate import Estimate, PlanEta, RigTiming, estimate_points
-from sequences.plans import Plan, plan_from_parameters
+from sequences.plans import Plan, plan_from_parameters, ring_survey
 
 
 @dataclass
@@ -153,6 +153,57 @@ def plan_eta(plan: Plan, config: RigConfig, options: RigOptions | None = None, *
     """The ETA of a run of ``plan`` (the points not yet recorded), for a progress bar or window."""
     kw = {} if overlap is None else {"overlap": overlap}
     return PlanEta(plan_estimate(plan, config, options, recorded=recorded, start_deg=start_deg, **kw))
+
+
+# ----------------------------------------------------------------------------- a survey's plan
+def plan_inputs(rig: Rig) -> tuple[list[float], list[list[float]]]:
+    """(start_deg, limits_deg) of a survey on ``rig``: where the table stands now (the tour starts
+    there) and its software limits (every joint solution the tour may choose keeps within them)."""
+    start = [float(x) for x in rig.stage.actual_deg()]
+    limits = [[float(lim.lo_deg), float(lim.hi_deg)] for lim in rig.stage.limits()]
+    return start, limits
+
+
+def ring_plan(config: RigConfig, start_deg, limits_deg, *, n: int = 400, zeta_max_deg: float = 70.0,
+              n_rings: int = 13, az_offset: float = 0.0, settle_s: float = 0.05, order: str = "tour",
+              theta1_deg: float | None = 0.0, overlap_readout: bool = True, evaluation: bool = False) -> Plan:
+    """The ring survey (or, ``evaluation``, the evaluation survey at half-step azimuth offsets) on the
+    table ``config`` drives, at its speeds, from ``start_deg`` within ``limits_deg``.
+
+    The one plan of ``sail-rig survey`` and the window (``survey_plan``); plain data in and out, so
+    the window can solve a tour in a process of its own (LKH-3 holds the interpreter while it runs).
+    """
+    from sail_rig.rig import axis_speeds
+
+    v, acc = axis_speeds(config)
+    return ring_survey(n=n, zeta_max_deg=zeta_max_deg, n_rings=n_rings, az_offset=0.5 if evaluation else az_offset,
+                       settle_s=settle_s, order=order, velocity_deg_s=v, acceleration_deg_s2=acc,
+                       theta1_deg=theta1_deg, start_deg=start_deg, limits_deg=limits_deg,
+                       overlap_readout=overlap_readout, name="evaluation_survey" if evaluation else "ring_survey")
+
+
+def survey_plan(rig: Rig, **values) -> Plan:
+    """``ring_plan`` from where ``rig``'s table stands, within its software limits."""
+    start, limits = plan_inputs(rig)
+    return ring_plan(rig.config, start, limits, **values)
+
+
+def note_lost_positions(summary, writer, engine) -> bool:
+    """A run stopped because the controller lost its positions: say so in the run file (a resume reads
+    it: ``reference.plan_resume``).  Returns whether it did."""
+    from drivers.errors import PositionLost
+    from sail_rig.reference import positions_lost_attr
+
+    err = getattr(summary, "error", None)
+    if not isinstance(err, PositionLost) or writer is None:
+        return False
+    point = engine.current_point.index if engine.current_point is not None else None
+    try:
+        writer.set_attrs(stage_positions_lost=positions_lost_attr(
+            f"positions lost on axis {', '.join(err.axes)}: {err.detail}", point))
+    except Exception:  # the file stays consistent without the note; a resume still checks the stage
+        pass
+    return True
 
 
 def create_run(path, rig: Rig, plan: Plan, options: RigOptions, note: str = "", overwrite: bool = False,

@@ -278,6 +278,7 @@ class MockStage:
     def disable(self) -> None:
         self._on[:] = False
         self._ours[:] = False
+        self._referenced[:] = False  # the reference lapses, as in PolledStage.disable
         self.log.append(("disable",))
 
     def velocity_deg_s(self) -> np.ndarray:

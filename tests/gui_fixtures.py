@@ -43,6 +43,10 @@ def make_window(qtbot, tmp_path):
         w = MainWindow(rig, owns_rig=True, default_dir=tmp_path, settings=s)
         qtbot.addWidget(w)
         w.ask_close = lambda: True
+
+        def unexpected(*args):  # a modal dialog would hang an offscreen test: a test that expects one says so
+            raise AssertionError(f"the window asked a question the test did not expect: {args}")
+        w.ask_confirm = w.ask_choice = unexpected
         sp = w.survey_panel
         for field, v in ((sp.n_points, n), (sp.n_rings, rings), (sp.settle, settle)):
             if v is not None:  # None: as the window restored it

@@ -115,7 +115,7 @@ def test_resume_from_the_runs_tab_a_run_closed_mid_survey(make_window, qtbot):
     assert w2.skymap.state.sum() == 30  # the points recorded before are on the map too
 
 
-def test_resume_refused_on_another_simulated_unit(make_window, qtbot):
+def test_resume_on_another_simulated_unit_asks_first(make_window, qtbot):
     w1 = make_window(n=20, rings=4, seed=5)
     assert w1.start_survey()
     w1.pause_survey()
@@ -124,11 +124,14 @@ def test_resume_refused_on_another_simulated_unit(make_window, qtbot):
     w1.force_close()
     n = read_run(path).n
     w2 = make_window(n=20, rings=4)  # seed 1: another unit
-    assert not w2.resume_run(path)
-    qtbot.waitUntil(lambda: any("cannot resume" in t for _, t in w2.messages.lines), timeout=LONG)
-    text = [t for _, t in w2.messages.lines if "cannot resume" in t][0]
-    assert "another simulated unit" in text and "seed 5" in text
-    assert read_run(path).n == n  # nothing written
+    asked = []
+    w2.ask_confirm = lambda title, text: asked.append(text) or False  # "no": keep this window's rig
+    rig = w2.rig
+    assert w2.resume_run(path)
+    qtbot.waitUntil(lambda: bool(asked) and w2.runner is None, timeout=LONG)
+    assert "another simulated unit" in asked[0] and "seed 5" in asked[0]
+    qtbot.waitUntil(lambda: any("not resumed" in t for _, t in w2.messages.lines), timeout=LONG)
+    assert w2.rig is rig and read_run(path).n == n  # nothing written, the window's rig kept
     _clean(_operator_texts(w2))
 
 
@@ -157,7 +160,7 @@ def test_a_run_another_process_writes_is_refused_in_plain_words(make_window, qtb
         w.tabs.setCurrentWidget(w.runs)
         entry = {e.path.name: e for e in w.runs.entries}["held.h5"]
         assert entry.writer and f"pid {proc.pid}" in entry.writer and not entry.resumable
-        assert not w.resume_run(path)
+        w.resume_run(path)  # accepted, then refused off the GUI thread: the lock is another process's
         qtbot.waitUntil(lambda: "in use" in w.statusBar().currentMessage(), timeout=LONG)
         line = w.statusBar().currentMessage()
         assert f"pid {proc.pid}" in line and "Resume" in line

@@ -35,7 +35,8 @@ def add_arguments(parser):
     p = sub.add_parser("status", help="angles, limits, speeds, motor state and whether the axes are referenced")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     sub.add_parser("enable", help="turn the motors on (and send the software limits and speeds again)")
-    sub.add_parser("disable", help="turn the motors off (the axes are then free; their reference lapses)")
+    sub.add_parser("disable", help="turn the motors off (the axes are then free and their reference lapses: "
+                                   "`home` again before a survey that must survive a power cycle)")
     p = sub.add_parser("move", help="move to joint angles (deg), or by them with --relative")
     # Three positionals, not nargs=3 with a tuple metavar: argparse (3.11) cannot print that in
     # --help or in its "required" message.
@@ -132,7 +133,8 @@ def run(args) -> int:
             on = [s.enabled for s in stage.motor_state()]
             print(f"motors {'on' if args.action == 'enable' else 'off'}: "
                   + ", ".join(f"{n} {'on' if o else 'OFF'}" for n, o in zip(stage.names, on))
-                  + (" (software limits and speeds sent again)" if args.action == "enable" else ""))
+                  + (" (software limits and speeds sent again)" if args.action == "enable" else
+                     "; the reference lapsed (positions count as from power-up until `home`)"))
             return 0
         if getattr(args, "enable", False) and not all(s.enabled for s in stage.motor_state()):
             stage.enable()

@@ -257,7 +257,7 @@ def _new_run(args):
     from sail_rig.config import load_config, sim_config
     from sail_rig.rig import axis_speeds
     from sail_rig.runlock import WriterLock
-    from sail_rig.session import RigOptions, open_session_rig
+    from sail_rig.session import RigOptions, open_session_rig, survey_plan
     from sequences.plans import ring_survey
 
     if not args.out:
@@ -287,14 +287,10 @@ def _new_run(args):
     rig = None
     try:
         rig = open_session_rig(config, options)
-        # the tour starts from where the table is, within its limits
-        start = [float(x) for x in rig.stage.actual_deg()]
-        limits = [[lim.lo_deg, lim.hi_deg] for lim in rig.stage.limits()]
-        plan = ring_survey(n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings,
-                           az_offset=0.5 if args.evaluation else args.az_offset, settle_s=args.settle,
-                           order=args.order, velocity_deg_s=v, acceleration_deg_s2=acc, theta1_deg=theta1,
-                           start_deg=start, limits_deg=limits, overlap_readout=not args.no_overlap,
-                           name="evaluation_survey" if args.evaluation else "ring_survey")
+        # the tour starts from where the table is, within its limits (the window plans the same way)
+        plan = survey_plan(rig, n=args.n, zeta_max_deg=args.zeta_max, n_rings=args.rings, az_offset=args.az_offset,
+                           settle_s=args.settle, order=args.order, theta1_deg=theta1,
+                           overlap_readout=not args.no_overlap, evaluation=args.evaluation)
         return rig, plan, options, path, lock
     except BaseException:
         if rig is not None:
@@ -469,46 +465,16 @@ def _preflight(args, rig, path, info, new_run: bool):
 
 def _reference(args, rig, resume_plan, writer) -> None:
     """Home, or take the axes as referenced, as the options and the run file ask (after the checks)."""
-    import json as _json
-    import time as _time
+    from sail_rig.reference import rereference
 
     action = resume_plan.action if resume_plan is not None else (
         "assume" if args.assume_referenced else "home" if args.home else "continue")
-    if resume_plan is not None and resume_plan.why:
-        print(f"resume: positions may have been lost ({resume_plan.why})")
-    if action == "assume":
-        rig.stage.mark_referenced()
-        print("the axes are taken as referenced (--assume-referenced): the run goes on from the positions the "
-              "controller reads")
-    elif action == "home":
-        done = rig.enable_motors("--home")
-        if done:
-            print(done)
-        print("homing every axis (--home)...", flush=True)
-        rig.stage.home().wait(None)
-        print("homed: every axis referenced")
-    if writer is not None and action in ("assume", "home") and resume_plan is not None and resume_plan.why:
-        writer.set_attrs(stage_positions_lost="", stage_rereferenced=_json.dumps(
-            {"time": _time.time(), "how": "homed (--home)" if action == "home" else "--assume-referenced",
-             "why": resume_plan.why}))
-    elif writer is not None and resume_plan is not None and resume_plan.why:
-        writer.set_attrs(stage_positions_lost="", stage_rereferenced=_json.dumps(
-            {"time": _time.time(), "how": "homed since (the stage says every axis is referenced)",
-             "why": resume_plan.why}))
+    rereference(rig, action, resume_plan.why if resume_plan is not None else "", writer,
+                say=lambda text: print(text, flush=True))
 
 
 def _note_lost_positions(summary, writer, engine) -> bool:
     """A run stopped because the controller lost its positions: say so in the run file (--resume reads it)."""
-    from drivers.errors import PositionLost
-    from sail_rig.reference import positions_lost_attr
+    from sail_rig.session import note_lost_positions
 
-    err = getattr(summary, "error", None)
-    if not isinstance(err, PositionLost) or writer is None:
-        return False
-    point = engine.current_point.index if engine.current_point is not None else None
-    try:
-        writer.set_attrs(stage_positions_lost=positions_lost_attr(
-            f"positions lost on axis {', '.join(err.axes)}: {err.detail}", point))
-    except Exception:  # the file stays consistent without the note; --resume still checks the stage
-        pass
-    return True
+    return note_lost_positions(summary, writer, engine)

@@ -35,12 +35,15 @@ from .skymap import SkyMap
 from .stage_panel import StagePanel
 from .survey_panel import RUNNING_STATES, SurveyPanel
 from .wording import describe_error, plain
-from .worker import AnalysisThread, Hub, RigMonitor, SurveyRunner, build_resume, build_survey, run_in_thread
+from . import planner as planner_mod
+from .wording import check_text
+from .worker import (AnalysisThread, Hub, RigMonitor, StartRefused, SurveyRunner, prepare_resume, prepare_survey,
+                     run_in_thread)
 
 ABORT_KEYS = ("Ctrl+Shift+A", "F12")
 STOP_KEY = "Esc"
 GIL_SWITCH_S = 0.001  # the GUI thread gets the interpreter back within ~1 ms of a busy worker
-EVENT_LEVELS = {"retry": "retry", "suspended": "suspended", "unsuspended": "info", "fault": "fault"}
+EVENT_LEVELS = {"retry": "retry", "suspended": "suspended", "unsuspended": "info", "fault": "fault", "notice": "info"}
 DEFAULT_SIZE = (1400, 880)
 SIDE_WIDTH = 450  # the side panel (ABORT, stage, survey, sky map); the tabs get the rest
 
@@ -95,6 +98,14 @@ class MainWindow(QtWidgets.QMainWindow):
         self._motor_said: dict[str, str] = {}  # the last motor-state change told in Messages, per axis
         self.ask_confirm = None  # callable(title, text) -> bool for "are you sure" questions (tests set it)
         self._fill_job: Job | None = None  # errors of the points a resumed run recorded before
+        self.ask_choice = None  # callable(title, text, choices) -> the choice or None (tests set it)
+        self._prepared_seen = False
+        self._what = "survey"
+        self._resume_args: dict = {}
+        self._retries = self._suspensions = 0
+        self.planner = planner_mod.shared()  # tours are solved in a process of their own (LKH-3 holds the GIL)
+        self._preview_job = None
+        self._preview_key = None
         self.tick_times: collections.deque[float] = collections.deque(maxlen=100000)
         self.tick_work_s: collections.deque[float] = collections.deque(maxlen=100000)
         self._build_ui()
@@ -106,6 +117,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self.runs.set_directory(self.survey_panel.directory.text() or ".")
         if calibration is not None:
             self.results.set_calibration(calibration, "given to the window at start")
+        self._preview_timer = QtCore.QTimer(self)  # the planned duration, once the fields stop changing
+        self._preview_timer.setSingleShot(True)
+        self._preview_timer.setInterval(600)
+        self._preview_timer.timeout.connect(self._preview)
+        sp = self.survey_panel
+        for f in sp.plan_fields:
+            f.textChanged.connect(self._schedule_preview)
+        sp.order.currentIndexChanged.connect(self._schedule_preview)
+        sp.home_first.toggled.connect(self._schedule_preview)
+        self.planner.warm_up()
         self.timer = QtCore.QTimer(self)
         self.timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
         self.timer.setInterval(tick_ms)
@@ -316,6 +337,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.tick_times.append(t0)
         try:
             self._drain_messages()
+            self._check_prepared()  # before the events: the plan is on the sky map before its first point
             self._drain_events()
             self._drain_points()
             a = self.hub.analysis
@@ -337,6 +359,7 @@ class MainWindow(QtWidgets.QMainWindow):
                     self.survey_panel.unit.setText(unit_tag(self._sensor_id))
             self._update_progress()
             self._check_fill()
+            self._check_preview()
             if self.skymap.refresh() and self.skymap.auto_range and self.skymap_max.value() != self.skymap.range_deg:
                 self.skymap_max.setValue(self.skymap.range_deg)  # the field shows the range auto chose
             self._check_runner()
@@ -381,6 +404,9 @@ class MainWindow(QtWidgets.QMainWindow):
         for _ in range(min(limit, len(q))):
             ev = q.popleft()
             self._n_done, self._n_total = ev.n_done, ev.n_total
+            if (ev.retries, ev.suspensions) != (self._retries, self._suspensions):
+                self._retries, self._suspensions = ev.retries, ev.suspensions
+                self.survey_panel.set_counts(ev.retries, ev.suspensions)
             k = ev.kind
             if k == "state":
                 state = ev.data.get("state", self.survey_state)
@@ -475,7 +501,12 @@ class MainWindow(QtWidgets.QMainWindow):
         return elapsed, held, eta
 
     def _update_progress(self) -> None:
-        if self.runner is None and self._n_total == 0:
+        r = self.runner
+        if r is not None and r.engine is None and r.running:
+            self.survey_panel.set_phase(r.phase)  # before the first move: checking, homing, planning
+            self.state_label.setText(f"survey: {r.phase}")
+            return
+        if r is None and self._n_total == 0:
             return
         elapsed, held, eta = self.timing()
         done, total = self._n_done, self._n_total
@@ -484,6 +515,15 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _check_runner(self) -> None:
         r = self.runner
+        if r is not None and not r.running and (r.refused is not None or r.decision is not None):
+            self.runner = None  # it never got to its first move
+            self.stage_panel.set_controls_enabled(True)
+            self.survey_panel.set_state("not started")
+            self.state_label.setText("survey not started")
+            self._not_started(r)
+            self._preview_key = None
+            self._schedule_preview()
+            return
         if r is not None and not r.running and not self.hub.events:  # every event shown first
             self.runner = None
             if self.survey_state in RUNNING_STATES:
@@ -502,6 +542,8 @@ class MainWindow(QtWidgets.QMainWindow):
                                            f"{self._n_total} points")
             self.survey_panel.update_preview()
             self._fit_pending = True
+            self._preview_key = None
+            self._schedule_preview()
             self.runs.refresh()
             if self.results.path and self.run_path and Path(self.results.path).resolve() == Path(self.run_path).resolve():
                 self.results.reload()
@@ -653,9 +695,13 @@ class MainWindow(QtWidgets.QMainWindow):
         point (not recorded; taken afresh on Resume).  Only Abort survey and ABORT end a survey."""
         r = self.runner
         if r is not None and r.running:
-            self.hub.message("command", "stop the table: the survey holds (Resume continues it, Abort survey "
-                             "ends it)")
-            run_in_thread(r.engine.hold, name="gui-hold")  # the engine stops the table and holds
+            if r.engine is None:
+                self.hub.message("command", "stop the table (the survey has not started moving yet; a home in "
+                                 "progress is stopped)")
+            else:
+                self.hub.message("command", "stop the table: the survey holds (Resume continues it, Abort survey "
+                                 "ends it)")
+            run_in_thread(r.hold, name="gui-hold")  # the engine stops the table and holds
         else:
             self.hub.message("command", "stop the table")
             self._stage_command("stop", self.rig.stage.stop)
@@ -665,37 +711,27 @@ class MainWindow(QtWidgets.QMainWindow):
         r = self.runner
         self.hub.message("warning", "ABORT")
         if r is not None and r.running:
-            r.engine._abort.set()  # the engine stops at its next step even if the stage call hangs
+            r.request_abort()  # the engine stops at its next step even if the stage call hangs
             self._stage_command("abort", r.abort)
         else:
             self._stage_command("abort", self.rig.stage.abort)
 
     # ================================================================= survey
-    def make_plan(self, values: dict | None = None):
-        from sequences.plans import ring_survey
-
-        if values is None:
-            values, problem = self.survey_panel.plan_values()
-            if values is None:
-                raise ValueError(problem)
-        # The visiting order minimises motion time at the table's own speeds.
-        kw = {}
-        try:
-            kw["velocity_deg_s"] = [float(v) for v in self.rig.stage.velocity_deg_s()]
-            kw["acceleration_deg_s2"] = [float(v) for v in self.rig.stage.acceleration_deg_s2()]
-        except Exception:
-            axes = self.rig.config.stage.axes
-            kw = {"velocity_deg_s": [a.velocity_deg_s for a in axes],
-                  "acceleration_deg_s2": [a.acceleration_deg_s2 for a in axes]}
-        return ring_survey(n=int(values["n"]), zeta_max_deg=float(values["zeta_max_deg"]),
-                           n_rings=int(values["n_rings"]), settle_s=float(values["settle_s"]), **kw)
-
     def next_run_path(self) -> Path:
         values, _ = self.survey_panel.plan_values()
         n = int(values["n"]) if values else 0
         return self.survey_panel.namer().next_path(n=n, plan="ring_survey")
 
+    @staticmethod
+    def _ring_values(values: dict) -> dict:
+        """The survey panel's values as ``session.ring_plan`` takes them."""
+        return {"n": int(values["n"]), "n_rings": int(values["n_rings"]), "zeta_max_deg": float(values["zeta_max_deg"]),
+                "settle_s": float(values["settle_s"]), "order": str(values.get("order", "tour"))}
+
     def start_survey(self) -> bool:
+        """Start a new survey into a new run file: the pre-flight checks (as ``sail-rig survey``), a
+        home if asked, the plan from where the table stands, all off the GUI thread; returns whether the
+        start was accepted (a failed check is shown in the Survey box, nothing moves)."""
         if self._survey_busy():
             return False
         sp = self.survey_panel
@@ -709,57 +745,181 @@ class MainWindow(QtWidgets.QMainWindow):
             return False
         try:
             path = self.next_run_path()
-            plan = self.make_plan(values)
-            engine, writer = build_survey(self.rig, plan, path, observers=[self._engine_observer],
-                                          note=sp.note.text().strip(), options=self.options)
-        except Exception as exc:
-            self.hub.message("fault", f"survey not started: {describe_error(exc)}")
+        except (OSError, ValueError) as exc:
+            self.refuse(f"survey not started: {describe_error(exc)}")
             return False
-        self._begin(plan, engine, writer, str(path), n_recorded=0)
-        self.hub.message("info", f"survey of {plan.n} points into {path}")
+        prepare = prepare_survey(self.rig, path, self._ring_values(values), hub=self.hub, planner=self.planner,
+                                 observers=[self._engine_observer], note=sp.note.text().strip(),
+                                 options=self.options, home_first=sp.home_first.isChecked())
+        self._launch(prepare, f"survey of {values['n']} points into {path.name}")
         return True
 
-    def _begin(self, plan, engine, writer, path: str, n_recorded: int, recorded=()) -> None:
+    def _launch(self, prepare, what: str) -> None:
+        self.survey_panel.show_checks("")
+        self._prepared_seen = False
+        self._what = what
+        self.survey_state = "checking"
+        self.survey_panel.set_state("checking")
+        self.survey_panel.set_phase("checking")
+        self.stage_panel.set_controls_enabled(False)
+        self.state_label.setText("survey: checking")
+        self.runner = SurveyRunner(self.hub, self.monitor, prepare=prepare, options=self.options,
+                                   stage=self.rig.stage).start()
+
+    def _check_prepared(self) -> None:
+        """A survey prepared on the runner's thread: show its plan, then let it move (``go``)."""
+        r = self.runner
+        if r is None or self._prepared_seen or r.prepared is None or r.go is None:
+            return
+        self._prepared_seen = True
+        p = r.prepared
+        if p.rig is not None and p.rig is not self.rig:
+            self._switch_rig(p.rig, p.options)
+        self._begin(p)
+        r.go.set()
+
+    def _begin(self, p) -> None:
+        from sequences.estimate import PlanEta
+
+        plan = p.plan
         self.plan = plan
-        self.run_path = path
-        pts = sorted(plan.points, key=lambda p: p.index)
-        self.skymap.set_plan([p.zeta_deg for p in pts], [p.az_deg for p in pts],
+        self.run_path = p.path
+        pts = sorted(plan.points, key=lambda q: q.index)
+        self.skymap.set_plan([q.zeta_deg for q in pts], [q.az_deg for q in pts],
                              plan.parameters.get("zeta_max_deg", 70.0))
+        for q in p.recorded:
+            self.skymap.mark_done(int(q))
         self.hub.point_results.clear()
-        self._n_done, self._n_total, self._n_start = n_recorded, plan.n, n_recorded
+        self._n_done, self._n_total, self._n_start = p.n_recorded, plan.n, p.n_recorded
         self._t_start, self._t_end, self._held_s, self._held_since = time.time(), None, 0.0, None
-        self._eta = plan_eta_or_none(plan, self.rig, self.options, recorded)
+        self._retries = self._suspensions = 0
+        self.survey_panel.set_counts(0, 0)
+        self._eta = PlanEta(p.estimate) if p.estimate is not None else None
         self.survey_state = "starting"
         self.survey_panel.set_state("starting")
         self.survey_panel.set_resumable(None)
-        self.survey_panel.set_run_file(path, "being written")
-        self.stage_panel.set_controls_enabled(False)
-        self.runs.add_run(path)
-        self.runs.active = path
-        self.results.add_recent(path)
-        self.runner = SurveyRunner(engine, writer, self.hub, self.monitor).start()
+        self.survey_panel.set_run_file(p.path, "being written")
+        self.survey_panel.set_plan_text(plan_text(plan, p.estimate, p.n_recorded))
+        self.runs.add_run(p.path)
+        self.runs.active = p.path
+        self.results.add_recent(p.path)
         self.survey_panel.update_preview()
+        if p.resumed:
+            self.hub.message("info", f"resuming {p.path}: {p.n_recorded} of {plan.n} points recorded; "
+                             f"{plan.n - p.n_recorded} to do")
+            self._fill_recorded(p.path)
+            self.tabs.setCurrentWidget(self.live)
+        else:
+            self.hub.message("info", f"survey of {plan.n} points into {p.path}")
 
-    def resume_run(self, path) -> bool:
-        """Continue an interrupted run from its file (as ``sail-rig survey --resume`` does)."""
+    def resume_run(self, path, reference: str | None = None, reopen: bool = False) -> bool:
+        """Continue an interrupted run from its file (as ``sail-rig survey --resume`` does, through
+        ``reference.plan_resume`` and the pre-flight checks); ``reference``: "home" or "assume", the
+        operator's answer when positions may be lost; ``reopen``: the operator agreed to reopen the
+        simulated rig the file names.  Returns whether the resume was accepted (it prepares off the
+        GUI thread; a question or a refusal comes when it is done)."""
         if self._survey_busy():
             return False
         path = str(path)
-        try:
-            info, engine, writer = build_resume(self.rig, path, observers=[self._engine_observer])
-        except Exception as exc:
-            self.hub.message("fault", f"cannot resume {Path(path).name}: {describe_error(exc)}")
-            return False
-        n = writer.n_samples
-        done = writer.recorded_points()
-        self._begin(info.plan, engine, writer, path, n_recorded=n, recorded=done)
-        for p in np.asarray(done, dtype=int):
-            self.skymap.mark_done(int(p))
-        self.hub.message("info", f"resuming {path}: {n} of {info.plan.n} points recorded; "
-                         f"{info.plan.n - n} to do")
-        self._fill_recorded(path)
-        self.tabs.setCurrentWidget(self.live)
+        self._resume_args = {"path": path, "reference": reference, "reopen": reopen}
+        prepare = prepare_resume(self.rig, path, hub=self.hub, observers=[self._engine_observer],
+                                 reference=reference, reopen=reopen)
+        self._launch(prepare, f"resume of {Path(path).name}")
         return True
+
+    def _not_started(self, r) -> None:
+        """A start or resume that did not get to its first move: say why, ask what the operator must decide."""
+        self.survey_state = "not started"
+        if r.decision is not None:
+            self.survey_panel.set_phase("waiting for your answer")
+            QtCore.QTimer.singleShot(0, lambda d=r.decision, a=dict(self._resume_args): self._decide(d, a))
+            return
+        ref = r.refused or StartRefused(describe_error(r.error) if r.error else "it did not start")
+        text = describe_error(ref)
+        failed = [check_text(c) for c in ref.checks if c.failed]
+        warned = [check_text(c) for c in ref.checks if c.status == "warn"]
+        head = f"{self._what} not started: {text}"
+        self.survey_panel.show_checks(head, failed, warned)
+        self.survey_panel.set_phase("not started")
+        self.hub.message("fault", head + (" (the failed checks are listed in the Survey box)" if failed else ""))
+
+    # ---- the questions a resume may ask
+    def _choose(self, title: str, text: str, choices: list[str]) -> str | None:
+        if self.ask_choice is not None:
+            return self.ask_choice(title, text, choices)
+        box = QtWidgets.QMessageBox(QtWidgets.QMessageBox.Icon.Warning, title, text, parent=self)
+        buttons = {box.addButton(c, QtWidgets.QMessageBox.ButtonRole.AcceptRole): c for c in choices}
+        box.addButton(QtWidgets.QMessageBox.StandardButton.Cancel)
+        box.exec()
+        return buttons.get(box.clickedButton())
+
+    def _decide(self, d, args: dict) -> None:
+        name = Path(args["path"]).name
+        if d.kind == "reopen":
+            ok = self._confirm(
+                "Resume on the rig the file names",
+                f"{d}\n\nContinue it on that rig? The window closes its simulated rig and opens the one the "
+                "file names (its unit, and how it was run), as sail-rig survey --resume does; the window then "
+                "runs that rig until it is closed.")
+            if ok:
+                self.resume_run(args["path"], reference=args["reference"], reopen=True)
+            else:
+                self.hub.message("info", f"{name}: not resumed (it needs the rig it was recorded on)")
+                self.survey_panel.show_checks(f"resume of {name} not started: {plain(str(d))}")
+            return
+        # positions may be lost
+        home_frame = d.frame == "home"
+        lines = [f"Positions may be lost: {d.why}.", ""]
+        if home_frame:
+            lines.append(f"The {d.n_recorded} points recorded count from the stage's home. Before the table moves "
+                         "again, the axes must be homed (Home and resume), or, if they stand exactly where the "
+                         "run's positions count from, taken as referenced (Assume referenced…).")
+            choices = ["Home and resume", "Assume referenced…"]
+        else:
+            lines.append(f"The {d.n_recorded} points recorded count from where the table stood at power-up (the "
+                         "run was not started after a home), so a home cannot bring that frame back. Only if the "
+                         "table stands at that zero again can the run go on (Assume referenced…); otherwise start "
+                         "a new run with 'home first' ticked, so that it can be resumed after a power cycle.")
+            choices = ["Assume referenced…"]
+        lines += ["", "Nothing has moved."]
+        choice = self._choose("Positions may be lost", "\n".join(lines), choices)
+        if choice == "Home and resume":
+            self.resume_run(args["path"], reference="home", reopen=args["reopen"])
+            return
+        if choice == "Assume referenced…" and self._confirm("Assume referenced", assume_text(d.n_recorded)):
+            self.hub.message("command", "assume referenced: the operator's word that the axes stand where the "
+                             f"run's positions count from ({name})")
+            self.resume_run(args["path"], reference="assume", reopen=args["reopen"])
+            return
+        self.hub.message("info", f"{name}: not resumed; nothing moved")
+        self.survey_panel.show_checks(f"resume of {name} not started: positions may be lost ({d.why}): Home "
+                                      "(Stage box), then Resume", [])
+
+    # ---- another simulated rig
+    def _switch_rig(self, rig, options) -> None:
+        """Run on ``rig`` from now on (a resume reopened the simulated rig its file names)."""
+        old, owned = self.rig, self.owns_rig
+        self.monitor.close()
+        self.rig, self.owns_rig, self.options = rig, True, options
+        self.monitor = RigMonitor(rig, self.hub, self.analysis)
+        self.monitor.live.clear()  # the survey about to run has the sensor
+        if self.runner is not None:
+            self.runner.monitor = self.monitor
+        stage = rig.stage
+        self.stage_panel.set_axes(getattr(stage, "names", ("X", "Y", "Z")), stage.limits())
+        self._motor_said.clear()
+        self.setWindowTitle(f"sail-rig — {rig.description or 'rig'}")
+        self.rig_label.setText(rig.description or "rig")
+        self.skymap.set_reference("sim truth" if getattr(rig, "world", None) is not None else "expected sun")
+        if owned:
+            try:
+                old.close()
+            except Exception as exc:
+                self.hub.message("warning", f"closing the previous rig: {describe_error(exc)}")
+        else:
+            old.safe_stop()
+        self.hub.message("info", f"the window now runs {rig.description} (the rig the run file names)")
+        self._preview_key = None
 
     def _fill_recorded(self, path: str) -> None:
         """Colour the points a resumed run recorded before, estimated in the background."""
@@ -801,7 +961,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def pause_survey(self) -> None:
         if self.runner is not None and self.runner.running:
-            self.runner.engine.pause()
+            self.runner.pause()
             self.hub.message("info", "pause requested: the survey holds after this point")
 
     def resume_survey(self) -> None:
@@ -809,7 +969,7 @@ class MainWindow(QtWidgets.QMainWindow):
         r = self.runner
         if r is not None and r.running:
             if self.survey_state == "paused":
-                r.engine.resume()
+                r.resume()
                 self.hub.message("info", "resume")
             return
         path = self.survey_panel.resumable
@@ -817,6 +977,71 @@ class MainWindow(QtWidgets.QMainWindow):
             self.resume_run(path)
         else:
             self.refuse("nothing to resume: choose an interrupted run in the Runs tab")
+
+    # ---- the planned duration before Start
+    def _plan_inputs_now(self):
+        """(start, limits) the next survey would plan from, without a device read (the monitor's angles)."""
+        joints = self.hub.joints_deg
+        if joints is None:
+            return None
+        start = [0.0] * len(joints) if self.survey_panel.home_first.isChecked() else [float(x) for x in joints]
+        limits = [[float(lim.lo_deg), float(lim.hi_deg)] for lim in self.rig.stage.limits()]
+        return start, limits
+
+    def _schedule_preview(self, *_) -> None:
+        self._preview_timer.start()
+
+    def _preview(self) -> None:
+        """Plan the next survey in the background (the planner's process) and show its estimate."""
+        if self.runner is not None or self._preview_job is not None:
+            if self._preview_job is not None:
+                self._preview_timer.start()  # again once this one is in
+            return
+        values, problem = self.survey_panel.plan_values()
+        inputs = self._plan_inputs_now()
+        if values is None or inputs is None:
+            if values is None:
+                self.survey_panel.set_plan_text(f"no plan: {problem}", stale=True)
+            return
+        start, limits = inputs
+        ring = self._ring_values(values)
+        key = (tuple(sorted(ring.items())), tuple(round(x, 1) for x in start), tuple(map(tuple, limits)),
+               id(self.rig))
+        if key == self._preview_key:
+            return
+        self._preview_key = key
+        rig, options, planner = self.rig, self.options, self.planner
+
+        def work():
+            from sail_rig.session import plan_estimate
+
+            plan = planner.plan(rig.config, start, limits, ring)
+            return plan, plan_estimate(plan, rig.config, options, start_deg=start)
+        self.survey_panel.set_plan_text("planning…", stale=True)
+        self._preview_job = (key, Job(work, "gui-plan-preview"))
+
+    def _check_preview(self) -> None:
+        if self._preview_job is None:
+            if self.runner is None and self.hub.joints_deg is not None and not self.hub.moving:
+                inputs = self._plan_inputs_now()  # the table moved: the tour starts elsewhere now
+                if inputs is not None and self._preview_key is not None and \
+                        tuple(round(x, 1) for x in inputs[0]) != self._preview_key[1] and \
+                        not self._preview_timer.isActive():
+                    self._preview_timer.start()
+            return
+        key, job = self._preview_job
+        if not job.done:
+            return
+        self._preview_job = None
+        if self.runner is not None:
+            return  # a survey started meanwhile: its own plan is shown
+        if job.error is not None:
+            self.survey_panel.set_plan_text(f"no plan: {describe_error(job.error)}", stale=True)
+            return
+        if key != self._preview_key:
+            return
+        plan, est = job.result
+        self.survey_panel.set_plan_text("next survey: " + plan_text(plan, est), stale=False)
 
     def open_in_results(self, path) -> None:
         if self.results.open_run(path):
@@ -923,11 +1148,12 @@ class MainWindow(QtWidgets.QMainWindow):
             if not self._force_close and not self._confirm_close():
                 event.ignore()
                 return
-            r.engine.abort()
+            r.abort()
             if not r.join(15.0):
                 self.messages.add("fault", "the survey thread did not end in 15 s")
             try:
-                r.writer.close()
+                if r.writer is not None:
+                    r.writer.close()
             except Exception:
                 pass
         try:
@@ -950,15 +1176,31 @@ class MainWindow(QtWidgets.QMainWindow):
             self.rig.close()
 
 
-def plan_eta_or_none(plan, rig, options=None, recorded=()):
-    """The plan's ETA (``sail_rig.session.plan_eta``) for the survey panel, or None if unknown;
-    ``recorded``: the points a resumed run has already (the estimate covers the others)."""
-    try:
-        from sail_rig.session import plan_eta
+def plan_text(plan, est, n_recorded: int = 0) -> str:
+    """The plan in a line: order (and solver), from where, the estimated duration (``sail-rig plan``'s)."""
+    from .survey_panel import fmt_duration
 
-        return plan_eta(plan, rig.config, options, recorded=recorded)
-    except Exception:  # the ETA is advice: never stop a survey over it
-        return None
+    info = plan.order_info or {}
+    order = plan.parameters.get("order", "?")
+    solver = info.get("solver")
+    start = plan.parameters.get("start_deg") or ()
+    where = ", ".join(f"{x:.1f}" for x in start)
+    head = f"{order}" + (f" ({solver})" if solver and order == "tour" else "") + (f" from {where} deg" if where else "")
+    if est is None:
+        return f"{head}: {plan.n} points"
+    todo = plan.n - n_recorded
+    what = f"{todo} points" + (f" still to do of {plan.n}" if n_recorded else "")
+    return (f"{head}: planned {fmt_duration(est.total_s)} for {what} (moves {fmt_duration(est.motion_s)}, "
+            f"settles {fmt_duration(est.settle_s)}, measurements {fmt_duration(est.measurement_s)})")
+
+
+def assume_text(n_recorded: int) -> str:
+    return ("Take every axis as referenced without homing?\n\n"
+            "This is your word that each axis stands where the run's positions count from: the controller kept "
+            "its count, or the table was put back exactly. The run then goes on at the positions the controller "
+            f"reads now, beside the {n_recorded} points recorded before.\n\n"
+            "If that is not so, every new point is off by the difference and the run mixes two frames (its "
+            "calibration would be wrong). The run file records that the reference was assumed.")
 
 
 def survey_eta_s(eta, n_this_run: int, elapsed_s: float) -> float:

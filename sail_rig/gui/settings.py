@@ -65,6 +65,8 @@ def save_state(window, s: QtCore.QSettings) -> None:
     s.setValue("survey/pattern", sp.pattern.text())
     for key, f in zip(("n", "rings", "zeta_max_deg", "settle_s"), sp.plan_fields):
         s.setValue(f"survey/{key}", f.text())
+    s.setValue("survey/order", sp.order.currentData() or "tour")
+    s.setValue("survey/home_first", sp.home_first.isChecked())
     s.setValue("results/follow", window.results.follow.isChecked())
     s.setValue("results/recent", window.results.recent_paths())
     s.setValue("messages/filter", window.messages.level_filter.currentText())
@@ -129,6 +131,10 @@ def restore_state(window, s: QtCore.QSettings) -> list[str]:
         v = s.value(f"survey/{key}")
         if isinstance(v, str) and v:
             f.setText(v)
+    order = s.value("survey/order")
+    if isinstance(order, str) and sp.order.findData(order) >= 0:
+        sp.order.setCurrentIndex(sp.order.findData(order))
+    sp.home_first.setChecked(_bool(s.value("survey/home_first"), False))
     window.results.follow.setChecked(_bool(s.value("results/follow"), False))
     recent = s.value("results/recent")
     if isinstance(recent, str):

@@ -39,6 +39,7 @@ class StagePanel(QtWidgets.QGroupBox):
             if text:
                 lay.addWidget(QtWidgets.QLabel(f"<b>{text}</b>"), 0, col, 1, 2 if text == "jog" else 1)
         self.actual_labels, self.targets, self._jog_buttons, self.motor_labels = [], [], [], []
+        self.limit_labels = []
         for i, (name, lim) in enumerate(zip(self.names, self.limits)):
             r = i + 1
             lay.addWidget(QtWidgets.QLabel(f"{name} (θ{i + 1})"), r, 0)
@@ -48,9 +49,8 @@ class StagePanel(QtWidgets.QGroupBox):
             a.setStyleSheet("font-family: monospace; font-size: 11pt")
             self.actual_labels.append(a)
             lay.addWidget(a, r, 1)
-            lim_text = (f"±{lim.hi_deg:g}" if lim.lo_deg == -lim.hi_deg else f"{lim.lo_deg:g} .. {lim.hi_deg:g}")
-            lim_label = QtWidgets.QLabel(lim_text)
-            lim_label.setToolTip(f"software limits of {name}: [{lim.lo_deg:g}, {lim.hi_deg:g}] deg")
+            lim_label = QtWidgets.QLabel("")
+            self.limit_labels.append(lim_label)
             lay.addWidget(lim_label, r, 2)
             for col, sign in ((3, -1.0), (4, +1.0)):
                 b = QtWidgets.QPushButton("−" if sign < 0 else "+")
@@ -100,8 +100,8 @@ class StagePanel(QtWidgets.QGroupBox):
                                       "again; a drive fault is reset)")
         self.enable_button.clicked.connect(self.enable_requested)
         self.disable_button = QtWidgets.QPushButton("Motors off")
-        self.disable_button.setToolTip("turn every motor off: the axes are free (one turned by hand meanwhile "
-                                       "needs a Home)")
+        self.disable_button.setToolTip("turn every motor off: the axes are free and their reference lapses "
+                                       "(Home again before a survey that must survive a power cycle)")
         self.disable_button.clicked.connect(self.disable_requested)
         self.clear_alarm_button = QtWidgets.QPushButton("Clear alarm")
         self.clear_alarm_button.setToolTip("reset the drive alarms shown (after the cause is removed)")
@@ -124,6 +124,22 @@ class StagePanel(QtWidgets.QGroupBox):
         self._joints = None
         self.motor_states = None
         self._controls_on = True
+        self._show_limits()
+
+    def _show_limits(self) -> None:
+        for name, lim, lab, t in zip(self.names, self.limits, self.limit_labels, self.targets):
+            lab.setText(f"±{lim.hi_deg:g}" if lim.lo_deg == -lim.hi_deg else f"{lim.lo_deg:g} .. {lim.hi_deg:g}")
+            lab.setToolTip(f"software limits of {name}: [{lim.lo_deg:g}, {lim.hi_deg:g}] deg")
+            t.setRange(lim.lo_deg, lim.hi_deg)
+
+    def set_axes(self, names, limits) -> None:
+        """Another rig's software limits (the window reopened the rig a run file names)."""
+        names, limits = list(names), list(limits)
+        if len(names) != len(self.names):
+            raise ValueError(f"the stage box has {len(self.names)} axes, the rig {len(names)}")
+        self.names, self.limits = names, limits
+        self._show_limits()
+        self.motor_states = None
 
     # ------------------------------------------------------------------ input checks
     def _jog(self, axis: int, sign: float) -> None:

@@ -16,7 +16,12 @@ from PySide6 import QtCore, QtWidgets
 from .fields import NumberField
 from .runs import DEFAULT_PATTERN, PLACEHOLDERS, RunNamer, pattern_problem
 
-RUNNING_STATES = ("starting", "running", "paused", "suspended")
+RUNNING_STATES = ("checking", "starting", "running", "paused", "suspended")
+ORDERS = (("tour", "tour: shortest in move time from where the table stands"),
+          ("serpentine", "serpentine: Z sweeps each ring"),
+          ("grid", "grid: as the rings are generated"))
+PHASES = {"checking": "checking the rig (the pre-flight of sail-rig check)…", "homing": "homing every axis…",
+          "planning": "planning the visiting order…", "ready": "starting…"}
 
 
 def fmt_duration(s: float) -> str:
@@ -58,6 +63,18 @@ class SurveyPanel(QtWidgets.QGroupBox):
         self.settle.setToolTip("extra settle time after each move is reported done, [0, 60] s")
         cell("settle (s):", self.settle)
         self.plan_fields = (self.n_points, self.n_rings, self.zeta_max, self.settle)
+        self.order = QtWidgets.QComboBox()
+        for key, text in ORDERS:
+            self.order.addItem(key, key)
+            self.order.setItemData(self.order.count() - 1, text, QtCore.Qt.ItemDataRole.ToolTipRole)
+        self.order.setToolTip("visiting order (as sail-rig survey --order): " + "; ".join(t for _, t in ORDERS))
+        cell("order:", self.order)
+        self.home_first = QtWidgets.QCheckBox("home first")
+        self.home_first.setToolTip("home every axis before the first point: the run's positions then count from "
+                                   "the home, and the run can be resumed after a power cycle (as --home)")
+        r, c = divmod(self._grid_n, 2)
+        grid.addWidget(self.home_first, r, 2 * c, 1, 2)
+        self._grid_n += 1
 
         form = QtWidgets.QFormLayout()
         outer.addLayout(form)
@@ -109,6 +126,17 @@ class SurveyPanel(QtWidgets.QGroupBox):
             b.clicked.connect(sig)
             buttons.addWidget(b)
         outer.addLayout(buttons)
+        self.plan_label = QtWidgets.QLabel("")
+        self.plan_label.setWordWrap(True)
+        self.plan_label.setToolTip("the plan's estimate (as sail-rig plan): moves at the table's speeds, settles, "
+                                   "measurements and transfers, from where the table stands")
+        outer.addWidget(self.plan_label)
+        self.checks_label = QtWidgets.QLabel("")
+        self.checks_label.setWordWrap(True)
+        self.checks_label.setTextFormat(QtCore.Qt.TextFormat.RichText)
+        self.checks_label.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.checks_label.setVisible(False)
+        outer.addWidget(self.checks_label)
         self.progress = QtWidgets.QProgressBar()
         self.progress.setRange(0, 400)
         self.progress.setValue(0)
@@ -118,6 +146,11 @@ class SurveyPanel(QtWidgets.QGroupBox):
         self.eta_label = QtWidgets.QLabel("idle")
         self.eta_label.setWordWrap(True)
         outer.addWidget(self.eta_label)
+        self.counts_label = QtWidgets.QLabel("")
+        self.counts_label.setToolTip("retries (a re-sent request or capture) and suspensions (the survey held "
+                                     "for a condition such as a dark image) since this survey or resume started: "
+                                     "the figures its summary gives")
+        outer.addWidget(self.counts_label)
         self.run_label = QtWidgets.QLabel("")
         self.run_label.setWordWrap(True)
         self.run_label.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
@@ -137,8 +170,8 @@ class SurveyPanel(QtWidgets.QGroupBox):
                         self.unit.text().strip() or "unit")
 
     def plan_values(self) -> tuple[dict | None, str]:
-        """({n, n_rings, zeta_max_deg, settle_s}, "") or (None, what is wrong)."""
-        out, problems = {}, []
+        """({n, n_rings, zeta_max_deg, settle_s, order}, "") or (None, what is wrong)."""
+        out, problems = {"order": self.order.currentData() or "tour"}, []
         for key, f in zip(("n", "n_rings", "zeta_max_deg", "settle_s"), self.plan_fields):
             v, msg = f.check()
             out[key] = v
@@ -194,7 +227,7 @@ class SurveyPanel(QtWidgets.QGroupBox):
     def set_state(self, state: str) -> None:
         self.state = state
         running = state in RUNNING_STATES
-        for w in (*self.plan_fields, self.directory, self.pattern, self.unit, self.note):
+        for w in (*self.plan_fields, self.order, self.home_first, self.directory, self.pattern, self.unit, self.note):
             w.setEnabled(not running)
         self.start_button.setEnabled(not running)
         self.pause_button.setEnabled(state in ("running", "suspended"))
@@ -210,3 +243,35 @@ class SurveyPanel(QtWidgets.QGroupBox):
         held = f" (held {fmt_duration(paused_s)})" if paused_s >= 1.0 else ""
         eta = f", ETA {fmt_duration(eta_s)}" if state in RUNNING_STATES else ""
         self.eta_label.setText(f"{state}: {done} / {total} points, elapsed {fmt_duration(elapsed_s)}{held}{eta}")
+
+    def set_phase(self, phase: str) -> None:
+        """Before the first move: what Start (or Resume) is doing now."""
+        self.eta_label.setText(PHASES.get(phase, phase))
+
+    def set_counts(self, retries: int, suspensions: int) -> None:
+        """The running totals of this survey (the engine's events carry them)."""
+        self.counts_label.setText(f"retries {retries}, suspensions {suspensions}")
+        bad = retries or suspensions
+        self.counts_label.setStyleSheet("color: #b06000; font-weight: bold" if bad else "color: #555555")
+
+    def set_plan_text(self, text: str, stale: bool = False) -> None:
+        self.plan_label.setText(text)
+        self.plan_label.setStyleSheet("color: #777777" if stale else "")
+
+    def show_checks(self, headline: str, lines_failed=(), lines_warned=()) -> None:
+        """What a pre-flight found: the failed checks (red) with what to click or fix, the warnings
+        (orange); hidden when there is nothing to say."""
+        import html
+
+        if not headline and not lines_failed and not lines_warned:
+            self.checks_label.clear()
+            self.checks_label.setVisible(False)
+            return
+        parts = []
+        if headline:
+            colour = "#c00000" if lines_failed else "#333333"
+            parts.append(f"<span style='color:{colour}; font-weight:bold'>{html.escape(headline)}</span>")
+        parts += [f"<span style='color:#c00000'>✗ {html.escape(t)}</span>" for t in lines_failed]
+        parts += [f"<span style='color:#b06000'>! {html.escape(t)}</span>" for t in lines_warned]
+        self.checks_label.setText("<br>".join(parts))
+        self.checks_label.setVisible(True)

@@ -62,3 +62,47 @@ def describe_error(exc: BaseException) -> str:
     if isinstance(exc, OSError):
         return plain(exc.strerror or str(exc)) + (f": {exc.filename}" if exc.filename else "")
     return f"unexpected error ({plain(str(exc)) or type(exc).__name__}); details in the Messages tab"
+
+
+# ----------------------------------------------------------------------------- pre-flight checks
+_BACKTICKED = re.compile(r"`[^`]*`")
+_CHECK_ADVICE = {  # (device, check, status) -> what to do in the window
+    ("stage", "motors", "FAIL"): "click Motors on in the Stage box (or set [stage] enable_on_connect = true in "
+                                 "the rig file, and every survey turns them on)",
+    ("stage", "alarms", "FAIL"): "remove the cause, then click Clear alarm in the Stage box",
+    ("stage", "reference", "FAIL"): "click Home in the Stage box (or tick 'home first'); Mark referenced… only if "
+                                    "the axes stand exactly where they were",
+    ("stage", "reference", "warn"): "tick 'home first' (or click Home) so that the run can be resumed after a "
+                                    "power cycle",
+    ("stage", "limits", "FAIL"): "the stage holds other software limits than the rig file: close the window and "
+                                 "open it again with the rig file",
+    ("stage", "units", "FAIL"): "set those axes' units to degrees on the controller (nSN 7), then Start again",
+    ("stage", "link", "FAIL"): "check the stage's cable and power, then Start again",
+    ("sensor", "link", "FAIL"): "check the sensor's cable and power, then Start again",
+    ("sensor", "lamp", "warn"): "",
+}
+
+
+def check_text(check) -> str:
+    """A ``sail_rig.preflight.Check`` as the window says it: what was found, then what to click or
+    fix (the command-line hints of ``sail-rig check`` become the window's buttons)."""
+    detail = str(check.detail)
+    key = (check.device, check.name, check.status)
+    advice = _CHECK_ADVICE.get(key)
+    if advice is not None:
+        # what was found, without the command line's remedy (it follows a ';' or ': home them')
+        found = detail
+        for cut in ("; turn them on", "; clear the cause", ": home them", " (positions count from"):
+            k = found.find(cut)
+            if k >= 0:
+                found = found[:k]
+        found = plain(_BACKTICKED.sub("", found)).strip(" ;:,")
+        if found.startswith("off: "):
+            found = "off on " + found[5:]
+        text = f"{check.device} {check.name}: {found}"
+        return f"{text} — {advice}" if advice else text
+    found = _BACKTICKED.sub("", detail)
+    found = re.sub(r"\s*,?\s*or\s*\)", ")", found)
+    found = re.sub(r"\(\s*,?\s*", "(", found)
+    text = f"{check.device} {check.name}: {plain(found).strip(' ;:,')}"
+    return f"{text} — {advice}" if advice else text

@@ -221,95 +221,263 @@ class SurveySetupError(UserError):
     pass
 
 
-def build_survey(rig, plan, out_path, observers=(), note: str = "", overwrite: bool = False, options=None):
-    """Run file + Engine for ``plan`` on ``rig``, through the lead's ``sail_rig.session`` (the same
-    wiring as ``sail-rig survey``, so ``sail-rig survey --resume`` continues a run the window started).
+class StartRefused(UserError):
+    """A survey or resume that did not start (nothing moved): why, in the window's words, and the
+    pre-flight checks behind it (``sail_rig.preflight.Check``), if any."""
 
-    ``options``: the ``RigOptions`` the rig was opened with (stored for ``--resume``).  Raises
-    ``SurveySetupError`` for targets outside the software limits (nothing written, nothing moved).
-    """
-    from sail_rig.session import RigOptions, create_run, make_engine
-
-    _preflight(rig, plan)
-    if options is None:
-        world = getattr(rig, "world", None)
-        options = RigOptions(realtime=bool(world is not None and world.realtime))
-    writer = create_run(out_path, rig, plan, options, note=note, overwrite=overwrite)
-    try:
-        engine = make_engine(rig, plan, writer, observers=list(observers))
-    except BaseException:
-        writer.close()
-        raise
-    return engine, writer
+    def __init__(self, text: str, checks=()):
+        super().__init__(text)
+        self.checks = list(checks)
 
 
-def _preflight(rig, plan) -> None:
+class NeedsDecision(Exception):
+    """A resume that can go on only once the operator has chosen: ``kind`` "reopen" (the run was
+    recorded on another simulated rig) or "reference" (positions may be lost; ``frame`` what the
+    run's positions count from, ``why`` what was found)."""
+
+    def __init__(self, kind: str, text: str, *, why: str = "", frame: str = "", n_recorded: int = 0):
+        super().__init__(text)
+        self.kind = kind
+        self.why = why
+        self.frame = frame
+        self.n_recorded = n_recorded
+
+
+@dataclass
+class Prepared:
+    """A survey ready to run: what the window shows before the first move."""
+
+    plan: object
+    engine: object
+    writer: object
+    path: str
+    n_recorded: int = 0
+    recorded: tuple = ()
+    estimate: object = None  # sequences.estimate.Estimate of the points to do, from where the table stands
+    rig: object = None  # the rig it runs on (another than the window's when the resume reopened one)
+    options: object = None
+    resumed: bool = False
+    checks: tuple = ()
+
+
+def _limit_refusal(rig, plan, where: str) -> None:
     names = [a.name for a in rig.config.stage.axes]
     bad = plan.preflight(rig.stage.limits(), names)
     if bad:
         more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
-        raise SurveySetupError(f"{len(bad)} survey target(s) are outside the software limits, nothing "
-                               "moved: " + "; ".join(map(str, bad[:3])) + more)
+        raise StartRefused(f"{len(bad)} survey target(s) are outside the software limits: "
+                           + "; ".join(map(str, bad[:3])) + more + f"; nothing moved, {where}")
 
 
-def build_resume(rig, path, observers=()):
-    """Continue an interrupted run on the window's rig, as ``sail-rig survey --resume`` does
-    (``sail_rig.session``: the plan rebuilt from the file, ``RunWriter.reopen``, the same engine).
+def _checks_or_refuse(rig, hub: Hub, referencing: bool, where: str) -> list:
+    """``sail_rig.preflight.check_rig`` (the checks of ``sail-rig check`` and ``survey``): warnings told,
+    failures refuse the start (nothing moved)."""
+    from sail_rig.preflight import check_rig
 
-    Returns (Resumed, engine, writer).  Raises ``SurveySetupError`` (in plain words) when the run is
-    complete, or was recorded on another rig or simulated unit than this window's.
+    from .wording import check_text
+
+    checks = check_rig(rig, referencing=referencing)
+    failed = [c for c in checks if c.failed]
+    for c in checks:
+        if c.status == "warn":
+            hub.message("warning", f"pre-flight: {check_text(c)}")
+    if failed:
+        for c in failed:
+            hub.message("fault", f"pre-flight failed: {check_text(c)}")
+        raise StartRefused(f"{len(failed)} pre-flight check{'s' if len(failed) > 1 else ''} failed "
+                           f"({'; '.join(f'{c.device} {c.name}' for c in failed)}): nothing moved, {where}", checks)
+    n_ok = sum(c.status == "ok" for c in checks)
+    n_warn = sum(c.status == "warn" for c in checks)
+    hub.message("info", f"pre-flight: {n_ok} checks passed" + (f", {n_warn} warning{'s' if n_warn > 1 else ''}"
+                                                              if n_warn else ""))
+    return checks
+
+
+WINDOW_WORDS = {"home": "Home and resume", "assume": "Assume referenced, the operator's word"}
+
+
+def prepare_survey(rig, path, values: dict, *, hub: Hub, planner, observers=(), note: str = "", options=None,
+                   home_first: bool = False):
+    """What Start does before the first move, off the GUI thread (returns ``prepare(runner)`` for a
+    ``SurveyRunner``): the pre-flight checks of ``sail-rig survey`` (``preflight.check_rig``), a home
+    if asked, the plan from where the table stands within its limits (``session.ring_plan``, the
+    survey command's, in the planner's process), the limit check, the run file and the engine.
+    """
+    from sail_rig.reference import rereference
+    from sail_rig.session import RigOptions, create_run, make_engine, plan_estimate, plan_inputs
+
+    if options is None:
+        world = getattr(rig, "world", None)
+        options = RigOptions(realtime=bool(world is not None and world.realtime))
+
+    def prepare(runner: "SurveyRunner") -> Prepared:
+        where = "no run file written"
+        runner.phase = "checking"
+        checks = _checks_or_refuse(rig, hub, home_first, where)
+        runner.check_abort(where)
+        if home_first:
+            runner.phase = "homing"
+            rereference(rig, "home", say=lambda t: hub.message("info", t), words={"home": "home first"})
+            runner.check_abort(where)
+        runner.phase = "planning"
+        start, limits = plan_inputs(rig)
+        try:
+            plan = planner.plan(rig.config, start, limits, values)
+        except ValueError as exc:
+            raise StartRefused(f"this survey cannot be planned: {exc}") from None
+        runner.check_abort(where)
+        _limit_refusal(rig, plan, where)
+        writer = create_run(path, rig, plan, options, note=note)
+        try:
+            engine = make_engine(rig, plan, writer, observers=list(observers))
+            est = plan_estimate(plan, rig.config, options, start_deg=start)
+        except BaseException:
+            writer.close()
+            raise
+        return Prepared(plan, engine, writer, str(path), estimate=est, rig=rig, options=options, checks=tuple(checks))
+    return prepare
+
+
+def rig_switch(info, rig) -> str:
+    """Why the window cannot reopen the rig a run file names ("" when it can: both simulated).
+
+    ``sail-rig survey --resume`` opens the rig the file names.  The window does so only in place of
+    a simulated rig and for a simulated one: it never opens real devices on its own (a table would
+    move under a window started for a simulation), and never closes the real rig it was started
+    with (its motors, reference and stage memory belong to the devices it drives).
+    """
+    recorded_sim = info.config.sensor.driver == "sim"
+    st = info.config.stage
+    where = f"{st.driver} stage on {st.port}" if st.port else f"{st.driver} stage"
+    if recorded_sim and rig.simulated:
+        return ""
+    if not recorded_sim and rig.simulated:
+        return (f"it was recorded on the real rig ({where}); this window runs a simulated rig and does not "
+                "open real devices by itself (the table would move under a window started for a simulation): "
+                "start the window with that rig's configuration file to continue it")
+    if recorded_sim:
+        return ("it was recorded on a simulated rig, and this window drives the real rig: it does not put a "
+                "simulation in place of the devices it was started with; continue it in a window on the "
+                "simulated rig, or from the command line")
+    return ("this window does not reopen a real rig: the devices it drives (their motors, reference and the "
+            "stage's memory) are the ones it was started with; start a window with the rig file the run was "
+            "recorded with to continue it")
+
+
+def prepare_resume(rig, path, *, hub: Hub, observers=(), reference: str | None = None, reopen: bool = False):
+    """What Resume does before the first move (``prepare(runner)`` for a ``SurveyRunner``), as
+    ``sail-rig survey --resume`` does it: the writer lock first (a run another process writes is
+    refused), the plan and rig from the file, ``reference.plan_resume`` (never a move on positions
+    that may be lost: ``NeedsDecision`` asks the operator to home or to assume referenced), the
+    pre-flight checks, the home or the operator's word, ``RunWriter.reopen``, the engine.
+
+    A run recorded on another simulated rig or unit is continued on that rig, reopened as the file
+    says (``reopen``, after the operator agreed: ``NeedsDecision("reopen")`` first); a real rig is
+    never swapped (``rig_switch`` says why).
     """
     from pathlib import Path
 
+    from sail_rig.reference import ReferenceRefused, plan_resume, rereference
     from sail_rig.runfile import RunWriter
     from sail_rig.runlock import WriterLock
-    from sail_rig.session import continue_clock_after, make_engine, read_resume_info, resume_mismatch
+    from sail_rig.session import (continue_clock_after, make_engine, open_session_rig, plan_estimate,
+                                  read_resume_info, resume_mismatch)
 
     from .runs import describe_run
 
     path = Path(path)
-    # The writer lock first, as the survey command does: a run another process writes is refused
-    # (RunFileLocked, naming it) before anything is read or moved.
-    lock = WriterLock.acquire(path, "resume in the window")
-    try:
-        info = read_resume_info(path)
-        if info.n_recorded >= info.plan.n:
-            raise SurveySetupError(f"{path.name}: all {info.plan.n} points are recorded already; nothing to resume")
+
+    def prepare(runner: "SurveyRunner") -> Prepared:
+        runner.phase = "checking"
+        where = f"{path.name} unchanged"
+        # The writer lock first, as the survey command does: a run another process writes is refused
+        # (RunFileLocked, naming it) before anything is read or moved.
+        lock = WriterLock.acquire(path, "resume in the window")
+        writer = None
+        target = rig
         try:
-            sensor_id = rig.sensor.identify()
-        except Exception:
-            sensor_id = None
-        why = resume_mismatch(info, rig, sensor_id, describe_run(path).sensor_id)
-        if why:
-            raise SurveySetupError(f"{path.name} cannot be continued on this rig: {why}")
-        _preflight(rig, info.plan)
-        if info.last_time is not None:
-            continue_clock_after(rig, info.last_time)  # a modelled clock never runs behind the file's times
-        writer = RunWriter.reopen(path, lock=lock)
-    except BaseException:
-        lock.release()
-        raise
-    try:
-        engine = make_engine(rig, info.plan, writer, observers=list(observers))
-    except BaseException:
-        writer.close()
-        raise
-    return info, engine, writer
+            info = read_resume_info(path)
+            if info.n_recorded >= info.plan.n:
+                raise StartRefused(f"{path.name}: all {info.plan.n} points are recorded already; nothing to resume")
+            try:
+                sensor_id = rig.sensor.identify()
+            except Exception:
+                sensor_id = None
+            why = resume_mismatch(info, rig, sensor_id, describe_run(path).sensor_id)
+            options = runner.options
+            if why:
+                cannot = rig_switch(info, rig)
+                if cannot:
+                    raise StartRefused(f"{path.name} cannot be continued here: {why}; {cannot}")
+                if not reopen:
+                    raise NeedsDecision("reopen", f"{path.name} {why}.", n_recorded=info.n_recorded)
+                hub.message("info", f"opening the simulated rig {path.name} was recorded on ({why})")
+                target = open_session_rig(info.config, info.options, info.truth, not_before=info.last_time)
+                options = info.options
+            try:
+                rp = plan_resume(target.stage, info.attrs, info.n_recorded, home=reference == "home",
+                                 assume=reference == "assume", path=path.name)
+            except ReferenceRefused as exc:
+                raise NeedsDecision("reference", str(exc), why=exc.why, frame=exc.frame,
+                                    n_recorded=info.n_recorded) from None
+            runner.check_abort(where)
+            checks = _checks_or_refuse(target, hub, rp.action != "continue", where)
+            _limit_refusal(target, info.plan, where)
+            runner.check_abort(where)
+            writer = RunWriter.reopen(path, lock=lock)
+            if rp.action == "home":
+                runner.phase = "homing"
+            rereference(target, rp.action, rp.why, writer, say=lambda t: hub.message("info", t), words=WINDOW_WORDS)
+            runner.check_abort(where)
+            if info.last_time is not None:
+                continue_clock_after(target, info.last_time)  # a modelled clock never runs behind the file's times
+            recorded = tuple(int(p) for p in writer.recorded_points())
+            engine = make_engine(target, info.plan, writer, observers=list(observers))
+            try:
+                here = [float(x) for x in target.stage.actual_deg()]
+            except Exception:  # the estimate is advice
+                here = None
+            est = plan_estimate(info.plan, target.config, options, recorded=recorded, start_deg=here)
+        except BaseException:
+            if writer is not None:
+                writer.close()
+            else:
+                lock.release()
+            if target is not rig:
+                target.close()
+            raise
+        return Prepared(info.plan, engine, writer, str(path), n_recorded=writer.n_samples, recorded=recorded,
+                        estimate=est, rig=target, options=options, resumed=True, checks=tuple(checks))
+    return prepare
 
 
 class SurveyRunner:
-    """Runs an Engine on a worker thread; closes its run file when the run ends."""
+    """Prepares a survey (checks, plan, run file: ``prepare(runner)`` returns a ``Prepared``), waits
+    for the window to show it (``go``), runs its Engine, and closes its run file when the run ends;
+    all on one worker thread.  ``refused`` / ``decision`` say why it did not start."""
 
-    def __init__(self, engine, writer, hub: Hub, monitor: RigMonitor | None = None):
+    def __init__(self, hub: Hub, monitor: RigMonitor | None = None, *, prepare=None, engine=None, writer=None,
+                 options=None, stage=None):
+        self.prepare_fn = prepare
         self.engine = engine
         self.writer = writer
         self.hub = hub
         self.monitor = monitor
+        self.options = options
+        self.stage = stage  # what abort/stop act on before the engine exists (a home in progress)
+        self.prepared: Prepared | None = None
+        self.phase = "checking" if prepare is not None else "running"
+        self.refused: StartRefused | None = None
+        self.decision: NeedsDecision | None = None
         self.summary = None
         self.error: BaseException | None = None
         self.started = time.monotonic()
         self.finished = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="gui-survey", daemon=True)
+        self.go = threading.Event() if prepare is not None else None  # the window has shown the plan
+        self._abort = threading.Event()
+        self._pause = False
+        self._thread = threading.Thread(target=self._run, name="gui-survey-start" if prepare else "gui-survey",
+                                        daemon=True)
 
     def start(self) -> "SurveyRunner":
         if self.monitor is not None:
@@ -317,21 +485,58 @@ class SurveyRunner:
         self._thread.start()
         return self
 
+    def check_abort(self, where: str) -> None:
+        if self._abort.is_set():
+            raise StartRefused(f"aborted before the first move: nothing moved, {where}")
+
+    def _prepare(self) -> bool:
+        try:
+            self.prepared = self.prepare_fn(self)
+        except StartRefused as exc:
+            self.refused = exc
+        except NeedsDecision as exc:
+            self.decision = exc
+        except BaseException as exc:  # a device or file error: one plain line, nothing moved
+            self.refused = StartRefused(describe_error(exc))
+            log.info("survey not started", exc_info=True)
+        if self.prepared is None:
+            return False
+        self.engine, self.writer = self.prepared.engine, self.prepared.writer
+        if self.prepared.rig is not None:
+            self.stage = self.prepared.rig.stage
+        if self._pause:
+            self.engine.pause()
+        self.phase = "ready"
+        while not self.go.wait(0.02):  # the window puts the plan on the sky map first
+            if self._abort.is_set():
+                self.refused = StartRefused("aborted before the first move: nothing moved")
+                return False
+        return not self._abort.is_set()
+
     def _run(self) -> None:
         try:
             if self.monitor is not None:
                 with self.monitor.sensor_lock:  # wait for a live capture in flight
                     pass
+            if self.prepare_fn is not None and not self._prepare():
+                return
             if self.engine.abort_requested:
                 return
+            threading.current_thread().name = "gui-survey"
+            self.phase = "running"
             self.summary = self.engine.run()
+            from sail_rig.session import note_lost_positions
+
+            note_lost_positions(self.summary, self.writer, self.engine)  # a resume reads it
         except BaseException as exc:  # the engine reports faults as events; this is the last resort
             self.error = exc
             self.hub.message("fault", f"survey stopped: {describe_error(exc)}")
             log.exception("survey runner")
         finally:
+            self.phase = "ended"
             try:
-                self.writer.close()
+                if self.writer is not None:
+                    self.writer.close()
             except Exception as exc:
                 self.hub.message("fault", f"closing the run file failed: {exc}")
             if self.monitor is not None:
@@ -342,8 +547,35 @@ class SurveyRunner:
     def running(self) -> bool:
         return not self.finished.is_set()
 
+    def pause(self) -> None:
+        self._pause = True
+        if self.engine is not None:
+            self.engine.pause()
+
+    def resume(self) -> None:
+        self._pause = False
+        if self.engine is not None:
+            self.engine.resume()
+
+    def hold(self) -> None:
+        """Stop the table; a survey holds (before the first move: a home in progress is stopped)."""
+        if self.engine is not None:
+            self.engine.hold()
+        elif self.stage is not None:
+            self.stage.stop()
+
+    def request_abort(self) -> None:
+        """Mark the run aborted at once (the engine stops at its next step even if a stage call hangs)."""
+        self._abort.set()
+        if self.engine is not None:
+            self.engine._abort.set()
+
     def abort(self) -> None:
-        self.engine.abort()
+        self._abort.set()
+        if self.engine is not None:
+            self.engine.abort()
+        elif self.stage is not None:
+            self.stage.abort()
 
     def join(self, timeout: float | None = None) -> bool:
         if self._thread.is_alive():
