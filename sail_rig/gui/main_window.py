@@ -99,8 +99,11 @@ class MainWindow(QtWidgets.QMainWindow):
         self.ask_confirm = None  # callable(title, text) -> bool for "are you sure" questions (tests set it)
         self._fill_job: Job | None = None  # errors of the points a resumed run recorded before
         self.ask_choice = None  # callable(title, text, choices) -> the choice or None (tests set it)
+        self.ask_text = None  # callable(title, label, text) -> the text typed, or None (tests set it)
+        self._note_job = None
         self._prepared_seen = False
         self._what = "survey"
+        self._state_before = "idle"
         self._resume_args: dict = {}
         self._retries = self._suspensions = 0
         self.planner = planner_mod.shared()  # tours are solved in a process of their own (LKH-3 holds the GIL)
@@ -127,6 +130,7 @@ class MainWindow(QtWidgets.QMainWindow):
         sp.order.currentIndexChanged.connect(self._schedule_preview)
         sp.home_first.toggled.connect(self._schedule_preview)
         self.planner.warm_up()
+        self._schedule_preview()  # the planned duration of the survey the fields describe
         self.timer = QtCore.QTimer(self)
         self.timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
         self.timer.setInterval(tick_ms)
@@ -158,9 +162,11 @@ class MainWindow(QtWidgets.QMainWindow):
         self.skymap.set_reference("sim truth" if getattr(self.rig, "world", None) is not None else "expected sun")
         self.results = ResultsPanel(message=self.hub.message)
         self.results.calibration_ready.connect(self._set_calibration)
+        self.results.note_requested.connect(self.edit_note)
         self.runs = RunsPanel()
         self.runs.resume_requested.connect(self.resume_run)
         self.runs.open_requested.connect(self.open_in_results)
+        self.runs.note_requested.connect(self.edit_note)
         self.messages = MessagesPanel()
         self.tabs = QtWidgets.QTabWidget()
         self.tabs.addTab(self.live, "Live")
@@ -360,6 +366,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self._update_progress()
             self._check_fill()
             self._check_preview()
+            self._check_note()
             if self.skymap.refresh() and self.skymap.auto_range and self.skymap_max.value() != self.skymap.range_deg:
                 self.skymap_max.setValue(self.skymap.range_deg)  # the field shows the range auto chose
             self._check_runner()
@@ -502,7 +509,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _update_progress(self) -> None:
         r = self.runner
-        if r is not None and r.engine is None and r.running:
+        if r is not None and r.engine is None:
             self.survey_panel.set_phase(r.phase)  # before the first move: checking, homing, planning
             self.state_label.setText(f"survey: {r.phase}")
             return
@@ -516,9 +523,10 @@ class MainWindow(QtWidgets.QMainWindow):
     def _check_runner(self) -> None:
         r = self.runner
         if r is not None and not r.running and (r.refused is not None or r.decision is not None):
-            self.runner = None  # it never got to its first move
+            self.runner = None  # it never got to its first move: the last run's state stays shown
+            self.survey_state = self._state_before if self._state_before not in RUNNING_STATES else "idle"
             self.stage_panel.set_controls_enabled(True)
-            self.survey_panel.set_state("not started")
+            self.survey_panel.set_state(self.survey_state)
             self.state_label.setText("survey not started")
             self._not_started(r)
             self._preview_key = None
@@ -758,6 +766,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.survey_panel.show_checks("")
         self._prepared_seen = False
         self._what = what
+        self._state_before = self.survey_state
         self.survey_state = "checking"
         self.survey_panel.set_state("checking")
         self.survey_panel.set_phase("checking")
@@ -799,7 +808,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.survey_panel.set_state("starting")
         self.survey_panel.set_resumable(None)
         self.survey_panel.set_run_file(p.path, "being written")
-        self.survey_panel.set_plan_text(plan_text(plan, p.estimate, p.n_recorded))
+        line, detail = plan_text(plan, p.estimate, p.n_recorded, p.start_deg)
+        self.survey_panel.set_plan_text(f"planned {line}", tip=detail)
         self.runs.add_run(p.path)
         self.runs.active = p.path
         self.results.add_recent(p.path)
@@ -829,7 +839,6 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _not_started(self, r) -> None:
         """A start or resume that did not get to its first move: say why, ask what the operator must decide."""
-        self.survey_state = "not started"
         if r.decision is not None:
             self.survey_panel.set_phase("waiting for your answer")
             QtCore.QTimer.singleShot(0, lambda d=r.decision, a=dict(self._resume_args): self._decide(d, a))
@@ -999,9 +1008,11 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         values, problem = self.survey_panel.plan_values()
         inputs = self._plan_inputs_now()
-        if values is None or inputs is None:
-            if values is None:
-                self.survey_panel.set_plan_text(f"no plan: {problem}", stale=True)
+        if values is None:
+            self.survey_panel.set_plan_text(f"no plan: {problem}", stale=True)
+            return
+        if inputs is None:  # the table's angles not read yet
+            self._preview_timer.start()
             return
         start, limits = inputs
         ring = self._ring_values(values)
@@ -1041,7 +1052,62 @@ class MainWindow(QtWidgets.QMainWindow):
         if key != self._preview_key:
             return
         plan, est = job.result
-        self.survey_panel.set_plan_text("next survey: " + plan_text(plan, est), stale=False)
+        line, detail = plan_text(plan, est)
+        self.survey_panel.set_plan_text(f"next survey: {line}", tip=detail)
+
+    # ================================================================= the note of a run, later
+    def _ask_note(self, name: str, current: str) -> str | None:
+        if self.ask_text is not None:
+            return self.ask_text("Note", f"The note of {name}:", current)
+        text, ok = QtWidgets.QInputDialog.getMultiLineText(self, "Note", f"The operator's note of {name}:", current)
+        return text if ok else None
+
+    def edit_note(self, path, note: str | None = None) -> bool:
+        """Change the note stored in the run file ``path`` (asked for when ``note`` is None); written off
+        the GUI thread under the file's writer lock: a file another process writes is refused."""
+        from sail_rig.gui.runs import describe_run
+
+        path = str(path)
+        name = Path(path).name
+        if self.runs.active and Path(self.runs.active).resolve() == Path(path).resolve():
+            self.refuse(f"the note of {name} was not changed: the survey in this window is writing that file; "
+                        "change it once the survey has ended")
+            return False
+        if self._note_job is not None:
+            self.refuse("a note is being written: try again in a moment")
+            return False
+        if note is None:
+            note = self._ask_note(name, describe_run(path).note)
+            if note is None:
+                return False
+        from sail_rig.runnote import set_note
+
+        self.hub.message("command", f"note of {name}: “{note.strip()}”")
+        self._note_job = (path, note, Job(lambda: set_note(path, note), "gui-note"))
+        return True
+
+    def _check_note(self) -> None:
+        if self._note_job is None or not self._note_job[2].done:
+            return
+        path, note, job = self._note_job
+        self._note_job = None
+        name = Path(path).name
+        if job.error is not None:
+            from sail_rig.errors import RunFileLocked
+
+            exc = job.error
+            if isinstance(exc, RunFileLocked):
+                who = exc.holder.describe() if exc.holder is not None else "another process"
+                why = f"{who} is writing that file; change the note once that survey has ended"
+            else:
+                why = describe_error(exc)
+            self.hub.message("fault", f"the note of {name} was not changed: {why}")
+            return
+        self.hub.message("info", f"note of {name} saved in the file (the one it replaced is kept in its "
+                         "note_history)")
+        self.runs.refresh()
+        if self.results.path and Path(self.results.path).resolve() == Path(path).resolve():
+            self.results.reload()
 
     def open_in_results(self, path) -> None:
         if self.results.open_run(path):
@@ -1176,22 +1242,26 @@ class MainWindow(QtWidgets.QMainWindow):
             self.rig.close()
 
 
-def plan_text(plan, est, n_recorded: int = 0) -> str:
-    """The plan in a line: order (and solver), from where, the estimated duration (``sail-rig plan``'s)."""
+def plan_text(plan, est, n_recorded: int = 0, start_deg=None) -> tuple[str, str]:
+    """The plan in a line and its details (for a tooltip): the estimated duration (``sail-rig plan``'s
+    shared estimate), the order, where the table starts from."""
     from .survey_panel import fmt_duration
 
     info = plan.order_info or {}
     order = plan.parameters.get("order", "?")
-    solver = info.get("solver")
-    start = plan.parameters.get("start_deg") or ()
+    start = start_deg if start_deg is not None else (plan.parameters.get("start_deg") or ())
     where = ", ".join(f"{x:.1f}" for x in start)
-    head = f"{order}" + (f" ({solver})" if solver and order == "tour" else "") + (f" from {where} deg" if where else "")
-    if est is None:
-        return f"{head}: {plan.n} points"
     todo = plan.n - n_recorded
-    what = f"{todo} points" + (f" still to do of {plan.n}" if n_recorded else "")
-    return (f"{head}: planned {fmt_duration(est.total_s)} for {what} (moves {fmt_duration(est.motion_s)}, "
-            f"settles {fmt_duration(est.settle_s)}, measurements {fmt_duration(est.measurement_s)})")
+    what = f"{todo} of {plan.n} points" if n_recorded else f"{plan.n} points"
+    solver = info.get("solver") or "no solver"
+    if est is None:
+        return f"{what}, {order}", f"order {order} ({solver})"
+    line = (f"{fmt_duration(est.total_s)} for {what} (moves {fmt_duration(est.motion_s)}), {order}"
+            + (f" from {where}" if where else ""))
+    detail = (f"order {order} ({solver}); from {where} deg; estimated {est.total_s:.1f} s: moves {est.motion_s:.1f} s, "
+              f"settles {est.settle_s:.1f} s, measurements {est.measurement_s:.1f} s, transfers {est.transfer_s:.1f} s"
+              + (" (the rest during moves)" if plan.parameters.get("overlap_readout", True) else ""))
+    return line, detail
 
 
 def assume_text(n_recorded: int) -> str:

@@ -1,33 +1,35 @@
 """The window's survey plans, solved in a process of their own.
 
 A tour is solved by LKH-3 (``elkai``), whose C code holds Python's interpreter
-lock for the whole solve: 1.5 s for 400 points, during which a thread of the
-window's process could not redraw.  So the window hands the plan to one child
-process (spawned, shared by every window of the process, started on first use)
-that runs the very function ``sail-rig survey`` plans with
-(``sail_rig.session.ring_plan``); the tours it solves go to the same on-disk
-cache.  Should the child not start or die, the plan is made in the calling
-thread instead (slower to redraw meanwhile, never wrong), and ``fallback``
-says why.
+lock for the whole solve: 1.5 s for 400 points, during which no thread of the
+window's process could redraw.  So the window hands each plan to one child
+process (``python -m sail_rig.gui.planner``, shared by every window of the
+process, started on first use) that runs the very function ``sail-rig survey``
+plans with (``sail_rig.session.ring_plan``); the tours it solves go to the same
+on-disk cache.  The child is a plain subprocess, not ``multiprocessing``: it
+never imports the parent's main script (a script that embeds the window needs
+no ``__main__`` guard).  Requests and replies are pickled, length-prefixed, on
+the child's stdin and stdout.  Should the child not start or die, the plan is
+made in the calling thread instead (slower to redraw meanwhile, never wrong),
+and ``fallback`` says why.
+
+No Qt here (the child imports this module).
 """
 
 from __future__ import annotations
 
 import atexit
 import logging
-import multiprocessing
+import os
+import pickle
+import struct
+import subprocess
+import sys
 import threading
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 
 log = logging.getLogger("sail_rig.gui")
-
-
-def _warm() -> bool:
-    import sail_rig.session  # noqa: F401  (imports numpy, the kinematics and the solver once)
-    import sequences.ordering  # noqa: F401
-
-    return True
+_HEADER = struct.Struct("<Q")
 
 
 def _ring_plan(config, start_deg, limits_deg, values: dict):
@@ -36,56 +38,115 @@ def _ring_plan(config, start_deg, limits_deg, values: dict):
     return ring_plan(config, start_deg, limits_deg, **values)
 
 
+def _send(stream, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(_HEADER.pack(len(data)) + data)
+    stream.flush()
+
+
+def _receive(stream):
+    head = stream.read(_HEADER.size)
+    if len(head) < _HEADER.size:
+        raise EOFError("the planner process closed its pipe")
+    (n,) = _HEADER.unpack(head)
+    data = stream.read(n)
+    if len(data) < n:
+        raise EOFError("the planner process closed its pipe mid-reply")
+    return pickle.loads(data)
+
+
+class PlannerGone(RuntimeError):
+    pass
+
+
 class Planner:
     """``plan(config, start_deg, limits_deg, values)`` -> ``sequences.plans.Plan``, off this process."""
 
     def __init__(self):
-        self._pool: ProcessPoolExecutor | None = None
-        self._lock = threading.Lock()
+        self._proc: subprocess.Popen | None = None
+        self._lock = threading.Lock()  # one request at a time
         self.fallback = ""  # why plans are made in process, if they are
+        self.solved_in_child = 0
 
-    def _executor(self) -> ProcessPoolExecutor | None:
-        with self._lock:
-            if self._pool is None and not self.fallback:
-                try:
-                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-                except (OSError, ValueError) as exc:
-                    self.fallback = f"no planner process ({exc})"
-            return self._pool
+    def _child(self) -> subprocess.Popen | None:
+        if self.fallback:
+            return None
+        p = self._proc
+        if p is not None and p.poll() is None:
+            return p
+        root = str(Path(__file__).resolve().parents[2])  # sail_rig and sequences live here
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([root] + [x for x in os.environ.get(
+            "PYTHONPATH", "").split(os.pathsep) if x])}
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-m", "sail_rig.gui.planner"], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, env=env, close_fds=True)
+        except OSError as exc:
+            self.fallback = f"no planner process ({exc})"
+            log.warning("planning in process: %s", self.fallback)
+            return None
+        return self._proc
 
     def warm_up(self) -> None:
-        """Start the child now (in the background), so the first plan does not wait for it."""
-        pool = self._executor()
-        if pool is not None:
-            try:
-                pool.submit(_warm)
-            except (RuntimeError, BrokenProcessPool) as exc:
-                self._broken(exc)
+        """Start the child now (in the background), so the first plan does not wait for its imports."""
+        def warm():
+            with self._lock:
+                try:
+                    self._ask(("warm",))
+                except PlannerGone:
+                    pass
+        threading.Thread(target=warm, name="gui-planner-warm", daemon=True).start()
+
+    def _ask(self, request):
+        p = self._child()
+        if p is None:
+            raise PlannerGone(self.fallback)
+        try:
+            _send(p.stdin, request)
+            return _receive(p.stdout)
+        except (OSError, EOFError, pickle.PickleError) as exc:
+            self._broken(exc)
+            raise PlannerGone(self.fallback) from None
 
     def _broken(self, exc: BaseException) -> None:
-        with self._lock:
-            self.fallback = f"the planner process failed ({exc!r})"
-            pool, self._pool = self._pool, None
+        self.fallback = f"the planner process failed ({exc})"
         log.warning("planning in process: %s", self.fallback)
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
+        self._stop()
 
-    def plan(self, config, start_deg, limits_deg, values: dict, timeout: float | None = 600.0):
+    def plan(self, config, start_deg, limits_deg, values: dict):
         """The plan (``ValueError`` for values it cannot be planned with, as ``ring_plan`` raises)."""
-        pool = self._executor()
-        if pool is not None:
+        start, limits = [float(x) for x in start_deg], [[float(a), float(b)] for a, b in limits_deg]
+        with self._lock:
             try:
-                return pool.submit(_ring_plan, config, list(start_deg), [list(x) for x in limits_deg],
-                                   dict(values)).result(timeout)
-            except (BrokenProcessPool, RuntimeError) as exc:
-                self._broken(exc)
-        return _ring_plan(config, start_deg, limits_deg, values)
+                reply = self._ask(("plan", config, start, limits, dict(values)))
+            except PlannerGone:
+                reply = None
+        if reply is None:
+            return _ring_plan(config, start, limits, values)
+        kind, payload = reply
+        if kind == "ok":
+            self.solved_in_child += 1
+            return payload
+        if kind == "ValueError":
+            raise ValueError(payload)
+        raise RuntimeError(f"the planner process failed: {payload}")
+
+    def _stop(self) -> None:
+        p, self._proc = self._proc, None
+        if p is None:
+            return
+        try:
+            p.stdin.close()
+        except OSError:
+            pass
+        try:
+            p.wait(2.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(2.0)
 
     def close(self) -> None:
         with self._lock:
-            pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
+            self._stop()
 
 
 _shared: Planner | None = None
@@ -100,3 +161,32 @@ def shared() -> Planner:
             _shared = Planner()
             atexit.register(_shared.close)
         return _shared
+
+
+def serve(stdin=None, stdout=None) -> int:
+    """The child: answer plan requests until the parent closes the pipe."""
+    stdin = stdin or sys.stdin.buffer
+    stdout = stdout or sys.stdout.buffer
+    sys.stdout = sys.stderr  # anything printed by the code it runs must not corrupt the replies
+    while True:
+        try:
+            request = _receive(stdin)
+        except EOFError:
+            return 0
+        if request[0] == "warm":
+            import sail_rig.session  # noqa: F401  (numpy, the kinematics, the solver: imported once)
+
+            _send(stdout, ("ok", None))
+            continue
+        _, config, start, limits, values = request
+        try:
+            reply = ("ok", _ring_plan(config, start, limits, values))
+        except ValueError as exc:
+            reply = ("ValueError", str(exc))
+        except Exception as exc:  # noqa: BLE001 - said to the parent, which plans in process
+            reply = ("error", f"{type(exc).__name__}: {exc}")
+        _send(stdout, reply)
+
+
+if __name__ == "__main__":
+    sys.exit(serve())

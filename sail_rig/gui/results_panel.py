@@ -52,6 +52,7 @@ class Job:
 
 class ResultsPanel(QtWidgets.QWidget):
     calibration_ready = QtCore.Signal(object)  # a Calibration, for the live panel's expected sun
+    note_requested = QtCore.Signal(str)  # edit the note of the run file shown
 
     def __init__(self, parent=None, message=None):
         super().__init__(parent)
@@ -116,6 +117,11 @@ class ResultsPanel(QtWidgets.QWidget):
             self.export_actions[key] = act
         self.export_button.setMenu(menu)
         top.addWidget(self.export_button)
+        self.note_button = QtWidgets.QPushButton("Edit note…")
+        self.note_button.setToolTip("change the operator's note stored in this run file")
+        self.note_button.setEnabled(False)
+        self.note_button.clicked.connect(lambda: self.path and self.note_requested.emit(self.path))
+        top.addWidget(self.note_button)
         top.addStretch(1)
         lay.addLayout(top)
         self.file_label = QtWidgets.QLabel("no run file")
@@ -212,7 +218,6 @@ class ResultsPanel(QtWidgets.QWidget):
         copy_sc.activated.connect(lambda: self.copy_sample_table(selected_only=True))
         lower.addWidget(sample)
 
-        self.lower_tabs = QtWidgets.QTabWidget()
         self.residual_plot = pg.PlotWidget(background="w")
         rp = self.residual_plot.getPlotItem()
         rp.setTitle("Residuals")
@@ -223,17 +228,51 @@ class ResultsPanel(QtWidgets.QWidget):
         self.residual_scatter = pg.ScatterPlotItem(size=6, pen=pg.mkPen(None), brush=pg.mkBrush("#1f77b4"))
         rp.addItem(self.residual_scatter)
         self.residual_plot.setMinimumHeight(160)
-        self.skymap = SkyMap(title="Run", bar="horizontal")
-        self.lower_tabs.addTab(self.skymap, "Sky map")
-        self.lower_tabs.addTab(self.residual_plot, "Residuals")
-        lower.addWidget(self.lower_tabs)
+        lower.addWidget(self.residual_plot)
         lower.setStretchFactor(0, 3)
         lower.setStretchFactor(1, 2)
         vsplit.addWidget(lower)
         vsplit.setStretchFactor(0, 1)
         vsplit.setStretchFactor(1, 1)
-        lay.addWidget(vsplit, 1)
-        self.splitters = {"results_v": vsplit, "results_upper": upper, "results_lower": lower}
+
+        # The sky map of the run has a tab of its own, the whole height of the Results tab: its points
+        # are told apart at 400 and more (it was a quarter of the lower row); a point clicked there shows
+        # that sample.
+        sky = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
+        self.skymap = SkyMap(title="Run", bar="vertical")
+        self.skymap.setMinimumSize(360, 360)
+        self.skymap.point_clicked.connect(self._sky_point_clicked)
+        sky.addWidget(self.skymap)
+        side = QtWidgets.QWidget()
+        sd = QtWidgets.QVBoxLayout(side)
+        sd.setContentsMargins(6, 0, 0, 0)
+        self.sky_summary = QtWidgets.QLabel("no run file")
+        self.sky_summary.setWordWrap(True)
+        self.sky_summary.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        sd.addWidget(self.sky_summary)
+        self.sky_point = QtWidgets.QLabel("click a point on the map to see its sample")
+        self.sky_point.setWordWrap(True)
+        self.sky_point.setStyleSheet("color: #555555")
+        self.sky_point.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        sd.addWidget(self.sky_point)
+        self.sky_show = QtWidgets.QPushButton("Show this sample")
+        self.sky_show.setToolTip("the sample clicked on the map, in the Sample and calibration tab")
+        self.sky_show.setEnabled(False)
+        self.sky_show.clicked.connect(lambda: self.views.setCurrentIndex(0))
+        sd.addWidget(self.sky_show)
+        sd.addStretch(1)
+        side.setMinimumWidth(240)
+        sky.addWidget(side)
+        sky.setStretchFactor(0, 3)
+        sky.setStretchFactor(1, 1)
+        sky.setSizes([760, 300])
+        sky.setChildrenCollapsible(False)
+
+        self.views = QtWidgets.QTabWidget()
+        self.views.addTab(vsplit, "Sample and calibration")
+        self.views.addTab(sky, "Sky map")
+        lay.addWidget(self.views, 1)
+        self.splitters = {"results_v": vsplit, "results_upper": upper, "results_lower": lower, "results_sky": sky}
 
         if not an.calibration_available():
             for w in (self.calibrate_button, self.load_cal_button, self.save_cal_button):
@@ -295,6 +334,7 @@ class ResultsPanel(QtWidgets.QWidget):
             parts.append(f"note: “{note}”")
         self.file_label.setText(";  ".join(parts))
         self.file_label.setToolTip(str(path))
+        self.note_button.setEnabled(True)
         self._set_stepping_enabled(run.n > 0)
         for w in (self.slider, self.spin):
             w.blockSignals(True)
@@ -314,6 +354,9 @@ class ResultsPanel(QtWidgets.QWidget):
         self.residual_scatter.setData([], [])
         self.skymap.set_plan([], [])
         self.skymap.refresh()
+        self.sky_summary.setText("")
+        self.sky_point.setText("click a point on the map to see its sample")
+        self.sky_show.setEnabled(False)
         self.sample_table.setRowCount(0)
         self.sample_label.setText("")
         self._show_calibration_state()
@@ -387,6 +430,9 @@ class ResultsPanel(QtWidgets.QWidget):
                                       f"the expected sun from the joints ({self._expected_kind()} mounting)"))
         self.invalid_label.setText(";  ".join(reasons))
         self.sample_label.setText(self._sample_text(i, truth if has_truth else None))
+        if i < self.skymap.state.size:  # the sample shown is ringed on the run's sky map
+            self.skymap.set_current(i)
+            self.skymap.refresh()
 
     def _expected_kind(self) -> str:
         return "calibrated" if self.calibration is not None else "nominal"
@@ -495,7 +541,9 @@ class ResultsPanel(QtWidgets.QWidget):
         self.skymap.set_reference(reference)
         zmax = run.zeta_max_deg if run is not None and run.n else None
         self.skymap.set_points(errs.zeta_deg, errs.az_deg, errs.reference_deg, zmax)
+        self.skymap.set_current(self.index if 0 <= self.index < errs.zeta_deg.size else None)
         self.skymap.refresh()
+        self.sky_summary.setText(self._sky_summary_text(errs, reference))
         ok = np.isfinite(errs.vs_expected_deg)
         self.residual_scatter.setData(errs.zeta_deg[ok], errs.vs_expected_deg[ok])
         rp = self.residual_plot.getPlotItem()
@@ -503,6 +551,40 @@ class ResultsPanel(QtWidgets.QWidget):
         rp.setTitle(f"Residuals on this run: estimated vs Eq. 51<br><span style='font-size:8pt'>{src}</span>")
         rp.enableAutoRange()
         self._show_calibration_state()
+
+    @staticmethod
+    def _sky_summary_text(errs, reference: str) -> str:
+        e = np.asarray(errs.reference_deg, dtype=float)
+        ok = np.isfinite(e)
+        n_ok = int(ok.sum())
+        lines = [f"<b>{e.size} samples</b>" + ("" if n_ok == e.size else
+                                                f", {n_ok} with an error (the others invalid or not estimated)"),
+                 f"error: angle of the NLSQ estimate to the {reference}"]
+        if ok.any():
+            v = e[ok]
+            lines.append(f"median {np.median(v):.4f} deg, rms {np.sqrt(np.mean(v ** 2)):.4f} deg, "
+                         f"95% below {np.percentile(v, 95):.4f} deg, max {v.max():.4f} deg")
+        return "<br>".join(lines)
+
+    def _sky_point_clicked(self, i: int) -> None:
+        """A point clicked on the run's sky map: that sample, here and in the Sample tab."""
+        if self.run is None or not 0 <= i < self.run.n:
+            return
+        self.show_sample(i, force=True)
+        self.skymap.set_current(i)
+        self.skymap.refresh()
+        e = self.errors
+        parts = [f"<b>sample {i + 1} of {self.run.n}</b>"]
+        point = self.run.extra.get("point")
+        if point is not None:
+            parts.append(f"plan point {int(point[i])}")
+        parts.append(f"ring {self.run.ring[i]}")
+        if e is not None and i < e.zeta_deg.size:
+            parts.append(f"zeta {e.zeta_deg[i]:.2f} deg, az {e.az_deg[i]:.2f} deg")
+            err = e.reference_deg[i]
+            parts.append(f"error {err:.4f} deg" if np.isfinite(err) else "no error (invalid)")
+        self.sky_point.setText(";  ".join(parts))
+        self.sky_show.setEnabled(True)
 
     # ================================================================= calibration
     def start_calibration(self) -> bool:

@@ -18,6 +18,7 @@ STATE_COLOURS = {"finished": "#2a7a2a", "interrupted": "#b06000", "empty": "#b06
 class RunsPanel(QtWidgets.QWidget):
     resume_requested = QtCore.Signal(str)
     open_requested = QtCore.Signal(str)
+    note_requested = QtCore.Signal(str)  # edit the note of this run file
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -44,7 +45,7 @@ class RunsPanel(QtWidgets.QWidget):
         hh.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
         hh.setStretchLastSection(True)
         self.table.itemSelectionChanged.connect(self._selection)
-        self.table.cellDoubleClicked.connect(lambda r, c: self._open())
+        self.table.cellDoubleClicked.connect(lambda r, c: self._note() if COLUMNS[c] == "note" else self._open())
         lay.addWidget(self.table, 1)
         buttons = QtWidgets.QHBoxLayout()
         self.resume_button = QtWidgets.QPushButton("Resume")
@@ -52,8 +53,13 @@ class RunsPanel(QtWidgets.QWidget):
         self.resume_button.clicked.connect(self._resume)
         self.open_button = QtWidgets.QPushButton("Open in Results")
         self.open_button.clicked.connect(self._open)
+        self.note_button = QtWidgets.QPushButton("Edit note…")
+        self.note_button.setToolTip("change the operator's note stored in the selected run file (also after the "
+                                    "survey; the note it replaces is kept in the file's note_history)")
+        self.note_button.clicked.connect(self._note)
         buttons.addWidget(self.resume_button)
         buttons.addWidget(self.open_button)
+        buttons.addWidget(self.note_button)
         buttons.addStretch(1)
         lay.addLayout(buttons)
         self.detail = QtWidgets.QLabel("")
@@ -121,6 +127,7 @@ class RunsPanel(QtWidgets.QWidget):
         active = e is not None and self.active is not None and Path(self.active).resolve() == e.path.resolve()
         self.resume_button.setEnabled(e is not None and e.resumable and not active)
         self.open_button.setEnabled(e is not None and e.state not in ("unreadable", "not a survey"))
+        self.note_button.setEnabled(e is not None and e.state not in ("unreadable", "not a survey"))
         if e is None:
             self.detail.setText("select a run: Resume continues an interrupted one, Open shows it in Results")
         elif e.writer and not active:
@@ -138,6 +145,11 @@ class RunsPanel(QtWidgets.QWidget):
         e = self.selected()
         if e is not None:
             self.resume_requested.emit(str(e.path))
+
+    def _note(self) -> None:
+        e = self.selected()
+        if e is not None:
+            self.note_requested.emit(str(e.path))
 
     def _open(self) -> None:
         e = self.selected()

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3  # 3: the Results sky map has a tab of its own
 ORGANISATION, APPLICATION = "sail-rig", "gui"
 
 
@@ -55,6 +55,7 @@ def save_state(window, s: QtCore.QSettings) -> None:
     for name, sp in window.splitters().items():
         s.setValue(f"layout/{name}", sp.saveState())
     s.setValue("layout/tab", window.tabs.currentIndex())
+    s.setValue("layout/results_view", window.results.views.currentIndex())
     s.setValue("plot/live_view", window.live.mode.currentText())
     s.setValue("plot/results_view", window.results.mode.currentText())
     s.setValue("plot/estimator", window.live.method.currentText())
@@ -101,12 +102,13 @@ def restore_state(window, s: QtCore.QSettings) -> list[str]:
                 if not sp.restoreState(st) or (sp.count() and min(sp.sizes()) == 0 and sum(sp.sizes()) > 0):
                     sp.restoreState(before)
                     notes.append(f"saved pane sizes ({name}) ignored: they would hide a pane")
-        tab = s.value("layout/tab")
-        try:
-            if tab is not None and 0 <= int(tab) < window.tabs.count():
-                window.tabs.setCurrentIndex(int(tab))
-        except (TypeError, ValueError):
-            pass
+        for key, tabs in (("layout/tab", window.tabs), ("layout/results_view", window.results.views)):
+            tab = s.value(key)
+            try:
+                if tab is not None and 0 <= int(tab) < tabs.count():
+                    tabs.setCurrentIndex(int(tab))
+            except (TypeError, ValueError):
+                pass
 
     def combo(box: QtWidgets.QComboBox, key: str):
         v = s.value(key)

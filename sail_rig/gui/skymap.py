@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pyqtgraph as pg
+from PySide6 import QtCore
 
 from .plots import plain_axis
 
@@ -40,6 +41,7 @@ class SkyMap(pg.PlotWidget):
     """Points to do (hollow), done (coloured by error on the bar; grey while unknown), current (red ring)."""
 
     N_COLOURS = 64
+    point_clicked = QtCore.Signal(int)  # a done point was clicked: its index (plan point, or sample of a run)
 
     def __init__(self, parent=None, zeta_max_deg: float = 70.0, title: str = "Sky map", bar: str = "vertical"):
         super().__init__(parent, background="w")
@@ -62,6 +64,7 @@ class SkyMap(pg.PlotWidget):
         self.current = pg.ScatterPlotItem(size=16, pen=pg.mkPen("#d62728", width=2.5), brush=pg.mkBrush(None))
         for item in (self.todo, self.done, self.current):
             pi.addItem(item)
+        self.done.sigClicked.connect(self._clicked)
         self.range_deg = DEFAULT_RANGE_DEG
         self.auto_range = True
         self.reference = "expected"  # what the error is measured against (set by the window)
@@ -218,6 +221,10 @@ class SkyMap(pg.PlotWidget):
             self.current_point = point
             self._dirty = True
 
+    def _clicked(self, _item, points, *_) -> None:
+        if len(points):
+            self.point_clicked.emit(int(points[0].data()))
+
     def levels(self, err: np.ndarray) -> np.ndarray:
         """Colour index of each error on the fixed range (values above it take the top colour)."""
         return np.clip(np.nan_to_num(err / self.range_deg, nan=0.0) * (self.N_COLOURS - 1), 0,
@@ -236,7 +243,7 @@ class SkyMap(pg.PlotWidget):
         known = np.isfinite(err)
         level = self.levels(err)
         brushes = [self._lut[i] if k else self._grey for i, k in zip(level, known)]
-        self.done.setData(x[done], y[done], brush=brushes)
+        self.done.setData(x[done], y[done], brush=brushes, data=np.flatnonzero(done))
         if self.current_point is not None and 0 <= self.current_point < x.size:
             self.current.setData([x[self.current_point]], [y[self.current_point]])
         else:

@@ -224,6 +224,7 @@ class StagePanel(QtWidgets.QGroupBox):
         if not all(st.enabled for st in self.motor_states):
             notes.append("a motor is off: Motors on before jogging or moving")
         self.alarm_label.setText(";  ".join(notes))
+        self.alarm_label.setVisible(bool(notes))  # no empty line when all is well: room for the sky map
         self.alarm_label.setStyleSheet("color: #c00000" if (alarms or lost) else "color: #b06000")
         self.clear_alarm_button.setEnabled(self._controls_on and bool(alarms))
 

@@ -145,12 +145,14 @@ class SurveyPanel(QtWidgets.QGroupBox):
         outer.addWidget(self.progress)
         self.eta_label = QtWidgets.QLabel("idle")
         self.eta_label.setWordWrap(True)
-        outer.addWidget(self.eta_label)
+        erow = QtWidgets.QHBoxLayout()
+        erow.addWidget(self.eta_label, 1)
+        outer.addLayout(erow)
         self.counts_label = QtWidgets.QLabel("")
         self.counts_label.setToolTip("retries (a re-sent request or capture) and suspensions (the survey held "
                                      "for a condition such as a dark image) since this survey or resume started: "
                                      "the figures its summary gives")
-        outer.addWidget(self.counts_label)
+        erow.addWidget(self.counts_label, 0, QtCore.Qt.AlignmentFlag.AlignTop)
         self.run_label = QtWidgets.QLabel("")
         self.run_label.setWordWrap(True)
         self.run_label.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
@@ -254,9 +256,11 @@ class SurveyPanel(QtWidgets.QGroupBox):
         bad = retries or suspensions
         self.counts_label.setStyleSheet("color: #b06000; font-weight: bold" if bad else "color: #555555")
 
-    def set_plan_text(self, text: str, stale: bool = False) -> None:
+    def set_plan_text(self, text: str, stale: bool = False, tip: str = "") -> None:
         self.plan_label.setText(text)
         self.plan_label.setStyleSheet("color: #777777" if stale else "")
+        self.plan_label.setToolTip(tip or "the plan's estimate (as sail-rig plan): moves at the table's speeds, "
+                                          "settles, measurements and transfers, from where the table stands")
 
     def show_checks(self, headline: str, lines_failed=(), lines_warned=()) -> None:
         """What a pre-flight found: the failed checks (red) with what to click or fix, the warnings

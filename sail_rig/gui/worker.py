@@ -258,6 +258,7 @@ class Prepared:
     options: object = None
     resumed: bool = False
     checks: tuple = ()
+    start_deg: object = None  # where the table stood when the estimate was made
 
 
 def _limit_refusal(rig, plan, where: str) -> None:
@@ -334,7 +335,8 @@ def prepare_survey(rig, path, values: dict, *, hub: Hub, planner, observers=(), 
         except BaseException:
             writer.close()
             raise
-        return Prepared(plan, engine, writer, str(path), estimate=est, rig=rig, options=options, checks=tuple(checks))
+        return Prepared(plan, engine, writer, str(path), estimate=est, rig=rig, options=options, checks=tuple(checks),
+                        start_deg=start)
     return prepare
 
 
@@ -447,7 +449,8 @@ def prepare_resume(rig, path, *, hub: Hub, observers=(), reference: str | None =
                 target.close()
             raise
         return Prepared(info.plan, engine, writer, str(path), n_recorded=writer.n_samples, recorded=recorded,
-                        estimate=est, rig=target, options=options, resumed=True, checks=tuple(checks))
+                        estimate=est, rig=target, options=options, resumed=True, checks=tuple(checks),
+                        start_deg=here)
     return prepare
 
 
