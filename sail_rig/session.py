@@ -78,11 +78,27 @@ def open_session_rig(config: RigConfig, options: RigOptions, truth: dict | None 
         seed = 7 if options.seed is None else options.seed
         stage_faults = WireFaults(drop_p=p, garble_p=p, seed=seed)
         sensor_faults = Faults(drop_p=p, crc_error_p=p, seed=seed + 1)
-    rig = open_rig(config, wire=options.wire, realtime=options.realtime, unit=unit, seed=options.seed,
+    seed = options.seed
+    if seed is None and truth is not None and isinstance(truth.get("seed"), int):
+        seed = truth["seed"]  # the simulated world the file was recorded in (its noise), not the config's default
+    rig = open_rig(config, wire=options.wire, realtime=options.realtime, unit=unit, seed=seed,
                    measurement_s=options.measurement_s, stage_faults=stage_faults, sensor_faults=sensor_faults)
     if not_before is not None:
         continue_clock_after(rig, not_before)
     return rig
+
+
+def options_of(rig: Rig) -> RigOptions:
+    """How an open simulated rig was made, as far as it tells (for a rig opened without ``RigOptions``,
+    e.g. by a script that gives the window its rig): real or modelled time, the world's seed, the wire."""
+    world = rig.world
+    if world is None:
+        return RigOptions()
+    wire = None
+    if rig.servers:
+        url = str(getattr(rig.servers[0], "url", ""))
+        wire = "tcp" if url.startswith(("socket:", "tcp:")) else "pty"
+    return RigOptions(wire=wire, realtime=bool(world.realtime), seed=getattr(world, "seed", None))
 
 
 def continue_clock_after(rig: Rig, t_last: float, gap_s: float = 1e-3) -> None:

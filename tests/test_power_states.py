@@ -228,3 +228,29 @@ def test_the_reference_is_remembered_between_sessions_and_lapses_with_a_power_cy
         st, notes, states = session()
         assert not any(s.referenced or s.position_lost for s in states)
         close_stage(st, cfg.stage)
+
+
+# ------------------------------------------------------------------ motors off: the reference lapses
+def test_motors_off_lets_the_reference_lapse_on_every_stage(esp):
+    """``disable()`` gives up the reference at once (with the motors off an axis may be turned by hand,
+    and a power cycle cannot be told from the wire), as ``sail-rig stage disable`` says; moves are still
+    sent once the motors are on again, counting from where the table stands (not positions lost)."""
+    from sail_rig.reference import run_reference_attrs
+    from sim_backends.sim_stage import MockStage
+
+    emu, real = esp
+    sim = SimStage(MotionModel([AxisParams(**FAST) for _ in range(3)], clock=SimClock()))
+    for st in (real, sim, MockStage()):
+        st.enable()
+        if hasattr(st, "home"):
+            st.home().wait(30)
+        assert all(s.referenced for s in st.motor_state()), type(st).__name__
+        st.disable()
+        states = st.motor_state()
+        assert not any(s.enabled or s.referenced or s.position_lost for s in states), type(st).__name__
+        assert run_reference_attrs(st)["stage_reference"] == "power-up"
+        st.enable()
+        assert not any(s.referenced for s in st.motor_state())
+        st.move([1.0, 0.0, 0.0]).wait(30)  # not refused: nothing says the positions were lost
+        st.home().wait(30)
+        assert all(s.referenced for s in st.motor_state())

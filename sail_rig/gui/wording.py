@@ -7,7 +7,7 @@ from pathlib import Path
 
 # "DeviceError: ...", "SensorTimeout at point 5: ..." (the engine's and drivers' report forms)
 _CLASS_PREFIX = re.compile(r"^(?:[A-Za-z_][\w.]*\.)?[A-Z][A-Za-z0-9]*(?:Error|Timeout|Gone|Exception|Answering|"
-                           r"Cancelled|Fault|Refused|Busy)\b:?\s*")
+                           r"Cancelled|Fault|Refused|Busy|Lost|Locked)\b:?\s*")
 _HINTS = [  # command-line hints of the core's messages, and what the window offers instead
     (re.compile(r"\s*\(use --resume to continue it, or choose another name\)"),
      ": choose it in the Runs tab and click Resume, or start a new survey (it gets a new name)"),

@@ -305,11 +305,10 @@ def prepare_survey(rig, path, values: dict, *, hub: Hub, planner, observers=(), 
     survey command's, in the planner's process), the limit check, the run file and the engine.
     """
     from sail_rig.reference import rereference
-    from sail_rig.session import RigOptions, create_run, make_engine, plan_estimate, plan_inputs
+    from sail_rig.session import create_run, make_engine, options_of, plan_estimate, plan_inputs
 
     if options is None:
-        world = getattr(rig, "world", None)
-        options = RigOptions(realtime=bool(world is not None and world.realtime))
+        options = options_of(rig)  # stored for a resume: the same world again
 
     def prepare(runner: "SurveyRunner") -> Prepared:
         where = "no run file written"
