@@ -6,9 +6,12 @@ NAME = "gui"
 HELP = "The operator's window: live image, stage, survey, results."
 DESCRIPTION = """\
 The operator's window. Live tab: the sensor's image with its peaks and the estimated
-sun; the stage (jog, move, home, Stop, ABORT); the survey (start, pause, resume,
-abort; progress) and its sky map. Results tab: open a run file (also one a survey is
-still writing), calibrate, see parameters and residuals. Messages tab: faults,
+sun; the stage (jog, move, home, motors, Stop, ABORT); the survey (order, planned
+duration, start, pause, resume, abort; progress, retries) and its sky map. Start
+runs the checks of sail-rig check first; Resume goes the way of survey --resume
+(after lost positions it asks: home, or assume referenced). Results tab: open a run
+file (also one a survey is still writing), calibrate, see parameters, residuals and
+the run's sky map. Runs tab: resume, edit a run's note. Messages tab: faults,
 retries, suspensions.
 
 Esc stops the stage; F12 or Ctrl+Shift+A aborts. Closing the window during a survey

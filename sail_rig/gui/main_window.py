@@ -11,6 +11,14 @@ it at its point (Resume continues it); a survey ends only by Abort survey or
 ABORT (F12, Ctrl+Shift+A), which abort every axis.  Every survey writes a new
 run file; an interrupted one is continued by Resume, from its file, the same
 way ``sail-rig survey --resume`` continues it.
+
+Start and Resume prepare on the runner's thread what ``sail-rig survey`` does
+before its first move (``worker.prepare_survey`` / ``prepare_resume``: the
+pre-flight checks, ``reference.plan_resume``, the plan from where the table
+stands, solved in the planner's process); the window shows the plan
+(``_check_prepared``) before the engine may move (``runner.go``).  A refusal is
+shown in the Survey box; a question (home or assume referenced, reopen the rig
+a file names) is asked on the GUI thread and the resume prepared again.
 """
 
 from __future__ import annotations
@@ -109,6 +117,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.planner = planner_mod.shared()  # tours are solved in a process of their own (LKH-3 holds the GIL)
         self._preview_job = None
         self._preview_key = None
+        self.preview_plan = None  # the next survey's plan as planned for its duration
         self.tick_times: collections.deque[float] = collections.deque(maxlen=100000)
         self.tick_work_s: collections.deque[float] = collections.deque(maxlen=100000)
         self._build_ui()
@@ -1052,6 +1061,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if key != self._preview_key:
             return
         plan, est = job.result
+        self.preview_plan = plan
         line, detail = plan_text(plan, est)
         self.survey_panel.set_plan_text(f"next survey: {line}", tip=detail)
 

@@ -168,6 +168,10 @@ def serve(stdin=None, stdout=None) -> int:
     stdin = stdin or sys.stdin.buffer
     stdout = stdout or sys.stdout.buffer
     sys.stdout = sys.stderr  # anything printed by the code it runs must not corrupt the replies
+    try:
+        os.nice(10)  # background work: on a busy machine the window's own process gets the cores first
+    except (AttributeError, OSError):
+        pass
     while True:
         try:
             request = _receive(stdin)
