@@ -278,6 +278,7 @@ class PolledStage:
         self._referenced = np.zeros(n, dtype=bool)
         self._lost = np.zeros(n, dtype=bool)
         self._enabled_by_us = np.zeros(n, dtype=bool)  # turned on by this client, not turned off since
+        self._power_losses, self._losses_at_start, self._last_gone = 0, 0, []
         self._rest_deg: np.ndarray | None = None  # where the axes stopped after the last complete move
 
     # ---- primitives a backend provides
@@ -397,6 +398,8 @@ class PolledStage:
         if gone:
             self._lose(range(len(self.names)))  # one controller: every axis restarted
             self._enabled_by_us[:] = False
+            self._power_losses += 1  # a move's watcher learns of it even when motor_state() saw it first
+            self._last_gone = [self.names[i] for i in gone]
         return [self.names[i] for i in gone]
 
     def _lose(self, axes) -> None:
@@ -473,6 +476,7 @@ class PolledStage:
                 self._check_ready(start, hw, home)
             expected = self.expected_time_s(start, target)
             status = MoveStatus(target, expected)
+            self._losses_at_start = self._power_losses
             self._status = status
             self._rest_deg = None
             t0 = self._now()
@@ -502,6 +506,8 @@ class PolledStage:
                 gone = self._note_power(self._hw_motors(with_moving=False))
         except DeviceError:
             gone = []
+        if not gone and self._power_losses != self._losses_at_start:  # another thread's motor_state() saw it
+            gone = list(self._last_gone)
         if gone:
             return PositionLost(gone, "the motor went off during the move (the controller lost power or was "
                                       f"reset?): axis {self.names[int(bad[0])]} reads {actual[int(bad[0])]:.4f} deg")

@@ -104,6 +104,8 @@ def test_start_refused_by_failed_checks_says_what_to_click_and_moves_nothing(mak
     assert _h5_count(tmp_path) == n_files  # no run file written
     np.testing.assert_array_equal(rig.stage.commanded_deg(), commanded)  # nothing moved
     assert w.survey_panel.start_button.isEnabled() and w.stage_panel.home_button.isEnabled()
+    bar = w.survey_panel.progress
+    assert (bar.value(), bar.maximum()) == (0, 20)  # the N field's points, not the default 400
     assert any(lvl == "fault" and "pre-flight failed: stage motors" in t for lvl, t in w.messages.lines)
     _plain(_texts(w))
     # what the box says to do is enough: Motors on, Home, Start
@@ -523,3 +525,17 @@ def test_live_totals_of_retries_and_suspensions(make_window, qtbot):
     assert retries >= 2 and suspensions >= 1
     assert w.survey_panel.counts_label.text() == f"retries {retries}, suspensions {suspensions}"
     assert any(t.startswith("retries ") and t != shown[-1] for t in shown)  # it counted up while it ran
+
+
+def test_the_plan_line_never_says_minus_zero():
+    """A table homed to -0.00001 deg reads 0.0 in the planned line, not -0.0."""
+    from types import SimpleNamespace
+
+    from sail_rig.gui.main_window import plan_text
+    plan = SimpleNamespace(order_info={"solver": "LKH-3"}, parameters={"order": "tour"}, n=60)
+    est = SimpleNamespace(total_s=16.0, motion_s=11.0, settle_s=1.0, measurement_s=3.0, transfer_s=1.0)
+    line, detail = plan_text(plan, est, 12, [0.0, -1e-5, -0.04])
+    assert line.endswith("for 48 of 60 points (moves 0:11), tour from 0.0, 0.0, 0.0")
+    assert "-0.0" not in detail
+    line, _ = plan_text(plan, est, 0, [-0.06, 12.5, -30.0])
+    assert line.endswith("from -0.1, 12.5, -30.0")

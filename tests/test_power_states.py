@@ -104,6 +104,34 @@ def test_esp301_power_cycle_mid_move_fails_the_move_and_sends_no_stop(esp):
     assert emu.errors.maxlen and not emu.errors  # nothing left in the error FIFO
 
 
+def test_a_power_cycle_the_monitor_saw_first_is_still_lost_positions(esp):
+    """The window reads motor_state() every second from its monitor thread; when that read is the
+    first to see the motors off, the move in progress still ends as lost positions, not a plain miss."""
+    emu, st = esp
+    st.settings = MotionSettings(poll_interval_s=0.25, timeout_margin_s=0.3)  # the watcher looks late
+    st.enable()
+    st.move([1, 1, 1]).wait(10)
+    emu.power_cycle_at_move = emu.moves_received + 1
+    seen, done = [], threading.Event()
+
+    def monitor():
+        while not done.is_set():
+            if any(s.position_lost for s in st.motor_state()):
+                seen.append(time.monotonic())
+                return
+            time.sleep(0.005)
+    t = threading.Thread(target=monitor)
+    t.start()
+    status = st.move([120, 0, 0])
+    try:
+        with pytest.raises(PositionLost, match="went off during the move"):
+            status.wait(10)
+    finally:
+        done.set()
+        t.join(5)
+    assert seen  # the monitor saw it (first, with the watcher polling every 0.25 s)
+
+
 # ------------------------------------------------------------------ AZ drives over TCP
 @pytest.fixture(scope="module")
 def az_emu():

@@ -1260,7 +1260,7 @@ def plan_text(plan, est, n_recorded: int = 0, start_deg=None) -> tuple[str, str]
     info = plan.order_info or {}
     order = plan.parameters.get("order", "?")
     start = start_deg if start_deg is not None else (plan.parameters.get("start_deg") or ())
-    where = ", ".join(f"{x:.1f}" for x in start)
+    where = ", ".join(f"{0.0 if abs(x) < 0.05 else x:.1f}" for x in start)  # never "-0.0"
     todo = plan.n - n_recorded
     what = f"{todo} of {plan.n} points" if n_recorded else f"{plan.n} points"
     solver = info.get("solver") or "no solver"

@@ -138,10 +138,10 @@ class SurveyPanel(QtWidgets.QGroupBox):
         self.checks_label.setVisible(False)
         outer.addWidget(self.checks_label)
         self.progress = QtWidgets.QProgressBar()
-        self.progress.setRange(0, 400)
+        self.progress.setRange(0, int(self.n_points.value()))
         self.progress.setValue(0)
         self.progress.setFormat("%v / %m points")
-        self.n_points.value_changed.connect(self._planned_points_changed)
+        self.n_points.textChanged.connect(self._planned_points_changed)  # typed, restored or set
         outer.addWidget(self.progress)
         self.eta_label = QtWidgets.QLabel("idle")
         self.eta_label.setWordWrap(True)
@@ -200,9 +200,10 @@ class SurveyPanel(QtWidgets.QGroupBox):
         self.next_label.setText(name)
         self.next_label.setStyleSheet("color: #555555")
 
-    def _planned_points_changed(self, n: float) -> None:
-        """Before a survey starts, the bar shows the planned number of points."""
-        if self.state not in RUNNING_STATES and self.progress.value() == 0:
+    def _planned_points_changed(self, *_) -> None:
+        """Before a survey starts, the bar shows the number of points in the N field (when valid)."""
+        n, _problem = self.n_points.check()
+        if n is not None and self.state not in RUNNING_STATES and self.progress.value() == 0:
             self.progress.setRange(0, int(n))
 
     def _browse(self) -> None:
