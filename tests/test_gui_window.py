@@ -139,7 +139,7 @@ def test_stage_move_and_esc_stop(make_window, qtbot):
     sp = w.stage_panel
     qtbot.mouseClick(sp.enable_button, QtCore.Qt.MouseButton.LeftButton)  # moves never turn motors on
     qtbot.waitUntil(lambda: all(st.enabled for st in rig.stage.motor_state()), timeout=LONG)
-    sp.targets[1].setValue(40.0)
+    sp.targets[1].setValue(170.0)  # ~3 s at 60 deg/s: the Esc arrives on the way even on a loaded machine
     qtbot.mouseClick(sp.move_button, QtCore.Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: rig.stage.busy(), timeout=LONG)
     qtbot.waitUntil(lambda: sp.actual_labels[1].text() != "-" and float(sp.actual_labels[1].text()) > 1.0,
@@ -148,14 +148,14 @@ def test_stage_move_and_esc_stop(make_window, qtbot):
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Escape)
     qtbot.waitUntil(lambda: _stage_at_rest(rig), timeout=LONG)
     y = rig.stage.actual_deg()[1]
-    assert 1.0 < y < 39.0  # stopped on the way
+    assert 1.0 < y < 169.0  # stopped on the way
     # Jog, then abort with F12 while the jog runs.
-    sp.step.setValue(30.0)
+    sp.step.setValue(90.0)  # the largest jog: 1.5 s on the way
     qtbot.mouseClick(sp._jog_buttons[1], QtCore.Qt.MouseButton.LeftButton)  # axis X, +
     qtbot.waitUntil(lambda: rig.stage.busy(), timeout=LONG)
     qtbot.keyClick(w, QtCore.Qt.Key.Key_F12)
     qtbot.waitUntil(lambda: _stage_at_rest(rig), timeout=LONG)
-    assert rig.stage.actual_deg()[0] < 29.0
+    assert rig.stage.actual_deg()[0] < 89.0  # aborted on the way
     qtbot.waitUntil(lambda: any("ABORT" in t for _, t in w.messages.lines), timeout=LONG)
     assert "Esc" in sp.stop_button.toolTip() and "F12" in w.abort_button.toolTip()
     # A move outside the software limits is refused with a message, nothing moves.
