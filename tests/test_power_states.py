@@ -104,6 +104,34 @@ def test_esp301_power_cycle_mid_move_fails_the_move_and_sends_no_stop(esp):
     assert emu.errors.maxlen and not emu.errors  # nothing left in the error FIFO
 
 
+def test_a_power_cycle_the_monitor_saw_first_is_still_lost_positions(esp):
+    """The window reads motor_state() every second from its monitor thread; when that read is the
+    first to see the motors off, the move in progress still ends as lost positions, not a plain miss."""
+    emu, st = esp
+    st.settings = MotionSettings(poll_interval_s=0.25, timeout_margin_s=0.3)  # the watcher looks late
+    st.enable()
+    st.move([1, 1, 1]).wait(10)
+    emu.power_cycle_at_move = emu.moves_received + 1
+    seen, done = [], threading.Event()
+
+    def monitor():
+        while not done.is_set():
+            if any(s.position_lost for s in st.motor_state()):
+                seen.append(time.monotonic())
+                return
+            time.sleep(0.005)
+    t = threading.Thread(target=monitor)
+    t.start()
+    status = st.move([120, 0, 0])
+    try:
+        with pytest.raises(PositionLost, match="went off during the move"):
+            status.wait(10)
+    finally:
+        done.set()
+        t.join(5)
+    assert seen  # the monitor saw it (first, with the watcher polling every 0.25 s)
+
+
 # ------------------------------------------------------------------ AZ drives over TCP
 @pytest.fixture(scope="module")
 def az_emu():
@@ -228,3 +256,29 @@ def test_the_reference_is_remembered_between_sessions_and_lapses_with_a_power_cy
         st, notes, states = session()
         assert not any(s.referenced or s.position_lost for s in states)
         close_stage(st, cfg.stage)
+
+
+# ------------------------------------------------------------------ motors off: the reference lapses
+def test_motors_off_lets_the_reference_lapse_on_every_stage(esp):
+    """``disable()`` gives up the reference at once (with the motors off an axis may be turned by hand,
+    and a power cycle cannot be told from the wire), as ``sail-rig stage disable`` says; moves are still
+    sent once the motors are on again, counting from where the table stands (not positions lost)."""
+    from sail_rig.reference import run_reference_attrs
+    from sim_backends.sim_stage import MockStage
+
+    emu, real = esp
+    sim = SimStage(MotionModel([AxisParams(**FAST) for _ in range(3)], clock=SimClock()))
+    for st in (real, sim, MockStage()):
+        st.enable()
+        if hasattr(st, "home"):
+            st.home().wait(30)
+        assert all(s.referenced for s in st.motor_state()), type(st).__name__
+        st.disable()
+        states = st.motor_state()
+        assert not any(s.enabled or s.referenced or s.position_lost for s in states), type(st).__name__
+        assert run_reference_attrs(st)["stage_reference"] == "power-up"
+        st.enable()
+        assert not any(s.referenced for s in st.motor_state())
+        st.move([1.0, 0.0, 0.0]).wait(30)  # not refused: nothing says the positions were lost
+        st.home().wait(30)
+        assert all(s.referenced for s in st.motor_state())
