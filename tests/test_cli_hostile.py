@@ -190,3 +190,16 @@ def test_calibrate_with_every_parameter_fixed(files, capsys):
     assert main(["calibrate", str(run), "--fix", "h,rho_x,rho_y,psi,phi,eta1,eta2", "--fix",
                  "r1_x,r1_y,r2_x,r2_y,r2_z"]) == 2
     one_line(capsys, "--fix holds every one of the 12 parameters fixed: nothing to calibrate")
+
+
+def test_an_empty_list_option_is_refused_not_taken_for_all_or_none(files, capsys, tmp_path):
+    # `evaluate --methods ""` ran every method and `calibrate --fix ""` held none, silently (an empty
+    # shell variable, a stray comma).
+    _, run, cal = files
+    for argv, expect in [(["evaluate", str(run), "--cal", str(cal), "--methods", ""], "--methods '' names no method"),
+                         (["report", str(run), "--cal", str(cal), "--out", str(tmp_path / "r"), "--methods", ","],
+                          "--methods ',' names no method"),
+                         (["calibrate", str(run), "--fix", ""], "--fix '' names no parameter")]:
+        assert main(argv) == 2, argv
+        one_line(capsys, expect)
+    assert not (tmp_path / "r").exists()

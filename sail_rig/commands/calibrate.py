@@ -91,6 +91,8 @@ def run(args) -> int:
 
     refuse_overwrite(args.out, args.overwrite, "calibration", inputs=(args.run, args.prior))
     fixed = [n.strip() for item in args.fix for n in item.split(",") if n.strip()]
+    if args.fix and not fixed:  # --fix "" (an empty shell variable): held nothing, silently
+        raise UserError(f"--fix {args.fix[0]!r} names no parameter (choose from {', '.join(PARAM_NAMES)})")
     unknown = [n for n in fixed if n not in PARAM_NAMES]
     if unknown:
         raise UserError(f"--fix: unknown parameter(s) {', '.join(unknown)} (choose from {', '.join(PARAM_NAMES)})")

@@ -38,12 +38,14 @@ def parse_methods(text):
     from sail_rig.cli import UserError
     from sail_rig.ppe import METHODS
 
-    if not text:
+    if text is None:  # not given: all (an empty --methods "" names none, and is refused below)
         return None
     methods = [m.strip() for m in text.split(",") if m.strip()]
+    if not methods:
+        raise UserError(f"--methods {text!r} names no method (choose from {', '.join(METHODS)})")
     bad = [m for m in methods if m not in METHODS]
-    if bad or not methods:
-        raise UserError(f"--methods: unknown method(s) {', '.join(bad) or repr(text)} "
+    if bad:
+        raise UserError(f"--methods: unknown method(s) {', '.join(bad)} "
                         f"(choose from {', '.join(METHODS)})")
     return methods
 
