@@ -148,3 +148,19 @@ def test_formatter_shows_defaults_but_not_flags_or_empty_ones():
     assert "a flag (default" not in text and "nothing (default" not in text and "many (default" not in text
     assert "three (default 3)" in text and "(default 3) (default" not in text
     assert isinstance(child, cli.Parser) and child.description == "the child's one line"
+
+
+COMMANDS = [(p, x) for p, x in PARSERS if len(p) == 1]
+
+
+@pytest.mark.parametrize("path,parser", COMMANDS, ids=[p[0] for p, _ in COMMANDS])
+def test_every_command_describes_more_than_its_help_line_with_an_example(path, parser):
+    # repair, export and plan showed their help line again as --help's description; demo and gui had
+    # no example (qa round).
+    if any(isinstance(a, argparse._SubParsersAction) for a in parser._actions):
+        pytest.skip("a command of sub-commands: its sub-commands describe themselves")
+    top = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    one_line = next(c.help for c in top._choices_actions if c.dest == path[0])
+    assert flat(parser.description) != flat(one_line), f"sail-rig {path[0]} --help only repeats its help line"
+    assert re.search(rf"^  sail-rig {path[0]}\b", parser.description, re.M), (
+        f"sail-rig {path[0]} --help shows no example")

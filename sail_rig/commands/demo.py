@@ -31,6 +31,9 @@ tolerances, which the image model fits; encoders that do not read the true angle
 lamp that is not the sun; and images with the effects the paper's model lacks.
 --unit-seed N draws another unit within the tolerances; --paper-model keeps the
 paper's model exactly (Table 1 optics, its image and noise, perfect encoders).
+
+  sail-rig demo
+  sail-rig demo --out /tmp/unit7 --unit-seed 7 --overwrite
 """
 
 

@@ -5,6 +5,23 @@ from __future__ import annotations
 NAME = "export"
 HELP = ("Export a run's samples as a table: CSV (a header line, one row per sample) or netCDF "
         "(xarray, labelled dimensions); peaks and sun angles of the four estimators, errors with --cal.")
+DESCRIPTION = """\
+Export a run's samples as a table for another tool (a spreadsheet, pandas, MATLAB):
+CSV, one header line of column names and one row per complete sample in file order,
+or netCDF-4 with labelled dimensions (sample, joint, estimator, peak). Each row has
+the sample's joints (commanded and logged), exposure and retries, and for each of the
+four peak-position methods (peak, centroid, linear_phase, nlsq) the four peaks in
+pixels, the estimated sun direction and whether it is valid (and why not). With
+--cal: the calibrated sensor's peaks, the Eq. 51 reference direction and each
+method's error; without it, Table 1's sensor and no errors. --images also writes the
+images (sample x 256 pixels) as .csv, .nc or .npy. Existing files are kept unless
+--overwrite is given; a run file or an input is never replaced.
+
+  sail-rig export RUN.h5 --csv RUN.csv --cal UNIT.cal.json
+  sail-rig export RUN.h5 --netcdf RUN.nc --images RUN-images.npy
+
+Every column and variable: docs/conventions.md.
+"""
 
 
 def add_arguments(parser):

@@ -14,6 +14,9 @@ retries, suspensions.
 Esc stops the stage; F12 or Ctrl+Shift+A aborts. Closing the window during a survey
 aborts it, stops the table and closes the run file (sail-rig survey --resume
 continues it).
+
+  sail-rig gui --sim
+  sail-rig gui --config rig.toml --cal UNIT.cal.json --run RUN.h5
 """
 
 

@@ -9,6 +9,21 @@ from sail_rig.cli import UserError
 NAME = "plan"
 HELP = ("Build the survey plan and print its points, visiting order, planned motion, estimated total "
         "and the limit check, without moving anything.")
+DESCRIPTION = """\
+Build the plan that survey would run with the same options, and say what it would do,
+moving nothing and opening no device: the points and rings, the visiting order (and
+the solver that found it) from --start, the speeds, the planned motion, the estimated
+total (moves, settles, measurements, image transfers), the calibration accuracy the
+plan predicts, and whether every target is within the stage's software limits (the
+targets outside are named). The rig's speeds and limits come from --config, else the
+simulated rig's; a --velocity or --acceleration above the stage's maximum, or a
+--start beyond its travel, is refused.
+
+  sail-rig plan --sim
+  sail-rig plan --config rig.toml --n 200 --order serpentine --json
+
+The --json format: docs/conventions.md.
+"""
 
 
 def add_arguments(p):

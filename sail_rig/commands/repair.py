@@ -15,6 +15,20 @@ import sys
 
 NAME = "repair"
 HELP = "Repair run files a crash left marked open for write (they then open in any HDF5 tool)."
+DESCRIPTION = """\
+Repair run files a crash (kill -9, a power cut) left marked open for write, which
+plain HDF5 readers (h5py, HDFView, MATLAB, silx) then refuse. Each file is rewritten
+clean in place: every complete sample, every group and attribute kept; only a last
+sample the writer had not finished is dropped. One line per file says what was done
+(or "closed cleanly, nothing to repair"). A file a live process is writing is never
+touched: the line names the process. A file that is not a run file, or missing, is an
+error line; the others are still repaired, and the exit status is then 2.
+
+  sail-rig repair RUN.h5 [MORE.h5 ...]
+
+survey --resume and sail-rig's first read of a crashed file (calibrate, evaluate, the
+window) repair it too. The run-file layout: docs/conventions.md.
+"""
 
 
 def add_arguments(parser):
