@@ -57,7 +57,7 @@ BAD = [
     (["evaluate", "afile", "--cal", "afile", "--min-valid", "1.5"], "argument --min-valid: must be at least 0 and at most 1"),
     (["evaluate", "afile", "--cal", "afile", "--methods", "best"], "--methods: unknown method(s) best"),
     (["report", "afile", "--cal", "afile", "--out", "afile"], "argument --out: afile exists and is not a folder"),
-    (["report", "afile", "--cal", "afile", "--out", "r", "--methods", ","], "--methods: unknown method(s)"),
+    (["report", "afile", "--cal", "afile", "--out", "r", "--methods", ","], "--methods ',' names no method"),
     (["demo", "--n", "5"], "argument --n: must be an integer from 40 to 100000"),
     (["demo", "--out", "afile"], "argument --out: afile exists and is not a folder"),
     (["emulate", "esp301", "--tcp", "nonsense"], "argument --tcp: expected HOST:PORT (e.g. 127.0.0.1:5020), got 'nonsense'"),
