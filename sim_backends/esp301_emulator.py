@@ -337,32 +337,58 @@ class Esp301Emulator:
 
 
 # ----------------------------------------------------------------------------- command line
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+# The controller's own maximum speed and acceleration (also the rig TOML's max_velocity_deg_s and
+# max_acceleration_deg_s2 defaults): an emulated table faster than the device is no test of a driver.
+MAX_VELOCITY_DEG_S = 360.0
+MAX_ACCELERATION_DEG_S2 = 3600.0
+
+
+def add_arguments(parser: argparse.ArgumentParser, axes: str = "axis number (1..3)") -> None:
+    """The fault and motion options (shared with the Modbus emulator, whose axes are stations);
+    every value range-checked by its argparse type: one line and exit status 2."""
+    from sail_rig.commands._common import fraction, integer, number, seed
+
+    reply_n = integer(1, why="replies count from 1")
+    axis = integer(1, 3, why="the table's three axes")
     f = parser.add_argument_group("fault injection")
-    f.add_argument("--drop-reply", type=int, action="append", default=[], metavar="N",
+    f.add_argument("--drop-reply", type=reply_n, action="append", default=[], metavar="N",
                    help="drop the N-th reply (ESP301: line, Modbus: frame; repeatable)")
-    f.add_argument("--garble-reply", type=int, action="append", default=[], metavar="N",
+    f.add_argument("--garble-reply", type=reply_n, action="append", default=[], metavar="N",
                    help="garble one byte of the N-th reply")
-    f.add_argument("--delay-reply", type=int, action="append", default=[], metavar="N",
+    f.add_argument("--delay-reply", type=reply_n, action="append", default=[], metavar="N",
                    help="send the N-th reply late (see --delay-s)")
-    f.add_argument("--delay-s", type=float, default=1.0, metavar="S", help="lateness of a delayed reply, s")
-    f.add_argument("--drop-p", type=float, default=0.0, metavar="P", help="drop each reply with probability P")
-    f.add_argument("--garble-p", type=float, default=0.0, metavar="P", help="garble each reply with probability P")
-    f.add_argument("--stall-axis", type=int, action="append", default=[], metavar="AXIS",
-                   help="axis number (1..3) that stalls on every move")
-    f.add_argument("--limit-axis", type=int, action="append", default=[], metavar="AXIS",
+    f.add_argument("--delay-s", type=number(0, 600, lo_open=True, unit="s"), default=1.0, metavar="S",
+                   help="lateness of a delayed reply, s")
+    f.add_argument("--drop-p", type=fraction, default=0.0, metavar="P", help="drop each reply with probability P")
+    f.add_argument("--garble-p", type=fraction, default=0.0, metavar="P",
+                   help="garble each reply with probability P (with --drop-p: at most 1 together)")
+    f.add_argument("--stall-axis", type=axis, action="append", default=[], metavar="AXIS",
+                   help=f"{axes} that stalls on every move")
+    f.add_argument("--limit-axis", type=axis, action="append", default=[], metavar="AXIS",
                    help="axis whose limit switch trips half way through a move")
-    f.add_argument("--alarm-axis", type=int, action="append", default=[], metavar="AXIS",
+    f.add_argument("--alarm-axis", type=axis, action="append", default=[], metavar="AXIS",
                    help="axis whose drive alarms at the start of a move")
-    f.add_argument("--power-cycle-at-move", type=int, default=None, metavar="N",
+    f.add_argument("--power-cycle-at-move", type=integer(1, why="moves count from 1"), default=None, metavar="N",
                    help="power-cycle the controller half way through the N-th move (motors off, positions 0)")
     m = parser.add_argument_group("motion model")
-    m.add_argument("--velocity", type=float, default=AxisParams.velocity_deg_s, metavar="DEG_S",
-                   help="speed of every axis, deg/s")
-    m.add_argument("--acceleration", type=float, default=AxisParams.acceleration_deg_s2, metavar="DEG_S2",
-                   help="acceleration of every axis, deg/s^2")
-    m.add_argument("--settle", type=float, default=0.05, metavar="S", help="settle time after each move, s")
-    m.add_argument("--seed", type=int, default=1, help="seed of the positioning noise and of random faults")
+    m.add_argument("--velocity", type=number(0, MAX_VELOCITY_DEG_S, lo_open=True, unit="deg/s",
+                                             why="the controller's maximum"),
+                   default=AxisParams.velocity_deg_s, metavar="DEG_S", help="speed of every axis, deg/s")
+    m.add_argument("--acceleration", type=number(0, MAX_ACCELERATION_DEG_S2, lo_open=True, unit="deg/s^2",
+                                                 why="the controller's maximum"),
+                   default=AxisParams.acceleration_deg_s2, metavar="DEG_S2", help="acceleration of every axis, deg/s^2")
+    m.add_argument("--settle", type=number(0, 60, unit="s"), default=0.05, metavar="S",
+                   help="settle time after each move, s")
+    m.add_argument("--seed", type=seed, default=1, help="seed of the positioning noise and of random faults")
+
+
+def check_args(args) -> None:
+    """What one option's type cannot see: options that contradict each other (UserError)."""
+    from sail_rig.errors import UserError
+
+    if args.drop_p + args.garble_p > 1:
+        raise UserError(f"--drop-p {args.drop_p:g} and --garble-p {args.garble_p:g} add up to more than 1 "
+                        "(each reply is dropped, garbled or sent)")
 
 
 def model_from_args(args) -> MotionModel:
@@ -377,6 +403,7 @@ def model_from_args(args) -> MotionModel:
 
 
 def serve(args, transport: str, host: str, port: int, announce) -> None:
+    check_args(args)
     faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s,
                         drop_p=getattr(args, "drop_p", 0.0), garble_p=getattr(args, "garble_p", 0.0),
                         seed=args.seed)

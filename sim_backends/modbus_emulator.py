@@ -320,13 +320,18 @@ class AzEmulator:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from sim_backends.esp301_emulator import add_arguments as esp_args
 
-    esp_args(parser)  # the same fault and motion options (axis = station 1..3)
-    parser.add_argument("--steps-per-deg", type=float, default=100.0, metavar="STEPS", help="motor steps per degree")
+    from sail_rig.commands._common import number
+
+    esp_args(parser, axes="station (1..3)")  # the same fault and motion options (axis = station 1..3)
+    # Positions are 32-bit signed steps: the emulator's +-190 deg must fit (2**31 / 190 is 1.1e7).
+    parser.add_argument("--steps-per-deg", type=number(0, 1e6, lo_open=True, unit="steps/deg"), default=100.0,
+                        metavar="STEPS", help="motor steps per degree")
 
 
 def serve(args, transport: str, host: str, port: int, announce) -> None:
-    from sim_backends.esp301_emulator import model_from_args
+    from sim_backends.esp301_emulator import check_args, model_from_args
 
+    check_args(args)
     faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s,
                         drop_p=args.drop_p, garble_p=args.garble_p, seed=args.seed)
     emu = AzEmulator(model_from_args(args), faults, steps_per_deg=args.steps_per_deg, keep_log=False,

@@ -272,37 +272,51 @@ class NspEmulator:
 # ---------------------------------------------------------------- CLI
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The SS-330 emulator's options, each range-checked by its argparse type (one line, exit 2)."""
+    from sail_rig.commands._common import fraction, integer, number, seed
+
+    def address(text: str) -> int:
+        try:
+            v = int(text, 0)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number 0..255 (e.g. 0x39 or 57), got {text!r}") from None
+        if not 0 <= v <= 255:
+            raise argparse.ArgumentTypeError(f"must be 0..255 (an NSP address is one byte), got {text}")
+        return v
+
+    address.__name__ = "address"
     g = parser.add_argument_group("SS-330 emulator")
-    g.add_argument("--address", type=lambda s: int(s, 0), default=nsp.DEFAULT_SENSOR_ADDRESS,
+    g.add_argument("--address", type=address, default=nsp.DEFAULT_SENSOR_ADDRESS,
                    metavar="ADDR", help="NSP address of the sensor (default 0x39)")
-    g.add_argument("--measurement-ms", type=float, default=20.0, metavar="MS",
-                   help="time from the go command until the go code reads 0, ms")
+    g.add_argument("--measurement-ms", type=number(0, 60_000, unit="ms"), default=20.0, metavar="MS",
+                   help="time from the go command until the go code reads 0, ms (the driver gives up after 5 s)")
     f = parser.add_argument_group("faults (probabilities per reply)")
-    f.add_argument("--crc-error-p", type=float, default=0.0, metavar="P", help="reply with a corrupted CRC")
-    f.add_argument("--drop-p", type=float, default=0.0, metavar="P", help="drop the reply")
-    f.add_argument("--noise-p", type=float, default=0.0, metavar="P", help="random bytes before the reply")
-    f.add_argument("--noise-bytes", type=int, default=8, metavar="N", help="length of each noise burst, bytes")
-    f.add_argument("--slow-p", type=float, default=0.0, metavar="P", help="reply late, after --slow-s")
-    f.add_argument("--slow-s", type=float, default=4.0, metavar="S",
+    f.add_argument("--crc-error-p", type=fraction, default=0.0, metavar="P", help="reply with a corrupted CRC")
+    f.add_argument("--drop-p", type=fraction, default=0.0, metavar="P", help="drop the reply")
+    f.add_argument("--noise-p", type=fraction, default=0.0, metavar="P", help="random bytes before the reply")
+    f.add_argument("--noise-bytes", type=integer(1, 4096), default=8, metavar="N",
+                   help="length of each noise burst, bytes")
+    f.add_argument("--slow-p", type=fraction, default=0.0, metavar="P", help="reply late, after --slow-s")
+    f.add_argument("--slow-s", type=number(0, 600, lo_open=True, unit="s"), default=4.0, metavar="S",
                    help="delay of a slow reply, s (longer than the driver's 3 s reply timeout)")
-    f.add_argument("--stop-after", type=int, default=None, metavar="N",
+    f.add_argument("--stop-after", type=integer(0), default=None, metavar="N",
                    help="stop answering after N replies (default: never)")
-    f.add_argument("--seed", type=int, default=None, help="fault random seed (default: a new one each run)")
+    f.add_argument("--seed", type=seed, default=None, help="fault random seed (default: a new one each run)")
 
 
-def from_args(args) -> NspEmulator:
+def from_args(args, baudrate: int | None = None) -> NspEmulator:
     faults = Faults(crc_error_p=args.crc_error_p, drop_p=args.drop_p, noise_p=args.noise_p,
                     noise_bytes=args.noise_bytes, slow_p=args.slow_p, slow_s=args.slow_s,
                     stop_after=args.stop_after, seed=args.seed)
     return NspEmulator(address=args.address, measurement_s=args.measurement_ms / 1000.0,
-                       faults=faults)
+                       faults=faults, baudrate=baudrate)
 
 
 def serve(args, transport: str, host: str, port: int, announce) -> None:
     from sim_backends.link import PtyServer, TcpServer
 
-    dev = from_args(args)
     baud = getattr(args, "baudrate", None) or 115200
+    dev = from_args(args, baudrate=baud)  # each reply after its line time, as on the sensor's serial line
     server = PtyServer(dev, baudrate=baud) if transport == "pty" else TcpServer(dev, host, port)
     server.start()
     if hasattr(signal, "SIGUSR1"):  # "stops answering on command": kill -USR1 / -USR2

@@ -203,3 +203,51 @@ def test_an_empty_list_option_is_refused_not_taken_for_all_or_none(files, capsys
         assert main(argv) == 2, argv
         one_line(capsys, expect)
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("argv, expect", [
+    ("esp301 --stall-axis 7", "--stall-axis: must be an integer from 1 to 3"),  # was an IndexError traceback
+    ("modbus --alarm-axis 0", "--alarm-axis: must be an integer from 1 to 3"),  # was accepted, axis -1 armed
+    ("esp301 --velocity 0", "--velocity: must be above 0 and at most 360 deg/s"),  # ValueError traceback
+    ("esp301 --velocity 1e300", "at most 360 deg/s (the controller's maximum)"),  # served a 1e300 deg/s table
+    ("esp301 --acceleration nan", "--acceleration: must be a finite number"),
+    ("esp301 --seed -1", "--seed: must be an integer from 0 to 4294967295"),  # numpy traceback
+    ("esp301 --drop-p 2", "--drop-p: must be at least 0 and at most 1"),  # accepted
+    ("esp301 --drop-reply -3", "--drop-reply: must be an integer of at least 1"),
+    ("esp301 --delay-s -1", "--delay-s: must be above 0"),
+    ("esp301 --settle -1", "--settle: must be at least 0 and at most 60 s"),
+    ("modbus --power-cycle-at-move 0", "--power-cycle-at-move: must be an integer of at least 1"),
+    ("modbus --steps-per-deg nan", "--steps-per-deg: must be a finite number"),  # served NaN positions
+    ("esp301 --baudrate 12345", "--baudrate: must be one of 19200, 921600 (the ESP301's line speeds)"),
+    ("modbus --baudrate 0", "--baudrate: must be one of 9600"),  # 0 was taken for the default
+    ("ss330 --baudrate 7", "--baudrate: must be a standard line speed"),  # a pty cannot model 7 baud
+    ("ss330 --address 300", "--address: must be 0..255 (an NSP address is one byte)"),
+    ("ss330 --measurement-ms nan", "--measurement-ms: must be a finite number"),
+    ("ss330 --crc-error-p 1.5", "--crc-error-p: must be at least 0 and at most 1"),
+    ("ss330 --noise-bytes -1", "--noise-bytes: must be an integer from 1 to 4096"),
+    ("ss330 --stop-after -1", "--stop-after: must be an integer of at least 0"),
+])
+def test_emulator_options_are_range_checked(argv, expect, capsys):
+    # Each was served as given (or ended in a traceback once the emulator started); parsed only, so
+    # that a check that is lost fails the test instead of serving forever.
+    from sail_rig.cli import build_parser
+
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["emulate", *argv.split()])
+    assert exc.value.code == 2
+    one_line(capsys, expect)
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["esp301", "--drop-p", "0.7", "--garble-p", "0.7"], "--drop-p 0.7 and --garble-p 0.7 add up to more than 1"),
+    (["modbus", "--tcp", "127.0.0.1:0", "--baudrate", "19200"], "--baudrate is the line speed of --pty"),
+])
+def test_emulator_options_that_contradict_each_other(argv, expect):
+    # Both were served: 0.7 + 0.7 garbled every reply not dropped; --baudrate on TCP did nothing.
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, "-m", "sail_rig", "emulate", *argv], cwd=root, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and expect in p.stderr, p.stderr

@@ -310,3 +310,23 @@ def test_cli_emulator_prints_url_first_and_serves(transport):
             proc.kill()
             proc.wait()
     assert proc.returncode == 0
+
+
+def test_cli_emulator_replies_take_the_line_time_of_its_baud_rate():
+    # `sail-rig emulate ss330` answered at once whatever --baudrate said; the sensor's serial line takes
+    # 10 bits a byte, so a capture at 9600 baud needs at least its image's 512 bytes of line time.
+    import time as _time
+
+    proc = subprocess.Popen([sys.executable, "-m", "sail_rig", "emulate", "ss330", "--tcp", "127.0.0.1:0",
+                             "--baudrate", "9600"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        url = _first_line(proc)
+        with SS330(url, poll_first_s=0.03, timeout_s=5.0) as d:
+            t0 = _time.monotonic()
+            f = d.capture()
+            elapsed = _time.monotonic() - t0
+        assert f.image.shape == (256,)
+        assert elapsed >= 10 * 512 / 9600, elapsed  # a lower bound only: a loaded machine is slower still
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)

@@ -42,6 +42,38 @@ EMULATOR_HELP: dict[str, str] = {
     "ss330": "Sinclair SS-330 sun sensor (NSP over SLIP), with stand-in images of four peaks.",
 }
 
+# The line speeds each device has (docs/protocols.md): the ESP301's RS-232 port and its USB port;
+# the AZ drives' RS-485 settings. The SS-330's is configuration: any standard rate.
+BAUDRATES: dict[str, tuple[int, ...]] = {
+    "esp301": (19200, 921600),
+    "modbus": (9600, 19200, 38400, 57600, 115200, 230400),
+}
+STANDARD_BAUDRATES = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000,
+                      921600, 1000000, 1152000, 1500000, 2000000, 2500000, 3000000, 3500000, 4000000)
+
+
+def baudrate_type(device: str):
+    """An argparse type: a line speed the device has (a pty models only standard rates)."""
+    import argparse
+
+    rates = BAUDRATES.get(device, STANDARD_BAUDRATES)
+    what = {"esp301": "the ESP301's line speeds", "modbus": "the AZ drives' line speeds"}.get(device)
+
+    def check(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v not in rates and what:
+            raise argparse.ArgumentTypeError(f"must be one of {', '.join(map(str, rates))} ({what}), got {text}")
+        if v not in rates:
+            raise argparse.ArgumentTypeError(f"must be a standard line speed ({rates[0]}, ..., 9600, ..., 115200, "
+                                             f"..., {rates[-1]}), got {text}")
+        return v
+
+    check.__name__ = "baudrate"
+    return check
+
 
 def add_arguments(parser):
     from ._common import host_port
@@ -55,9 +87,12 @@ def add_arguments(parser):
         g.add_argument("--tcp", metavar="HOST:PORT", type=host_port,
                        help="serve on TCP, e.g. 127.0.0.1:5020 (port 0: any free port; a host other than "
                             "loopback makes the emulator reachable from other machines)")
-        p.add_argument("--baudrate", type=int, default=None,
+        rates = (f"this device's: {', '.join(map(str, BAUDRATES[name]))}" if name in BAUDRATES
+                 else "any standard rate")
+        p.add_argument("--baudrate", type=baudrate_type(name), default=None,
                        help="line speed with --pty: a client opening the pty at another speed gets junk, as on a "
-                            "real line (default: the device's, 19200 for ESP301 and AZ, 115200 for SS-330)")
+                            "real line; the SS-330's replies take the line's time, also on --tcp (default: the "
+                            f"device's, 19200 for ESP301 and AZ, 115200 for SS-330; {rates})")
         mod.add_arguments(p)
         p.set_defaults(_emulator=mod)
 
@@ -76,6 +111,8 @@ def run(args) -> int:
 
     host, port = ("127.0.0.1", 0)
     transport = "pty"
+    if args.tcp and args.baudrate is not None and args.device != "ss330":
+        raise UserError(f"--baudrate is the line speed of --pty; the {args.device} emulator on --tcp has no line")
     if args.tcp:
         transport = "tcp"
         host, port = args.tcp  # checked by _common.host_port
