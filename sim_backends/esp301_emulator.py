@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import math
 import queue
 import re
 import threading
@@ -32,6 +33,16 @@ from sim_backends.link import PtyServer, Reply, TcpServer
 from sim_backends.motion import AxisParams, FaultKind, MotionError, MotionModel, RealClock
 
 _CMD = re.compile(r"^(\d*)([A-Z]{2})(\?)?(.*)$")
+# A parameter as the controller reads one: a decimal number, optionally with an exponent (not
+# Python's "nan", "inf", "1_0" or "0x10"; blanks are gone before this).
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([E][+-]?\d+)?$")
+ERR_PARAM_RANGE = 7  # PARAMETER OUT OF RANGE (general)
+HOME_MODES = range(0, 7)  # nOR0..nOR6
+
+# The controller's own maximum speed and acceleration (also the rig TOML's max_velocity_deg_s and
+# max_acceleration_deg_s2 defaults): an emulated table faster than the device is no test of a driver.
+MAX_VELOCITY_DEG_S = 360.0
+MAX_ACCELERATION_DEG_S2 = 3600.0
 
 
 @dataclass
@@ -276,11 +287,21 @@ class Esp301Emulator:
         needs_arg = mn in ("PA", "PR", "VA", "AC", "SL", "SR")
         val = None
         if needs_arg or (mn == "OR" and arg):
-            try:
-                val = float(arg)
-            except ValueError:
+            if not _NUMBER.match(arg):
                 self._error(codec.ERR_PARAM_MISSING)
                 return None
+            val = float(arg)
+            if not math.isfinite(val):  # 1E400: a number no axis can take
+                self._error(ERR_PARAM_RANGE)
+                return None
+        # Out of the controller's range: the command is refused, nothing changes (docs/protocols.md).
+        # (Limits are not checked against each other: a client setting SL then SR may pass through
+        # an inverted pair, and what the controller does then is not documented.)
+        if ((mn == "VA" and not 0 < val <= MAX_VELOCITY_DEG_S)
+                or (mn == "AC" and not 0 < val <= MAX_ACCELERATION_DEG_S2)
+                or (mn == "OR" and val is not None and not (val == int(val) and int(val) in HOME_MODES))):
+            self._error(ERR_PARAM_RANGE)
+            return None
         try:
             if mn in ("PA", "PR"):
                 target = val if mn == "PA" else ax.commanded_deg - self.zero[i] + val
@@ -337,12 +358,6 @@ class Esp301Emulator:
 
 
 # ----------------------------------------------------------------------------- command line
-# The controller's own maximum speed and acceleration (also the rig TOML's max_velocity_deg_s and
-# max_acceleration_deg_s2 defaults): an emulated table faster than the device is no test of a driver.
-MAX_VELOCITY_DEG_S = 360.0
-MAX_ACCELERATION_DEG_S2 = 3600.0
-
-
 def add_arguments(parser: argparse.ArgumentParser, axes: str = "axis number (1..3)") -> None:
     """The fault and motion options (shared with the Modbus emulator, whose axes are stations);
     every value range-checked by its argparse type: one line and exit status 2."""

@@ -68,6 +68,14 @@ def test_emulator_answers_clients_in_the_wild():
     ("2PA1", 213),      # power-up: every motor off
     ("3OR0", 313),      # a home search too
     ("1ST", 113),       # and a stop (docs/protocols.md section 2)
+    # accepted before the qa round (the controller refuses them; stricter where unsure):
+    ("1VA1e300", 7),    # faster than the controller's 360 deg/s (was taken, and read back)
+    ("1AC3600.5", 7),   # its 3600 deg/s^2
+    ("1ACinf", 38),     # Python's "inf", "nan", "1_0", "0x10" are no numbers to the controller
+    ("1SRnan", 38),
+    ("1MO;1PA1_0", 38), # (was a move to 10 deg)
+    ("1MO;1PA1e400", 7),
+    ("1MO;1OR99", 7),   # home modes are 0..6 (was a home search)
 ])
 def test_emulator_errors(line, code):
     emu = Esp301Emulator(MotionModel(clock=SimClock()))
