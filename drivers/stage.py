@@ -217,7 +217,7 @@ class Stage(Protocol):
     (motor off, drive not ready) before anything is sent, and ``PositionLost`` when the
     controller lost its positions; ``stop`` and ``abort`` always work, also with the motors off.
     ``enable`` turns the motors on and sends the software limits and speeds again (a controller
-    forgets them at power-up).
+    forgets them at power-up); ``disable`` turns them off, and the axes' reference lapses.
     """
 
     names: tuple[str, ...]
@@ -278,6 +278,7 @@ class PolledStage:
         self._referenced = np.zeros(n, dtype=bool)
         self._lost = np.zeros(n, dtype=bool)
         self._enabled_by_us = np.zeros(n, dtype=bool)  # turned on by this client, not turned off since
+        self._power_losses, self._losses_at_start, self._last_gone = 0, 0, []
         self._rest_deg: np.ndarray | None = None  # where the axes stopped after the last complete move
 
     # ---- primitives a backend provides
@@ -354,10 +355,15 @@ class PolledStage:
             self._enabled_by_us[:] = True
 
     def disable(self) -> None:
+        """Motors off: the axes are free and their reference lapses (a power cycle, or an axis turned
+        by hand, while the motors are off cannot be told from the wire; as ``sail_rig.reference``
+        treats a motor found off in the next process).  Positions then count as from power-up until
+        homed; a move in progress fails first."""
         self._end_move(MoveCancelled("motors disabled"))
         with self._io:
             self._enabled_by_us[:] = False
             self._rest_deg = None
+            self._referenced[:] = False  # before the wire: a failed command must not keep the claim
             self._hw_enable(False)
 
     def motor_state(self) -> tuple[MotorState, ...]:
@@ -392,6 +398,8 @@ class PolledStage:
         if gone:
             self._lose(range(len(self.names)))  # one controller: every axis restarted
             self._enabled_by_us[:] = False
+            self._power_losses += 1  # a move's watcher learns of it even when motor_state() saw it first
+            self._last_gone = [self.names[i] for i in gone]
         return [self.names[i] for i in gone]
 
     def _lose(self, axes) -> None:
@@ -468,6 +476,7 @@ class PolledStage:
                 self._check_ready(start, hw, home)
             expected = self.expected_time_s(start, target)
             status = MoveStatus(target, expected)
+            self._losses_at_start = self._power_losses
             self._status = status
             self._rest_deg = None
             t0 = self._now()
@@ -497,6 +506,8 @@ class PolledStage:
                 gone = self._note_power(self._hw_motors(with_moving=False))
         except DeviceError:
             gone = []
+        if not gone and self._power_losses != self._losses_at_start:  # another thread's motor_state() saw it
+            gone = list(self._last_gone)
         if gone:
             return PositionLost(gone, "the motor went off during the move (the controller lost power or was "
                                       f"reset?): axis {self.names[int(bad[0])]} reads {actual[int(bad[0])]:.4f} deg")
