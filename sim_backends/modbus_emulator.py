@@ -118,6 +118,7 @@ class AzEmulator:
         self.faults = faults or WireFaults()
         self.steps_per_deg = float(steps_per_deg)
         self.stations = tuple(stations)
+        self.unanswered = 0  # requests to a station not on the line (left unanswered)
         self.replies_sent = 0
         self.requests: list[tuple[int, int, int, list | None]] = []  # (station, fc, address, values)
         self.keep_log = keep_log
@@ -237,6 +238,12 @@ class AzEmulator:
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
         if not sending or not data:
             return data
+        # A station that is not on the line does not answer (pymodbus would send exception 4,
+        # SERVER DEVICE FAILURE, from a drive that does not exist): the client times out.
+        station = data[0] if self._transport == "rtu" else (data[6] if len(data) > 6 else None)
+        if station not in self.stations:
+            self.unanswered += 1
+            return b""
         self.replies_sent += 1
         k = self.replies_sent
         if k in self.faults.delay:
@@ -291,12 +298,12 @@ class AzEmulator:
             self._server = ModbusSerialServer(self._devices(), framer=FramerType.RTU,
                                               port=self._bridge.server_path, baudrate=19200,
                                               bytesize=8, parity="N", stopbits=1,
-                                              trace_packet=self._trace_packet)
+                                              trace_packet=self._trace_packet, broadcast_enable=True)
             await self._server.serve_forever(background=True)
             self.url = self._bridge.url
         else:
             self._server = ModbusTcpServer(self._devices(), address=(host, port),
-                                           trace_packet=self._trace_packet)
+                                           trace_packet=self._trace_packet, broadcast_enable=True)
             await self._server.serve_forever(background=True)
             h, p = self._server.transport.sockets[0].getsockname()[:2]
             self.url = f"tcp://{h}:{p}"

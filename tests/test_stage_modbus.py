@@ -333,3 +333,42 @@ def test_cli_modbus_emulator(transport):
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp"])
+def test_emulator_missing_station_is_silent_and_a_broadcast_reaches_every_drive_unanswered(transport):
+    # Before the qa round a request to station 4 was answered with exception 4 (SERVER DEVICE FAILURE,
+    # from a drive that is not on the line), and a broadcast (station 0) was answered and reached no drive.
+    from pymodbus.client import ModbusSerialClient, ModbusTcpClient
+    from pymodbus.exceptions import ModbusIOException
+    from pymodbus.framer import FramerType
+
+    model = MotionModel([AxisParams(**FAST) for _ in range(3)], clock=RealClock(), rng=np.random.default_rng(2))
+    emu = AzEmulator(model, steps_per_deg=100).start(transport)
+    if transport == "tcp":
+        host, port = emu.url.replace("tcp://", "").split(":")
+        client = ModbusTcpClient(host, port=int(port), timeout=0.5, retries=0)
+    else:
+        client = ModbusSerialClient(emu.url, framer=FramerType.RTU, baudrate=19200, timeout=0.5, retries=0)
+    try:
+        assert client.connect()
+
+        def ready(s):
+            return bool(client.read_holding_registers(az.REG_OUTPUT_STATUS, count=2, device_id=s).registers[1]
+                        & az.OUT_READY)
+
+        for s in (1, 2, 3):  # excite: a falling edge of FREE
+            client.write_register(az.REG_INPUT_CMD, az.IN_FREE, device_id=s)
+            client.write_register(az.REG_INPUT_CMD, 0, device_id=s)
+        assert all(ready(s) for s in (1, 2, 3))
+        with pytest.raises(ModbusIOException):
+            client.read_holding_registers(az.REG_OUTPUT_STATUS, count=2, device_id=4)
+        assert emu.unanswered == 1
+        replies = emu.replies_sent
+        client.write_register(az.REG_INPUT_CMD, az.IN_FREE, device_id=0, no_response_expected=True)
+        time.sleep(0.3)
+        assert emu.replies_sent == replies and emu.unanswered == 1  # no answer was even made
+        assert not any(ready(s) for s in (1, 2, 3))  # every drive took the FREE
+    finally:
+        client.close()
+        emu.stop()
