@@ -251,3 +251,25 @@ def test_emulator_options_that_contradict_each_other(argv, expect):
     p = subprocess.run([sys.executable, "-m", "sail_rig", "emulate", *argv], cwd=root, capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and expect in p.stderr, p.stderr
+
+
+@pytest.mark.parametrize("name, value", [("samples/image", np.float64(5)), ("samples", np.zeros(3))],
+                         ids=["scalar-dataset", "samples-not-a-group"])
+def test_a_malformed_run_file_in_the_folder_does_not_stop_the_window_opening(files, tmp_path, name, value):
+    # `sail-rig gui --sim` run in a folder holding such a file ended in an IndexError traceback before
+    # the window showed: its run list read every .h5 there (sail_rig.gui.runs.describe_run "never raises").
+    import shutil
+
+    import h5py
+
+    from sail_rig.gui.runs import scan_runs
+
+    _, run, _ = files
+    shutil.copy(run, tmp_path / "good.h5")
+    shutil.copy(run, tmp_path / "bad.h5")
+    with h5py.File(tmp_path / "bad.h5", "r+") as f:
+        del f[name]
+        f[name] = value
+    entries = {e.name: e for e in scan_runs(tmp_path)}
+    assert entries["bad.h5"].state == "unreadable" and "cannot be read" in entries["bad.h5"].problem
+    assert entries["good.h5"].state == "finished"

@@ -161,8 +161,9 @@ def _describe(path: Path) -> RunEntry:
             if e.state != "finished" and not all(k in f.attrs for k in ("plan", "rig_config")):
                 e.problem = "holds no plan and rig configuration to continue from"
             return e
-        except (KeyError, OSError, ValueError, TypeError) as exc:
-            return RunEntry(path, "unreadable", problem=f"cannot be read ({exc})")
+        except (KeyError, OSError, ValueError, TypeError, IndexError, AttributeError) as exc:
+            # IndexError: a scalar dataset under /samples; AttributeError: /samples not a group
+            return RunEntry(path, "unreadable", problem=f"cannot be read ({type(exc).__name__}: {exc})")
 
 
 def scan_runs(directory, extra=()) -> list[RunEntry]:
