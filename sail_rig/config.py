@@ -250,6 +250,8 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
             raise r.error(f"sensor.{k}", "must be 0..255")
     _check_ranges(r, sensor, "sensor", SENSOR_RANGES)
     sim = r.build(SimConfig, data.get("sim", {}), "sim")
+    if not 0 <= sim.seed <= 2**32 - 1:  # a negative seed was a numpy traceback when the rig opened
+        raise r.error("sim.seed", f"must be an integer from 0 to 4294967295, got {sim.seed}")
     for k, mk in (("velocity_deg_s", "max_velocity_deg_s"), ("acceleration_deg_s2", "max_acceleration_deg_s2")):
         v = getattr(sim, k)
         if v is not None and not v > 0:
@@ -258,8 +260,8 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
             top = min(getattr(a, mk) for a in stage.axes)
             if v > top:
                 raise r.error(f"sim.{k}", f"{v:g} is above the stage's maximum {top:g} (stage.axes.*.{mk})")
-    if sim.settle_s is not None and sim.settle_s < 0:
-        raise r.error("sim.settle_s", "must be >= 0")
+    if sim.settle_s is not None and not 0 <= sim.settle_s <= 600:  # NaN and inf were taken
+        raise r.error("sim.settle_s", f"must be at least 0 and at most 600 s, got {sim.settle_s!r}")
     return RigConfig(stage=stage, sensor=sensor, sim=sim, path=path)
 
 

@@ -156,7 +156,12 @@ def test_calibration_file_unknown_keys_are_ignored(files):
      "line 3: stage.position_tolerance_deg: must be above 0 and at most 10, got 0.0"),
     (b'[stage]\ndriver = "sim"\nhome_mode = 99\n[sensor]\ndriver = "sim"\n', "stage.home_mode: must be at least 0"),
     (b'[stage]\ndriver = "sim"\n[sensor]\ndriver = "sim"\nbaudrate = 0\n', "line 5: sensor.baudrate: must be at least 1"),
-], ids=["not-utf8", "nan-limit", "station-0", "esp301-axis-4", "tolerance-0", "home-mode", "baud-0"])
+    (b'[stage]\ndriver = "sim"\n[sim]\nseed = -1\n[sensor]\ndriver = "sim"\n',
+     "line 4: sim.seed: must be an integer from 0 to 4294967295, got -1"),  # a numpy traceback
+    (b'[stage]\ndriver = "sim"\n[sim]\nsettle_s = nan\n[sensor]\ndriver = "sim"\n',
+     "line 4: sim.settle_s: must be at least 0 and at most 600 s, got nan"),  # "ready: a survey can start"
+], ids=["not-utf8", "nan-limit", "station-0", "esp301-axis-4", "tolerance-0", "home-mode", "baud-0", "sim-seed",
+        "sim-settle-nan"])
 def test_rig_toml_values_checked(tmp_path, capsys, text, expect):
     # A non-UTF-8 file was a traceback; NaN limits were "lo_deg must be below hi_deg"; station 0 (the
     # Modbus broadcast address), a zero tolerance, home mode 99 and baud rate 0 were accepted.
