@@ -2,6 +2,7 @@
 nothing measured lost.  One test per bug fixed."""
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
@@ -278,3 +279,32 @@ def test_a_malformed_run_file_in_the_folder_does_not_stop_the_window_opening(fil
     entries = {e.name: e for e in scan_runs(tmp_path)}
     assert entries["bad.h5"].state == "unreadable" and "cannot be read" in entries["bad.h5"].problem
     assert entries["good.h5"].state == "finished"
+
+
+def test_a_device_or_pipe_is_never_written_over_nor_read_as_an_input(files, capsys, tmp_path):
+    # As root, `export RUN --csv /dev/full --overwrite` and `calibrate RUN --out /dev/full --overwrite`
+    # replaced the device node with a regular file (outputs are written beside and renamed over), and
+    # `survey --out FIFO --overwrite` the named pipe; `evaluate --cal /dev/zero` and `check --config
+    # /dev/zero` read without end; `repair FIFO` blocked. (A pipe stands in for the device here, and the
+    # argparse checks are tried by parsing, so that a lost check replaces nothing and reads nothing.)
+    from sail_rig.cli import UserError, build_parser
+    from sail_rig.commands._common import refuse_overwrite
+
+    _, run, cal = files
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    for argv, expect in [(["export", str(run), "--csv", str(fifo), "--overwrite"], "is a named pipe, not a file to write"),
+                         (["calibrate", str(run), "--out", str(fifo)], "is a named pipe, not a file to write"),
+                         (["survey", "--sim", "--out", str(fifo), "--overwrite"], "is a named pipe, not a file to write"),
+                         (["evaluate", str(run), "--cal", "/dev/zero"], "/dev/zero is a device, not a file"),
+                         (["check", "--config", "/dev/zero"], "/dev/zero is a device, not a file")]:
+        with pytest.raises(SystemExit) as exc:
+            build_parser().parse_args(argv)
+        assert exc.value.code == 2
+        one_line(capsys, expect)
+    with pytest.raises(UserError, match="is a named pipe, not a file; not replacing it"):
+        refuse_overwrite(str(fifo), True, "study")  # study --out has no argparse type
+    assert main(["repair", str(fifo), str(run)]) == 2
+    out, err = capsys.readouterr()
+    assert err == f"sail-rig repair: error: {fifo}: is a named pipe, not a run file\n" and "nothing to repair" in out
+    assert fifo.is_fifo()

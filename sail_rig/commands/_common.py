@@ -15,6 +15,7 @@ import json
 import math
 import os
 import socket
+import stat
 import tempfile
 
 from sail_rig.errors import UserError
@@ -100,14 +101,35 @@ def _folder_problem(folder: str) -> str | None:
     return None
 
 
+def _special_file(path) -> str | None:
+    """What ``path`` is when it exists and is neither a regular file nor a folder (a device, a
+    pipe, a socket), else None."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISFIFO(mode):
+        return "a named pipe"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return None
+
+
 def output_file(text: str) -> str:
-    """An argparse type: a file to write (its folder exists and takes files; not a folder itself).
-    Whether an existing file may be replaced is the command's decision (``--overwrite``)."""
+    """An argparse type: a file to write (its folder exists and takes files; not a folder itself,
+    nor a device, pipe or socket: outputs are written beside and renamed over, which would replace
+    the device node itself). Whether an existing file may be replaced is the command's decision
+    (``--overwrite``)."""
     if not text:
         raise argparse.ArgumentTypeError("expected a file name, got ''")
     if os.path.isdir(text):
         raise argparse.ArgumentTypeError(f"{text} is a folder; give a file name, e.g. "
                                          f"{os.path.join(text, 'run.h5')}")
+    special = _special_file(text)
+    if special:
+        raise argparse.ArgumentTypeError(f"{text} is {special}, not a file to write; give a file name")
     problem = _folder_problem(os.path.dirname(text) or ".")
     if problem:
         raise argparse.ArgumentTypeError(problem)
@@ -138,6 +160,9 @@ def input_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"no such file: {text}")
     if os.path.isdir(text):
         raise argparse.ArgumentTypeError(f"{text} is a folder, not a file")
+    special = _special_file(text)
+    if special in ("a device", "a socket"):  # /dev/zero would be read without end (a pipe is fine)
+        raise argparse.ArgumentTypeError(f"{text} is {special}, not a file")
     if not os.access(text, os.R_OK):
         raise argparse.ArgumentTypeError(f"cannot read {text} (permission denied)")
     return text
@@ -190,6 +215,10 @@ def refuse_overwrite(path, overwrite: bool, what: str = "file", inputs=()) -> No
             raise UserError(f"{path} is also what this command reads; choose another output name")
     if not os.path.exists(path):
         return
+    special = _special_file(path)
+    if special:  # written beside and renamed over: the device node itself would be replaced
+        raise UserError(f"{path} is {special}, not a file; not replacing it with the {what}, even with "
+                        "--overwrite: choose a file name")
     if holds_measurements(path):
         raise UserError(f"{path} is a sail-rig run file (measured data); not replacing it with the {what}, "
                         "even with --overwrite: choose another name")

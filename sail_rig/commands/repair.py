@@ -39,8 +39,15 @@ def run(args) -> int:
     from sail_rig.errors import RunFileError
     from sail_rig.runrepair import repair
 
+    from ._common import _special_file
+
     rc = 0
     for path in args.runs:
+        special = _special_file(path)
+        if special:  # a named pipe would block the open; a device is no run file
+            print(f"sail-rig repair: error: {path}: is {special}, not a run file", file=sys.stderr)
+            rc = 2
+            continue
         try:
             print(repair(path).line())
         except RunFileError as exc:
