@@ -69,6 +69,9 @@ class PredictedAccuracy:
                 "stderr": dict(self.stderr), "fixed": list(self.fixed)}
 
 
+CRLB_BLOCK = 4096  # samples per block of the per-sample bound
+
+
 def _sample_noise(problem: Problem, x0, peaks, joints_rad, base, noise, sigma_g, efficiency, joint_noise_deg):
     """Per-sample covariance (n, 2, 2) of the weighted tangent residuals, and a description."""
     n = peaks.shape[0]
@@ -81,7 +84,10 @@ def _sample_noise(problem: Problem, x0, peaks, joints_rad, base, noise, sigma_g,
 
         s_nom = problem.measured(x0)[0]
         sg = base.sigma_g if sigma_g is None else float(sigma_g)
-        pc = crlb(base, s_nom, sigma_g=sg).peak_cov * efficiency**2  # (n, 2, 2) px^2 of (m_x1, m_y1)
+        # (n, 2, 2) px^2 of (m_x1, m_y1), in blocks: the bound renders n images and their derivatives
+        # (a 100 000-point plan took 6.6 GB at once)
+        pc = np.concatenate([crlb(base, s_nom[i:i + CRLB_BLOCK], sigma_g=sg).peak_cov
+                             for i in range(0, n, CRLB_BLOCK)]) * efficiency**2
         d = np.empty((n, 2, 2))  # d residual_i / d (mx, my), weighted
         for a, cols in enumerate(((0, 1), (2, 3))):
             dp = np.zeros(4)

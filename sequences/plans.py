@@ -151,6 +151,9 @@ def _check_plan(*, n, zeta_max_deg, n_rings, az_offset, settle_s, theta1_deg, ve
             raise ValueError(f"{name} must be three positive finite numbers (one per axis), got {np.ravel(a).tolist()}")
 
 
+TOUR_MAX_POINTS = 2000  # above it a "tour" is planned in the serpentine order (ring_survey)
+
+
 def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_offset: float = 0.0,
                 settle_s: float = 0.2, theta1_deg: float | None = 0.0, lab: LabParams | None = None,
                 order: str = "tour", velocity_deg_s=(10.0, 10.0, 20.0), acceleration_deg_s2=(20.0, 20.0, 40.0),
@@ -185,6 +188,15 @@ def ring_survey(n: int = 400, zeta_max_deg: float = 70.0, n_rings: int = 13, az_
         targets = np.asarray(stored["targets_deg"], dtype=float)
         visit = [int(i) for i in np.asarray(stored["order"])]
         info.update(solver="stored in the run file")
+    elif order == "tour" and grid.n > TOUR_MAX_POINTS:
+        # The tour's move-time matrix grows as n^2 (100 000 points: 224 GiB, a MemoryError) and LKH-3's
+        # time faster (2000 points: a minute): above the cap the serpentine order, said in the plan.
+        targets = closed
+        visit = [p.index for p in order_points(
+            [Point(index=i, ring=int(grid.ring[i]), target_deg=tuple(float(x) for x in closed[i]))
+             for i in range(grid.n)], "serpentine", v, acc, start)]
+        info.update(solver=f"serpentine: {grid.n} points are more than the tour solver takes "
+                           f"({TOUR_MAX_POINTS})")
     elif order == "tour":
         lim = None if limits_deg is None else np.radians(np.asarray(limits_deg, dtype=float))
         cands = [np.degrees(c) for c in joint_candidates(

@@ -308,3 +308,30 @@ def test_a_device_or_pipe_is_never_written_over_nor_read_as_an_input(files, caps
     out, err = capsys.readouterr()
     assert err == f"sail-rig repair: error: {fifo}: is a named pipe, not a run file\n" and "nothing to repair" in out
     assert fifo.is_fifo()
+
+
+def test_a_tour_of_more_points_than_the_solver_takes_is_planned_serpentine(monkeypatch):
+    # `plan --sim --n 100000` (an --n the survey accepts) ended in a MemoryError traceback: the tour's
+    # move-time matrix wanted 224 GiB; 2000 points took LKH-3 a minute. Above the cap: serpentine, said.
+    from sequences import plans
+
+    monkeypatch.setattr(plans, "TOUR_MAX_POINTS", 50)
+    p = plans.ring_survey(n=60, n_rings=4, order="tour")
+    assert p.order_info["solver"] == "serpentine: 60 points are more than the tour solver takes (50)"
+    assert sorted(pt.index for pt in p.points) == list(range(60))
+    ref = plans.ring_survey(n=60, n_rings=4, order="serpentine")
+    assert [pt.index for pt in p.points] == [pt.index for pt in ref.points]
+    assert plans.ring_survey(n=40, n_rings=4, order="tour").order_info["solver"] != p.order_info["solver"]
+
+
+def test_the_predicted_accuracy_of_a_large_plan_is_computed_in_blocks(monkeypatch):
+    # The per-sample CRLB rendered every image of the plan at once: 6.6 GB for 100 000 points.
+    from sail_rig import predicted_accuracy as pa
+    from sequences.plans import ring_survey
+
+    joints = ring_survey(n=40, n_rings=4, order="grid").targets_deg()
+    whole = pa.predict_calibration_accuracy(joints, n_field=200)
+    monkeypatch.setattr(pa, "CRLB_BLOCK", 7)
+    blocks = pa.predict_calibration_accuracy(joints, n_field=200)
+    assert blocks.per_sample_rms_deg == pytest.approx(whole.per_sample_rms_deg, rel=1e-12)
+    assert blocks.model_rms_deg == pytest.approx(whole.model_rms_deg, rel=1e-9)
