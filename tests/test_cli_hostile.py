@@ -285,7 +285,7 @@ def test_a_device_or_pipe_is_never_written_over_nor_read_as_an_input(files, caps
     # As root, `export RUN --csv /dev/full --overwrite` and `calibrate RUN --out /dev/full --overwrite`
     # replaced the device node with a regular file (outputs are written beside and renamed over), and
     # `survey --out FIFO --overwrite` the named pipe; `evaluate --cal /dev/zero` and `check --config
-    # /dev/zero` read without end; `repair FIFO` blocked. (A pipe stands in for the device here, and the
+    # /dev/zero` read without end; `repair FIFO` and `calibrate FIFO` blocked. (A pipe stands in for the device here, and the
     # argparse checks are tried by parsing, so that a lost check replaces nothing and reads nothing.)
     from sail_rig.cli import UserError, build_parser
     from sail_rig.commands._common import refuse_overwrite
@@ -297,7 +297,11 @@ def test_a_device_or_pipe_is_never_written_over_nor_read_as_an_input(files, caps
                          (["calibrate", str(run), "--out", str(fifo)], "is a named pipe, not a file to write"),
                          (["survey", "--sim", "--out", str(fifo), "--overwrite"], "is a named pipe, not a file to write"),
                          (["evaluate", str(run), "--cal", "/dev/zero"], "/dev/zero is a device, not a file"),
-                         (["check", "--config", "/dev/zero"], "/dev/zero is a device, not a file")]:
+                         (["check", "--config", "/dev/zero"], "/dev/zero is a device, not a file"),
+                         # a run file through a pipe: HDF5's two-line 'Illegal seek', or a blocked open
+                         (["calibrate", str(fifo)], "is a named pipe; a run file must be a regular file"),
+                         (["survey", "--resume", str(fifo)], "is a named pipe; a run file must be a regular file"),
+                         (["gui", "--sim", "--run", str(fifo)], "is a named pipe; a run file must be a regular file")]:
         with pytest.raises(SystemExit) as exc:
             build_parser().parse_args(argv)
         assert exc.value.code == 2

@@ -168,6 +168,17 @@ def input_file(text: str) -> str:
     return text
 
 
+def run_file(text: str) -> str:
+    """An argparse type: an existing run file to read; a regular file (HDF5 reads by seeking: a pipe,
+    <(...) too, failed in two lines of HDF5's, and a named pipe without a writer blocked the open)."""
+    text = input_file(text)
+    special = _special_file(text)
+    if special:
+        raise argparse.ArgumentTypeError(f"{text} is {special}; a run file must be a regular file "
+                                         "(HDF5 reads it by seeking)")
+    return text
+
+
 def input_dir(text: str) -> str:
     if not os.path.isdir(text):
         raise argparse.ArgumentTypeError(f"no such folder: {text}" if not os.path.exists(text)

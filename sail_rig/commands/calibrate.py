@@ -49,9 +49,9 @@ def add_arguments(parser):
     from sail_rig.calibration import PARAM_NAMES
     from sail_rig.ppe import METHODS
 
-    from ._common import add_overwrite, input_file, integer, number, output_file
+    from ._common import add_overwrite, input_file, integer, number, output_file, run_file
 
-    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="survey run file")
+    parser.add_argument("run", metavar="RUN.h5", type=run_file, help="survey run file")
     parser.add_argument("--json", action="store_true", help="print the result as JSON (format: docs/conventions.md)")
     parser.add_argument("--out", metavar="CAL", type=output_file, help="write the calibration file (JSON) here")
     add_overwrite(parser, "replace an existing --out file")

@@ -71,9 +71,9 @@ def usable_evaluation(args, run_data, cal):
 
 
 def add_arguments(parser):
-    from ._common import input_file, seed
+    from ._common import input_file, run_file, seed
 
-    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="evaluation run file")
+    parser.add_argument("run", metavar="RUN.h5", type=run_file, help="evaluation run file")
     parser.add_argument("--cal", required=True, metavar="CAL", type=input_file,
                         help="calibration file (from calibrate --out)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON (format: docs/conventions.md)")

@@ -25,9 +25,9 @@ Every column and variable: docs/conventions.md.
 
 
 def add_arguments(parser):
-    from ._common import add_overwrite, input_file, output_file
+    from ._common import add_overwrite, input_file, output_file, run_file
 
-    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="run file to export")
+    parser.add_argument("run", metavar="RUN.h5", type=run_file, help="run file to export")
     out = parser.add_mutually_exclusive_group(required=True)
     out.add_argument("--csv", metavar="FILE", type=output_file, help="write the samples as CSV")
     out.add_argument("--netcdf", metavar="FILE", type=output_file,

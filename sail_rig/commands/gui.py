@@ -24,7 +24,7 @@ continues it).
 
 
 def add_arguments(parser):
-    from ._common import input_dir, input_file
+    from ._common import input_dir, input_file, run_file
 
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--sim", action="store_true", help="the simulated rig (in process, moving in real time)")
@@ -33,7 +33,7 @@ def add_arguments(parser):
                         help="with --sim: run the real drivers against the wire-level emulators (default: in process)")
     parser.add_argument("--cal", metavar="CAL.json", default=None, type=input_file,
                         help="a calibration file to use from the start")
-    parser.add_argument("--run", metavar="RUN.h5", default=None, type=input_file,
+    parser.add_argument("--run", metavar="RUN.h5", default=None, type=run_file,
                         help="open this run file in the Results tab")
     parser.add_argument("--dir", default=None, type=input_dir,
                         help="folder for new run files (default: the one used last, else .)")

@@ -17,10 +17,10 @@ the same content as one PDF.
 
 
 def add_arguments(parser):
-    from ._common import add_overwrite, input_file, output_dir, seed
+    from ._common import add_overwrite, input_file, output_dir, run_file, seed
     from .evaluate import add_min_valid
 
-    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="run file to evaluate")
+    parser.add_argument("run", metavar="RUN.h5", type=run_file, help="run file to evaluate")
     parser.add_argument("--cal", required=True, metavar="CAL", type=input_file,
                         help="calibration file (from calibrate --out)")
     parser.add_argument("--out", required=True, metavar="DIR", type=output_dir,

@@ -33,14 +33,14 @@ The grid recipe, the run-file layout and the rig configuration: docs/conventions
 
 
 def add_arguments(p):
-    from ._common import input_file, integer, number, output_file, seed, text_value
+    from ._common import input_file, integer, number, output_file, run_file, seed, text_value
 
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--sim", action="store_true",
                      help="the simulated rig (in process, modelled time: a survey takes seconds)")
     src.add_argument("--config", metavar="RIG.toml", type=input_file,
                      help="the rig configuration (docs/conventions.md)")
-    src.add_argument("--resume", metavar="RUN.h5", type=input_file,
+    src.add_argument("--resume", metavar="RUN.h5", type=run_file,
                      help="continue an interrupted survey: the same plan and rig, from the file")
     p.add_argument("--out", metavar="RUN.h5", type=output_file, help="run file to write (required unless --resume)")
     p.add_argument("--n", type=integer(1, MAX_POINTS), default=400, help="number of points")
