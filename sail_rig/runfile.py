@@ -47,6 +47,7 @@ import numpy as np
 
 from sail_rig import nexus
 from sail_rig.errors import RunFileError, RunFileLocked  # noqa: F401  (re-exported)
+from sail_rig.h5lock import WRITER_WAIT_S, open_swmr_append
 from sail_rig.runlock import WriterLock, current_holder, stale_lock
 from sail_rig.runrepair import hdf5_lock_error, open_h5
 
@@ -188,18 +189,14 @@ class RunWriter:
 
     @classmethod
     def _open_for_append(cls, path: Path, lock: WriterLock) -> "RunWriter":
-        try:
-            f = open_h5(path, "a", libver="latest")  # waits out a reader's instant on HDF5's lock
+        try:  # waits out readers' instants on HDF5's lock; in SWMR mode at once (a crash leaves
+            f = open_swmr_append(path, libver="latest")  # a file a SWMR reader can copy)
         except OSError as exc:
             if hdf5_lock_error(exc):
-                raise RunFileError(path, "is open in another program that holds HDF5's file lock "
-                                   "(an HDF5 viewer, a script); close it there first") from None
+                raise RunFileError(path, f"is open in another program that holds HDF5's file lock "
+                                   f"(waited {WRITER_WAIT_S:g} s; an HDF5 viewer, a script?); close it there "
+                                   "first") from None
             raise RunFileError(path, f"cannot be opened for writing: {exc}") from None
-        try:
-            f.swmr_mode = True  # at once: from here a crash leaves a file a SWMR reader can copy
-        except BaseException:
-            f.close()
-            raise
         return cls(f, path, lock)
 
     @classmethod

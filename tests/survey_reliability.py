@@ -88,7 +88,7 @@ def kill_at_progress(path: Path, args: list[str], target: int, timeout_s: float 
                                      f"{target}: {proc.stderr.read().decode()[-300:]}")
             if time.monotonic() > deadline:
                 raise AssertionError(f"no progress to {target} points within {timeout_s:.0f} s")
-            time.sleep(0.003)
+            time.sleep(0.01)  # a busy follower (100 opens/s); the kill lands within a point of target
         proc.send_signal(signal.SIGKILL)
     finally:
         if proc.poll() is None:

@@ -11,6 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
+from sail_rig.h5lock import WRITER_WAIT_S
 from sail_rig.runfile import RunFileError, RunFileLocked, RunWriter, read_run, recover, write_minimal_run
 from sail_rig.runlock import WriterLock, current_holder, lock_path
 from sail_rig.runrepair import lookup3, repair
@@ -392,7 +393,88 @@ def test_writer_waits_out_a_brief_reader_but_not_a_viewer(tmp_path, hold, ok):
         else:
             with pytest.raises(RunFileError, match="holds HDF5's file lock"):
                 RunWriter.reopen(path)
-            assert time.monotonic() - t0 >= 1.5
+            assert time.monotonic() - t0 >= WRITER_WAIT_S
     finally:
         proc.kill()
         proc.wait()
+
+
+BUSY_POLLER = textwrap.dedent("""
+    import random, select, sys, time, h5py
+    rng = random.Random(1)
+    reads = 0
+    while not select.select([sys.stdin], [], [], 0)[0]:  # until the test closes stdin
+        try:
+            with h5py.File({path!r}, "r", swmr=True) as f:  # HDF5's shared lock while open
+                f["samples/point"][:]
+                time.sleep(rng.uniform(0.1, 0.5))
+            reads += 1
+            if reads == 1:
+                print("reading", flush=True)
+        except OSError:
+            pass  # the writer holds the lock for a moment
+        time.sleep(rng.uniform(0.001, 0.003))
+    print(reads, flush=True)
+""")
+
+
+def test_writer_gets_in_between_a_busy_pollers_reads(tmp_path):
+    # A follower that has the file open 99 % of the time, for longer than the writer's wait: the
+    # writer takes HDF5's lock in one of its pauses of 1-3 ms, and the reader reads on through SWMR.
+    # (The writer's open retried every 20 ms for 2 s, as before, failed 3 reopens in 15 against it.)
+    grid = ring_grid()
+    path = tmp_path / "run.h5"
+    with RunWriter.create(path, rings=rings_of(grid)) as w:
+        w.append(sample(0, grid))
+    proc = subprocess.Popen([sys.executable, "-c", BUSY_POLLER.format(path=str(path))],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "reading"
+        for i in range(1, 4):
+            with RunWriter.reopen(path) as w:
+                w.append(sample(i, grid))
+            time.sleep(0.05)
+        proc.stdin.close()
+        assert proc.wait(timeout=30) == 0 and int(proc.stdout.read()) >= 3
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert read_run(path).n == 4
+
+
+def test_a_lock_wait_given_up_leaves_no_lock_behind(tmp_path):
+    import fcntl
+
+    from sail_rig.h5lock import flock_within
+
+    path = tmp_path / "f"
+    path.write_bytes(b"x")
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import fcntl, os, time
+        fd = os.open({str(path)!r}, os.O_RDONLY)
+        fcntl.flock(fd, fcntl.LOCK_SH)
+        print("held", flush=True)
+        time.sleep(1.0)
+    """)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        fd = os.open(path, os.O_RDWR)
+        t0 = time.monotonic()
+        assert not flock_within(fd, 0.2) and time.monotonic() - t0 >= 0.2
+        os.close(fd)
+        holder.wait(timeout=30)
+        # the waiter given up was granted the lock once the holder let go, and gave it back
+        fd = os.open(path, os.O_RDWR)
+        deadline = time.monotonic() + 5
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                assert time.monotonic() < deadline, "the abandoned waiter kept the lock"
+                time.sleep(0.01)
+        os.close(fd)
+    finally:
+        holder.kill()
+        holder.wait()
