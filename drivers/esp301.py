@@ -8,7 +8,19 @@ Wire rules (docs/protocols.md section 2): the host ends a line with CR, the
 controller answers each query with one line ending CR LF; several commands
 share a line separated by ``;``.  The driver appends ``TB?`` to every line
 holding a command that can fail and raises ``AxisError`` for a non-zero
-code; every read has a timeout; queries are retried (bounded), moves never.
+code; every read has a timeout; queries are retried (bounded, per reply line), moves never.
+
+Retries (docs/protocols.md section 4).  A line of k queries is answered by k lines.
+A line that arrives garbled, or a short answer (a line lost), costs only the
+replies that cannot be placed: every reply that arrived and fits where it
+stands is kept (a short answer is placed by the replies' forms: ``TB?``'s
+``code, time, text`` fits nowhere else), and only the queries left unanswered
+are asked again, each with its own budget of ``retries``.  ``TB?`` and ``TE?``
+are never asked again: each read removes an entry from the controller's error
+FIFO, so their lost answer is ``LOST``, and what it would have said is read
+from the state instead (the move watcher's ``MD?``/``TP?``, a setting read
+back).  After any fault the link is resynchronised (``VE?``) before anything
+else is asked.
 
 Power-up (docs/protocols.md section 2): motors off, positions 0, software limits and
 speeds lost.  The driver reads ``nMO?`` with the start positions of every move
@@ -21,6 +33,7 @@ is off is an error on the controller).  A port that cannot be used raises
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from dataclasses import dataclass
@@ -42,6 +55,9 @@ class Command:
     can_fail: bool = False   # check the error FIFO after it
     parse: Callable[[str], object] | None = None
     axis: bool = True        # takes an axis number
+    pops: bool = False       # a query that removes what it reads (the error FIFO): never asked twice
+    verify: str | None = None  # the query reading back what this command sets (its TB? answer lost)
+    expect: object = None    # what ``verify`` reads once the command took effect (None: its parameter)
 
 
 def _tb(text: str) -> tuple[int, int, str]:
@@ -56,23 +72,23 @@ COMMANDS: dict[str, Command] = {
     "actual":        Command("{n}TP?", query=True, parse=float),
     "desired":       Command("{n}DP?", query=True, parse=float),
     "motion_done":   Command("{n}MD?", query=True, parse=int),
-    "motor_on":      Command("{n}MO", can_fail=True),
-    "motor_off":     Command("{n}MF", can_fail=True),
+    "motor_on":      Command("{n}MO", can_fail=True, verify="motor_state", expect=1),
+    "motor_off":     Command("{n}MF", can_fail=True, verify="motor_state", expect=0),
     "motor_state":   Command("{n}MO?", query=True, parse=int),
     "home":          Command("{n}OR{v:d}", can_fail=True),
     "stop":          Command("{n}ST", can_fail=True),
     "abort":         Command("AB", axis=False),
-    "set_velocity":  Command("{n}VA{v:.4f}", can_fail=True),
+    "set_velocity":  Command("{n}VA{v:.4f}", can_fail=True, verify="velocity"),
     "velocity":      Command("{n}VA?", query=True, parse=float),
-    "set_accel":     Command("{n}AC{v:.4f}", can_fail=True),
+    "set_accel":     Command("{n}AC{v:.4f}", can_fail=True, verify="accel"),
     "accel":         Command("{n}AC?", query=True, parse=float),
-    "set_left":      Command("{n}SL{v:.4f}", can_fail=True),
+    "set_left":      Command("{n}SL{v:.4f}", can_fail=True, verify="left_limit"),
     "left_limit":    Command("{n}SL?", query=True, parse=float),
-    "set_right":     Command("{n}SR{v:.4f}", can_fail=True),
+    "set_right":     Command("{n}SR{v:.4f}", can_fail=True, verify="right_limit"),
     "right_limit":   Command("{n}SR?", query=True, parse=float),
     "units":         Command("{n}SN?", query=True, parse=int),
-    "error_code":    Command("TE?", query=True, parse=int, axis=False),
-    "error":         Command("TB?", query=True, parse=_tb, axis=False),
+    "error_code":    Command("TE?", query=True, parse=int, axis=False, pops=True),
+    "error":         Command("TB?", query=True, parse=_tb, axis=False, pops=True),
     "version":       Command("VE?", query=True, parse=str, axis=False),
     "ident":         Command("{n}ID?", query=True, parse=str),
 }
@@ -80,6 +96,17 @@ COMMANDS: dict[str, Command] = {
 UNIT_DEGREE = 7
 MAX_LINE = 80
 NO_ERROR = "NO ERROR DETECTED"
+VERSION_MARK = b"SP30"  # in every VE? answer ("ESP301 ..."), even with its first byte garbled
+RESYNC_MIN_S = 0.5  # a resync waits at least this long for its VE? answer (a loaded host is slow)
+
+
+class _Lost:
+    def __repr__(self) -> str:
+        return "LOST"
+
+
+LOST = _Lost()  # the answer to a TB?/TE? that did not arrive: the entry it removed is gone
+_BAD = object()  # a reply slot not answered usably in this attempt
 
 # General codes 1..99; axis codes are 100 * axis + code.
 ERRORS: dict[int, str] = {
@@ -126,7 +153,9 @@ class Esp301Stage(PolledStage):
                          velocity_deg_s, acceleration_deg_s2, settle_s, settings)
         self.axis_numbers = tuple(int(n) for n in axis_numbers)
         self.timeout_s, self.retries, self.home_mode = float(timeout_s), int(retries), int(home_mode)
-        self.retry_count = 0  # queries re-sent so far (the sequencer records them per point)
+        self.retry_count = 0  # query lines re-sent so far (the sequencer records them per point)
+        self.lost_error_reports = 0  # TB? answers lost on the line (the state was checked instead)
+        self._in_sync = True  # False after a fault until a resync's VE? answer came back
         self.version = ""
         self.baudrate = int(baudrate)
         self.port_name = port if isinstance(port, str) else str(getattr(port, "port", None) or "<injected port>")
@@ -168,66 +197,155 @@ class Esp301Stage(PolledStage):
             except Exception as exc:  # serial.SerialException, OSError, write timeout
                 raise PortError(DEVICE, self.port_name, "write failed", os_error_cause(exc) or str(exc)) from None
 
-    def _readline(self) -> str:
+    def _read_raw(self) -> bytes:
+        """One line as it came (DeviceTimeout if it did not end within the timeout)."""
         try:
             raw = self.port.read_until(b"\n")
         except Exception as exc:
             raise PortError(DEVICE, self.port_name, "read failed", os_error_cause(exc) or str(exc)) from None
         if not raw.endswith(b"\n"):
             raise DeviceTimeout(f"no reply within {self.timeout_s} s (got {raw!r})")
-        try:
-            return raw.decode("ascii").strip()
-        except UnicodeDecodeError:
-            raise ProtocolError(f"garbled reply {raw!r}") from None
+        return raw
 
-    def _resync(self) -> None:
-        """After a failed read: flush, then ask ``VE?`` and discard every line up to its answer.
+    @property
+    def resync_window_s(self) -> float:
+        return max(2 * self.timeout_s, RESYNC_MIN_S)
 
-        Replies come back in order, so a late answer to the failed query is read
-        and dropped here instead of being taken for the answer to the retry.
-        """
+    def _resync(self) -> bool:
+        """After a fault: flush, then ask ``VE?`` and discard every line up to its answer; True once
+        the link is in step again.
+
+        Replies come back in order, so a late answer to the failed line is read and dropped here
+        instead of being taken for the answer to the next one.  Not answered within
+        ``resync_window_s``, the link stays out of step and the next exchange resynchronises
+        first; a late ``VE?`` answer is recognised and skipped wherever it turns up."""
         try:
             self.port.reset_input_buffer()
             self._write(render("version"))
-            deadline = time.monotonic() + 2 * self.timeout_s
+            deadline = time.monotonic() + self.resync_window_s
             while time.monotonic() < deadline:
-                if b"ESP30" in self.port.read_until(b"\n"):
-                    return
+                if VERSION_MARK in self.port.read_until(b"\n"):
+                    self._in_sync = True
+                    return True
         except Exception:
             pass
+        self._in_sync = False
+        return False
 
-    def _transact(self, line: str, parsers: list) -> list:
+    def _exchange(self, line: str, names: list[str]) -> tuple[list, list, int]:
+        """Send ``line`` and read one reply per query ``names``: per query its parsed value, or
+        ``_BAD`` with the error (garbled, or not to be placed in a short answer), and how many
+        lines were lost or garbled."""
+        cmds = [COMMANDS[name] for name in names]
         self._write(line)
-        out = []
-        for p in parsers:
-            text = self._readline()
+        lines: list = []  # text as received, or the ProtocolError of a garbled line
+        short: DeviceError | None = None
+        while len(lines) < len(cmds):
             try:
-                out.append(p(text))
+                raw = self._read_raw()
+            except DeviceTimeout as exc:
+                short = exc
+                break
+            if VERSION_MARK in raw and names[len(lines)] != "version":
+                continue  # a late answer to an earlier resync's VE?, not a reply to this line
+            try:
+                lines.append(raw.decode("ascii").strip())
+            except UnicodeDecodeError:
+                lines.append(ProtocolError(f"garbled reply {raw!r}"))
+        values, errors = [_BAD] * len(cmds), [None] * len(cmds)
+
+        def parsed(text, k):
+            try:
+                return cmds[k].parse(text)
             except (ValueError, TypeError):
-                raise ProtocolError(f"cannot parse reply {text!r} to {line!r}") from None
-        return out
+                return _BAD
+
+        if short is None:  # every reply where it stands
+            for k, text in enumerate(lines):
+                if isinstance(text, ProtocolError):
+                    errors[k] = text
+                    continue
+                v = parsed(text, k)
+                if v is _BAD:  # a reply of the wrong form: the lines are not where they seem
+                    exc = ProtocolError(f"cannot parse reply {text!r} to {line!r}")
+                    return [_BAD] * len(cmds), [exc] * len(cmds), len(cmds)
+                values[k] = v
+            return values, errors, sum(e is not None for e in errors)
+        # A short answer: a line was lost (or is late).  Keep the replies that stand at the same
+        # query in every placement that fits their forms.
+        fits = [[isinstance(t, ProtocolError) or parsed(t, k) is not _BAD for k in range(len(cmds))]
+                for t in lines]
+        placements = [c for c in itertools.combinations(range(len(cmds)), len(lines))
+                      if all(fits[j][k] for j, k in enumerate(c))]
+        for k in range(len(cmds)):
+            errors[k] = short
+            at = {c.index(k) if k in c else None for c in placements}
+            if len(at) == 1 and None not in at:
+                j = at.pop()
+                if not isinstance(lines[j], ProtocolError):
+                    values[k], errors[k] = parsed(lines[j], k), None
+        return values, errors, len(cmds) - len(lines) + sum(isinstance(t, ProtocolError) for t in lines)
 
     def query(self, cmds: list[tuple[str, int | None]], retries: int | None = None) -> list:
-        """Queries only (retried ``retries`` times, default the driver's):
-        ``[("actual", 1), ("error", None)]`` -> parsed replies."""
-        parts, parsers = [], []
-        for name, n in cmds:
-            c = COMMANDS[name]
-            assert c.query, name
-            parts.append(render(name, n))
-            parsers.append(c.parse)
-        line = self._line(parts)
-        last: DeviceError | None = None
+        """Queries only: ``[("actual", 1), ("error", None)]`` -> parsed replies, one line on the wire.
+
+        A reply lost or garbled is asked again (after a resync) on one line with the other
+        unanswered ones; every reply that arrived is kept.  Each reply has ``retries`` (default the
+        driver's) of its own, and each line lost or garbled is charged to the replies it may have
+        been: a line lost among three ``MD?`` answers that cannot be told apart costs each a third
+        (so a line of k queries is sent at most ``k * (retries + 1)`` times).  A ``TB?``/``TE?``
+        answer that did not arrive is ``LOST`` (never asked again).  When a reply's retries run out,
+        or ``retries + 1`` resyncs in a row go unanswered, the error is raised with the replies that
+        did arrive as ``exc.replies`` (``None`` where not answered)."""
+        names = [name for name, _ in cmds]
+        for name in names:
+            assert COMMANDS[name].query, name
+        parts = [render(name, n) for name, n in cmds]
+        self._line(parts)  # refused before anything is sent
+        budget = self.retries if retries is None else retries
+        out: list = [_BAD] * len(parts)
+        fails = [0.0] * len(parts)  # retries spent per reply (shares of the lines lost)
+        last: list[DeviceError | None] = [None] * len(parts)
+        unsynced = 0  # resyncs in a row that went unanswered
+        sent = 0
+
+        def fail(exc: DeviceError | None) -> DeviceError:
+            exc = exc or DeviceTimeout(f"no answer to VE? within {self.resync_window_s:g} s "
+                                       "(resynchronising after a fault)")
+            exc.replies = [None if v is _BAD else v for v in out]
+            return exc
+
         with self._io:
-            for _ in range((self.retries if retries is None else retries) + 1):
-                try:
-                    return self._transact(line, parsers)
-                except (DeviceTimeout, ProtocolError) as exc:
-                    last = exc
+            while True:
+                todo = [k for k, v in enumerate(out) if v is _BAD]
+                if not todo:
+                    return out
+                if not (self._in_sync or self._resync()):  # not in step: nothing sent
+                    unsynced += 1
+                    if unsynced > budget:
+                        raise fail(next((last[k] for k in todo if last[k] is not None), None))
+                    continue
+                unsynced = 0
+                if sent:
                     self.retry_count += 1
-                    self._resync()
-        assert last is not None
-        raise last
+                sent += 1
+                values, errors, bad = self._exchange(self._line([parts[k] for k in todo]), [names[k] for k in todo])
+                owed = []
+                for k, v, e in zip(todo, values, errors):
+                    if v is not _BAD:
+                        out[k] = v
+                        continue
+                    self._in_sync = False
+                    last[k] = e or last[k]
+                    if COMMANDS[names[k]].pops:
+                        out[k] = LOST  # it removed an entry we did not get: asking again reads the next
+                    else:
+                        owed.append(k)
+                for k in owed:
+                    fails[k] += min(1.0, max(bad, 1) / len(owed))
+                spent = [k for k in owed if fails[k] > budget + 1e-9]
+                if spent:
+                    raise fail(last[spent[0]])
 
     @staticmethod
     def _line(parts: list[str]) -> str:
@@ -237,7 +355,14 @@ class Esp301Stage(PolledStage):
         return line
 
     def command(self, cmds: list[tuple[str, int | None, object]]) -> None:
-        """Non-query commands, sent once (never retried); the error FIFO is read after them."""
+        """Non-query commands, sent once (never retried); the error FIFO is read after them.
+
+        If the answer to that ``TB?`` is lost, ``TB?`` is not asked again (it would remove the
+        next entry, and a 0 there says nothing about these commands).  A resync follows: its
+        ``VE?`` answered, the controller has read the line (it works in order), and the state the
+        commands set is read back (``verify`` in ``COMMANDS``; a move's or a home's outcome is the
+        move watcher's to check: motion done, position at target).  ``VE?`` unanswered too, the
+        link is down: ``DeviceTimeout`` (a failed stop is then followed by an abort)."""
         parts = [render(name, n, v) for name, n, v in cmds]
         check = any(COMMANDS[name].can_fail for name, _, _ in cmds)
         with self._io:
@@ -245,12 +370,34 @@ class Esp301Stage(PolledStage):
                 self._write(self._line(parts))
                 return
             line = self._line(parts + ["TB?"])
-            try:
-                (err,) = self._transact(line, [_tb])
-            except (DeviceTimeout, ProtocolError):
-                self._resync()
-                (err,) = self.query([("error", None)])  # a query: retried
+            if not self._in_sync:
+                self._resync()  # best effort: the command goes out either way (it may be a stop)
+            (err,), _, _ = self._exchange(line, ["error"])
+            if err is _BAD:
+                self.retry_count += 1
+                self.lost_error_reports += 1
+                if not self._resync():
+                    raise DeviceTimeout(f"no answer to {line!r}, nor to VE? after it within "
+                                        f"{self.resync_window_s:g} s (the link is down?)")
+                self._verify(cmds)
+                return
         self._raise_error(err)
+
+    def _verify(self, cmds: list[tuple[str, int | None, object]]) -> None:
+        """Read back what ``cmds`` set (their error report was lost); AxisError if not in effect."""
+        checks = [(name, n, v) for name, n, v in cmds if COMMANDS[name].verify]
+        if not checks:
+            return
+        for k in range(0, len(checks), 4):  # lines under 80 characters
+            part = checks[k:k + 4]
+            got = self.query([(COMMANDS[name].verify, n) for name, n, _ in part])
+            for (name, n, v), g in zip(part, got):
+                want = COMMANDS[name].expect if COMMANDS[name].expect is not None else v
+                if abs(float(g) - float(want)) > 1e-3 * max(1.0, abs(float(want))):
+                    axis = self.names[self.axis_numbers.index(n)] if n in self.axis_numbers else str(n)
+                    raise AxisError(axis, 0, f"{render(name, n, v)} not in effect: "
+                                             f"{render(COMMANDS[name].verify, n)} reads {g} (the controller's "
+                                             "error report for that line was lost on the line)")
 
     def _raise_error(self, err: tuple[int, int, str]) -> None:
         code, _, msg = err
@@ -271,6 +418,9 @@ class Esp301Stage(PolledStage):
         out = []
         for _ in range(10):
             (err,) = self.query([("error", None)])
+            if err is LOST:  # that entry is gone; the rest are still there
+                self.lost_error_reports += 1
+                continue
             if err[0] == 0:
                 break
             out.append(err)
@@ -364,8 +514,17 @@ class Esp301Stage(PolledStage):
         self.command([("home", n, self.home_mode) for n in self.axis_numbers])
 
     def _hw_poll(self) -> np.ndarray:
-        res = self.query([("motion_done", n) for n in self.axis_numbers] + [("error", None)])
-        self._raise_error(res[-1])
+        try:
+            res = self.query([("motion_done", n) for n in self.axis_numbers] + [("error", None)])
+        except (DeviceTimeout, ProtocolError) as exc:
+            err = (getattr(exc, "replies", None) or [None])[-1]
+            if isinstance(err, tuple) and err[0] != 0:
+                self._raise_error(err)  # the controller's report arrived: that is the news
+            raise
+        if res[-1] is LOST:  # an axis fault it may have held shows in MD?/TP?, which the watcher checks
+            self.lost_error_reports += 1
+        else:
+            self._raise_error(res[-1])
         return np.array([r == 1 for r in res[:-1]])
 
     def _hw_actual(self) -> np.ndarray:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from drivers.errors import AxisError, DeviceTimeout, LimitError, NotReadyError, PositionLost, ProtocolError
-from drivers.esp301 import COMMANDS, Esp301Stage, render
+from drivers.esp301 import COMMANDS, NO_ERROR, Esp301Stage, render
 from drivers.stage import AxisLimits
 from stage_fakes import ScriptedPort
 
@@ -113,10 +113,10 @@ def test_stale_reply_is_dropped_by_resync():
 
 
 def test_query_retried_after_garbled_reply():
-    stage, port = make([("1TP?;2TP?;3TP?\r", b"\xb1.0\r\n2.0\r\n3.0\r\n"), RESYNC,
-                        ("1TP?;2TP?;3TP?\r", "1.0\r\n2.0\r\n3.0\r\n")])
+    # the garbled reply is asked again alone, after a resync; the replies that arrived are kept
+    stage, port = make([("1TP?;2TP?;3TP?\r", b"\xb1.0\r\n2.0\r\n3.0\r\n"), RESYNC, ("1TP?\r", "1.0\r\n")])
     np.testing.assert_allclose(stage.actual_deg(), [1, 2, 3])
-    assert port.done()
+    assert port.done() and stage.retry_count == 1
 
 
 def test_query_retried_after_missing_reply():
@@ -124,25 +124,161 @@ def test_query_retried_after_missing_reply():
     assert stage.query([("version", None)]) == ["ESP301"]
 
 
+def test_short_answer_keeps_the_replies_its_forms_place():
+    # one MD? line lost: TB?'s answer can only be the last line (kept: asking TB? again would read the
+    # next FIFO entry); which MD? was lost cannot be told, so the three are asked again
+    stage, port = make([("1MD?;2MD?;3MD?;TB?\r", "1\r\n0\r\n" + OK), RESYNC, ("1MD?;2MD?;3MD?\r", "1\r\n0\r\n1\r\n")])
+    assert stage.query([("motion_done", n) for n in (1, 2, 3)] + [("error", None)]) == \
+        [1, 0, 1, (0, 451322, "NO ERROR DETECTED")]
+    assert port.done()
+    # positions and motor states differ in form: a lost MO? line costs only the MO? queries
+    stage, port = make([(START_Q, "1.0000\r\n2.0000\r\n3.0000\r\n1\r\n1\r\n"), RESYNC,
+                        (MO_Q, ON3)])
+    assert stage.query([("actual", n) for n in (1, 2, 3)] + [("motor_state", n) for n in (1, 2, 3)]) == \
+        [1.0, 2.0, 3.0, 1, 1, 1]
+    assert port.done()
+
+
+def test_lost_error_report_in_a_poll_is_not_asked_again():
+    garbled = b"\xb0, 1, NO ERROR DETECTED\r\n"
+    stage, port = make([("1MD?;2MD?;3MD?;TB?\r", b"1\r\n1\r\n0\r\n" + garbled),
+                        RESYNC, ("1TP?;2TP?;3TP?\r", "1.0\r\n2.0\r\n3.0\r\n")])
+    assert stage._hw_poll().tolist() == [True, True, False] and stage.lost_error_reports == 1
+    np.testing.assert_allclose(stage.actual_deg(), [1, 2, 3])  # resynchronised first
+    assert port.done()
+
+
+def test_error_report_that_arrived_is_raised_even_when_the_poll_fails():
+    stage, port = make([("1MD?;2MD?;3MD?;TB?\r", b"\xb1\r\n1\r\n0\r\n204, 5, POSITIVE HARDWARE LIMIT DETECTED\r\n"),
+                        RESYNC, ("1MD?\r", "")], retries=1)
+    with pytest.raises(AxisError) as ei:
+        stage._hw_poll()
+    assert ei.value.code == 204 and port.done()
+
+
 def test_query_retries_are_bounded():
-    stage, port = make([("1TP?\r", ""), RESYNC] * 3, retries=2)
+    stage, port = make([("1TP?\r", ""), RESYNC] * 2 + [("1TP?\r", "")], retries=2)
     with pytest.raises(DeviceTimeout):
         stage.query([("actual", 1)])
-    assert port.sent.count(b"1TP?\r") == 3
+    assert port.sent.count(b"1TP?\r") == 3 and port.done()
+    # the next exchange resynchronises first
+    port.script.extend((a.encode(), b.encode()) for a, b in [RESYNC, ("1TP?\r", "4.0\r\n")])
+    assert stage.query([("actual", 1)]) == [4.0] and port.done()
+
+
+def test_each_reply_has_its_own_retries():
+    # retries=1: line 2 garbled twice runs out, line 1 garbled once does not; the error names line 2's
+    # reply and carries what did arrive
+    stage, port = make([("1TP?;2TP?;3TP?\r", b"\xb1.0\r\n\xb2.0\r\n3.0\r\n"), RESYNC,
+                        ("1TP?;2TP?\r", b"1.0\r\n\xb2.0\r\n")], retries=1)
+    with pytest.raises(ProtocolError, match=r"garbled reply b'\\xb2") as ei:
+        stage.actual_deg()
+    assert ei.value.replies == [1.0, None, 3.0] and port.done()
+
+
+def test_a_line_lost_among_replies_that_look_alike_costs_each_a_share():
+    # retries=1: one MD? answer lost twice among three that cannot be told apart costs each 2/3 of
+    # its one retry, not two retries (a whole-line count gave up here: issue 18, seed 3)
+    poll = [("motion_done", n) for n in (1, 2, 3)] + [("error", None)]
+    stage, port = make([("1MD?;2MD?;3MD?;TB?\r", "1\r\n0\r\n" + OK), RESYNC,
+                        ("1MD?;2MD?;3MD?\r", "1\r\n0\r\n"), RESYNC,
+                        ("1MD?;2MD?;3MD?\r", "1\r\n0\r\n1\r\n")], retries=1)
+    assert stage.query(poll) == [1, 0, 1, (0, 451322, NO_ERROR)] and stage.retry_count == 2
+    assert port.done()
+    # a reply that is lost every time still runs out: its own line garbled twice
+    stage, port = make([("1MD?;2MD?;3MD?;TB?\r", b"1\r\n\xb0\r\n1\r\n" + OK.encode()), RESYNC,
+                        ("2MD?\r", b"\xb0\r\n")], retries=1)
+    with pytest.raises(ProtocolError) as ei:
+        stage.query(poll)
+    assert ei.value.replies == [1, None, 1, (0, 451322, NO_ERROR)] and port.done()
+
+
+def test_resyncs_unanswered_in_a_row_are_bounded():
+    # the link goes quiet: 1TP? is sent once, then only VE? until retries + 1 of them went unanswered
+    stage, port = make([("1TP?\r", ""), ("VE?\r", ""), ("VE?\r", ""), ("VE?\r", "")], retries=2)
+    with pytest.raises(DeviceTimeout, match="no reply within"):
+        stage.query([("actual", 1)])
+    assert port.done() and port.sent.count(b"1TP?\r") == 1
+
+
+def test_late_resync_answer_is_skipped_where_it_turns_up():
+    # the first resync's VE? answer comes too late; the second resync takes it for its own, and its
+    # own answer then arrives before the reply to the query: recognised and skipped
+    version = "ESP301 Version 3.0.1\r\n"
+    stage, port = make([("1TP?\r", ""), ("VE?\r", ""), ("VE?\r", version + version), ("1TP?\r", "1.0\r\n")])
+    assert stage.query([("actual", 1)]) == [1.0] and port.done()
 
 
 def test_unparsable_reply_is_a_protocol_error_after_retries():
-    stage, port = make([("1TP?\r", "hello\r\n"), RESYNC] * 2, retries=1)
+    stage, port = make([("1TP?\r", "hello\r\n"), RESYNC, ("1TP?\r", "hello\r\n")], retries=1)
     with pytest.raises(ProtocolError):
         stage.query([("actual", 1)])
+    assert port.done()
 
 
-def test_move_is_never_retried_only_the_error_query():
-    # the reply to the move line's TB? is lost: the driver asks TB? again, never resends PA
-    stage, port = make([("1PA1.0000;TB?\r", ""), RESYNC, ("TB?\r", OK)], axis_numbers=(1,), names=("X",),
-                       limits=[AxisLimits(-5, 5)], velocity_deg_s=[1], acceleration_deg_s2=[1])
+def test_move_is_never_retried_nor_its_lost_error_report_asked_again():
+    # the reply to the move line's TB? is lost: PA is never sent twice, and TB? is not asked again
+    # (it would read the next FIFO entry, and a 0 there says nothing about the move): the watcher's
+    # MD?/TP? decide (a refused move ends far from its target); the link is resynchronised first
+    stage, port = make([("1PA1.0000;TB?\r", ""), RESYNC, ("1MD?;TB?\r", "1\r\n" + OK)], axis_numbers=(1,),
+                       names=("X",), limits=[AxisLimits(-5, 5)], velocity_deg_s=[1], acceleration_deg_s2=[1])
     stage.command([("move_abs", 1, 1.0)])
-    assert [s for s in port.sent if b"PA" in s] == [b"1PA1.0000;TB?\r"]
+    assert [s for s in port.sent if b"PA" in s] == [b"1PA1.0000;TB?\r"] and stage.lost_error_reports == 1
+    assert stage._hw_poll().tolist() == [True] and port.done()
+
+
+def test_lost_error_report_of_settings_is_checked_by_reading_them_back():
+    line = "1VA5.0000;2VA6.0000;3VA7.2500;TB?\r"
+    stage, port = make([(line, ""), RESYNC, ("1VA?;2VA?;3VA?\r", "5.0000\r\n6.0000\r\n7.2500\r\n")])
+    stage.set_velocity([5, 6, 7.25])
+    assert port.done() and list(stage.velocity_deg_s()) == [5, 6, 7.25]
+    stage, port = make([(line, ""), RESYNC, ("1VA?;2VA?;3VA?\r", "5.0000\r\n20.0000\r\n7.2500\r\n")])
+    with pytest.raises(AxisError, match=r"2VA6.0000 not in effect: 2VA\? reads 20.0") as ei:
+        stage.set_velocity([5, 6, 7.25])
+    assert ei.value.axis == "Y" and port.done()
+    # motors off: MO? must read 0
+    stage, port = make([("1MF;2MF;3MF;TB?\r", b"\xb0, 1, NO ERROR DETECTED\r\n"), RESYNC, (MO_Q, OFF3)])
+    stage.disable()
+    assert port.done()
+
+
+def test_lost_error_report_of_motor_on_is_checked_by_reading_the_motors():
+    # the answer to 1MO;2MO;3MO's TB? is lost; MO? says axis 2 did not come on: an error naming it
+    stage, port = make([("1MO;2MO;3MO;TB?\r", ""), RESYNC, (MO_Q, "1\r\n0\r\n1\r\n")])
+    with pytest.raises(AxisError, match=r"2MO not in effect: 2MO\? reads 0") as ei:
+        stage.enable()
+    assert ei.value.axis == "Y" and port.done()
+
+
+def test_lost_error_report_and_no_answer_to_the_resync_is_a_link_down():
+    stage, port = make([("1PA1.0000;TB?\r", ""), ("VE?\r", "")], axis_numbers=(1,), names=("X",))
+    with pytest.raises(DeviceTimeout, match="link is down"):
+        stage.command([("move_abs", 1, 1.0)])
+    assert port.done() and [s for s in port.sent if b"PA" in s] == [b"1PA1.0000;TB?\r"]
+
+
+def test_read_errors_goes_on_past_a_lost_entry():
+    # the first entry's answer is garbled: it is gone from the FIFO; the next read (after a resync)
+    # gets the next entry, and the FIFO is read until it says no error
+    stage, port = make([("TB?\r", b"\xb1\x30\x35, 3, NEGATIVE HARDWARE LIMIT DETECTED\r\n"), RESYNC,
+                        ("TB?\r", "104, 9, POSITIVE HARDWARE LIMIT DETECTED\r\n"), ("TB?\r", OK)])
+    assert stage.read_errors() == [(104, 9, "POSITIVE HARDWARE LIMIT DETECTED")]
+    assert stage.lost_error_reports == 1 and port.done()
+
+
+def test_refused_move_whose_error_report_is_lost_fails_off_target():
+    # the controller refused 1PA1 (its report lost on the line, and gone from the FIFO): the poll says
+    # done, no error; the table stands where it started: the watcher fails the move and stops the axis
+    stage, port = make([(START_Q.replace("2TP?;3TP?;", "").replace(";2MO?;3MO?", ""), "0.0000\r\n1\r\n"),
+                        ("1PA1.0000;TB?\r", ""), RESYNC,
+                        ("1MD?;TB?\r", "1\r\n" + OK), ("1TP?\r", "0.0000\r\n"),
+                        ("1MO?\r", "1\r\n"), ("1MO?\r", "1\r\n"), ("1ST;TB?\r", OK)],
+                       axis_numbers=(1,), names=("X",), limits=[AxisLimits(-5, 5)],
+                       velocity_deg_s=[1], acceleration_deg_s2=[1])
+    st = stage.move([1.0])
+    with pytest.raises(AxisError, match="stopped at 0.0000 deg, target 1.0000 deg"):
+        st.wait(5)
+    assert stage.lost_error_reports == 1 and port.done()
 
 
 def test_limit_refused_before_any_byte():

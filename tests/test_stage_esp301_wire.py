@@ -312,3 +312,29 @@ def test_close_during_move_stops_it(rig):
     with pytest.raises(MoveCancelled):
         status.wait(5)
     assert any("ST" in l for l in emu.received[-3:])
+
+
+def test_moves_on_a_noisy_line_complete_and_no_move_is_sent_twice():
+    # 5 % of reply lines dropped or garbled (seed 3: the survey that failed with whole-line retries,
+    # four attempts of a 4-line poll in a row each losing a line); retries = 3 per reply
+    from sim_backends.esp301_emulator import WireFaults
+
+    emu = Esp301Emulator(fast_model(), faults=WireFaults(drop_p=0.025, garble_p=0.025, seed=3))
+    targets = [[5.0 * k, -3.0 * k, 2.0 * k] for k in range(1, 13)]
+    with PtyServer(emu) as server:
+        st = Esp301Stage(server.url, timeout_s=0.15, retries=3, velocity_deg_s=[100] * 3,
+                         acceleration_deg_s2=[400] * 3, settle_s=0.0, limits=[AxisLimits(-170, 170)] * 3,
+                         settings=MotionSettings(poll_interval_s=0.02, timeout_margin_s=2.0))
+        try:
+            st.enable()
+            n0 = len(emu.received)
+            for t in targets:
+                status = st.move(t)
+                status.wait(10)
+                assert status.success
+                np.testing.assert_allclose(emu.model.actual_deg() - emu.zero, t, atol=0.05)
+        finally:
+            st.close()
+    moves = [line for line in emu.received[n0:] if "PA" in line]
+    assert len(moves) == len(targets)  # never re-sent, whatever was lost
+    assert emu.faults.injected >= 10 and st.retry_count > 0
