@@ -98,6 +98,36 @@ def probe_open(port: str, timeout_s: float) -> None:
                         os_error_cause(exc) or str(exc)) from None
 
 
+def _serial_client_class():
+    """pymodbus's RTU client, writing through ``drivers.serialio.write_all``: pyserial's own write
+    reports a timeout when the thread wakes late after the last byte went out, which pymodbus turns
+    into ``ConnectionException`` ("[Connection]") for a request the drive did get (a flake under
+    load: a write after a read retry failing the survey)."""
+    import serial
+    from pymodbus.client import ModbusSerialClient
+    from pymodbus.exceptions import ConnectionException
+
+    from drivers.serialio import write_all
+
+    class SerialClient(ModbusSerialClient):
+        def send(self, request: bytes, addr: tuple | None = None) -> int:
+            if not self.socket:
+                raise ConnectionException(str(self))
+            if not request:
+                return 0
+            try:
+                if waiting := self.socket.in_waiting:  # as pymodbus: drop what a late reply left
+                    self.socket.read(waiting)
+                return write_all(self.socket, request, self.comm_params.timeout_connect)
+            except serial.SerialTimeoutException:  # the line did not take the bytes in time
+                raise ConnectionException(str(self)) from None
+            except OSError:
+                self.close()
+                raise ConnectionException(str(self)) from None
+
+    return SerialClient
+
+
 class AzModbusStage(PolledStage):
     def __init__(self, port, *, baudrate: int = 19200, parity: str = "N", timeout_s: float = 0.5,
                  retries: int = 2, stations: Sequence[int] = (1, 2, 3),
@@ -124,14 +154,14 @@ class AzModbusStage(PolledStage):
         self.port_name = port if isinstance(port, str) else "<injected client>"
         if isinstance(port, str):
             probe_open(port, timeout_s)
-            from pymodbus.client import ModbusSerialClient, ModbusTcpClient
+            from pymodbus.client import ModbusTcpClient
             from pymodbus.framer import FramerType
 
             tcp = _is_tcp(port)
             if tcp:
                 self.client = ModbusTcpClient(tcp[0], port=tcp[1], timeout=timeout_s, retries=0)
             else:
-                self.client = ModbusSerialClient(port, framer=FramerType.RTU, baudrate=baudrate,
+                self.client = _serial_client_class()(port, framer=FramerType.RTU, baudrate=baudrate,
                                                  bytesize=8, parity=parity, stopbits=1,
                                                  timeout=timeout_s, retries=0)
         else:

@@ -43,6 +43,7 @@ import numpy as np
 
 from drivers.errors import (AxisError, DeviceError, DeviceTimeout, NotReadyError, PortError, ProtocolError,
                             os_error_cause)
+from drivers.serialio import write_all
 from drivers.stage import AXIS_NAMES, AxisLimits, HwAxis, MotionSettings, PolledStage, axis_kwargs
 
 DEVICE = "stage (ESP301)"
@@ -191,10 +192,9 @@ class Esp301Stage(PolledStage):
     def _write(self, line: str) -> None:
         data = (line + "\r").encode("ascii")
         with self._wlock:
-            try:
-                self.port.write(data)
-                self.port.flush()
-            except Exception as exc:  # serial.SerialException, OSError, write timeout
+            try:  # no flush(): tcdrain would wait without a timeout on a line held off (and abort with it)
+                write_all(self.port, data, self.timeout_s)  # a late wake-up after the last byte is no timeout
+            except Exception as exc:  # serial.SerialException, OSError, a line that does not take the bytes
                 raise PortError(DEVICE, self.port_name, "write failed", os_error_cause(exc) or str(exc)) from None
 
     def _read_raw(self) -> bytes:

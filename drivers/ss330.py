@@ -28,6 +28,7 @@ import numpy as np
 from drivers import nsp
 from drivers.nsp import CHANNELS, Cmd, NspCrcError, NspError, NspFrameError, NspNack, Packet
 from drivers.errors import os_error_cause
+from drivers.serialio import write_all
 from drivers.sensor import (Frame, Measurement, SensorError, SensorGone, SensorPortError, SensorSettings, SensorTimeout,
                             check_setting_names, updated_settings)
 
@@ -162,7 +163,7 @@ class SS330:
                 try:
                     self._ser.reset_input_buffer()
                     self._decoder.reset()
-                    self._ser.write(wire)
+                    write_all(self._ser, wire, self.timeout_s)  # a late wake-up after the last byte is no timeout
                     ans = self._await(req, accept)
                 except (NspCrcError, NspFrameError, SensorTimeout) as exc:
                     last = exc

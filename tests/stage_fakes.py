@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import collections
+import os
 import threading
+import time
 
 from sim_backends.esp301_emulator import Esp301Emulator
 from sim_backends.motion import MotionModel, SimClock
@@ -84,3 +86,16 @@ class LoopbackPort:
 
     def close(self) -> None:
         pass
+
+
+class LateOs:
+    """``os`` whose ``write`` returns 0.2 s after the bytes went out: the thread got the CPU back late."""
+
+    def __getattr__(self, name):
+        return getattr(os, name)
+
+    @staticmethod
+    def write(fd, data):
+        n = os.write(fd, data)
+        time.sleep(0.2)
+        return n

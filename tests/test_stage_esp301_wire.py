@@ -338,3 +338,23 @@ def test_moves_on_a_noisy_line_complete_and_no_move_is_sent_twice():
     moves = [line for line in emu.received[n0:] if "PA" in line]
     assert len(moves) == len(targets)  # never re-sent, whatever was lost
     assert emu.faults.injected >= 10 and st.retry_count > 0
+
+
+def test_writes_whose_thread_wakes_late_are_not_write_failures(monkeypatch):
+    # every write returns 0.2 s after its bytes went out (longer than the 0.15 s timeout): pyserial's
+    # own write raised 'Write timeout' there, a PortError 'write failed' for a move the controller got
+    from drivers import serialio
+    from stage_fakes import LateOs
+
+    emu = Esp301Emulator(fast_model())
+    with PtyServer(emu) as server:
+        st = connect(server.url)
+        try:
+            monkeypatch.setattr(serialio, "os", LateOs())
+            n = st.retry_count
+            st.move([1, 0, 0]).wait(10)
+            np.testing.assert_allclose(st.actual_deg(), [1, 0, 0], atol=0.01)
+            assert st.retry_count == n and sum("PA" in line for line in emu.received) == 1
+        finally:
+            monkeypatch.undo()
+            st.close()

@@ -257,6 +257,29 @@ def test_stop_interrupts_a_waiting_move(rig):
     st.move([0, 0, 0]).wait(10)
 
 
+
+def test_rtu_requests_whose_thread_wakes_late_are_not_link_failures(monkeypatch):
+    # every write returns 0.2 s after its bytes went out (longer than the 0.15 s timeout): pyserial's
+    # own write called that a timeout, and pymodbus a '[Connection]' failure of a request the drive had
+    # got (the pty flake); through drivers.serialio neither a read nor a write fails, nothing is retried
+    from drivers import serialio
+    from stage_fakes import LateOs
+
+    model = MotionModel([AxisParams(**FAST) for _ in range(3)], clock=RealClock(), rng=np.random.default_rng(2))
+    emu = AzEmulator(model, steps_per_deg=100).start("pty")
+    try:
+        st = AzModbusStage(emu.url, timeout_s=0.15, retries=0, steps_per_deg=(100,) * 3)
+        try:
+            monkeypatch.setattr(serialio, "os", LateOs())
+            np.testing.assert_allclose(st.actual_deg(), [0, 0, 0])
+            st.reset_alarms()  # six writes
+            assert st.read_alarms() == [0, 0, 0] and st.retry_count == 0
+        finally:
+            monkeypatch.undo()
+            st.close()
+    finally:
+        emu.stop()
+
 @pytest.mark.parametrize("kind", ["drop", "garble", "delay"])
 def test_read_fault_is_retried(rig, kind):
     emu, st = rig
