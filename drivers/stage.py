@@ -510,7 +510,8 @@ class PolledStage:
                 with self._io:
                     if self._cancel.is_set():
                         break
-                    done = np.asarray(self._hw_poll(), dtype=bool)
+                    asked = self._now() - t0  # "not done" is news from when the poll was sent: one
+                    done = np.asarray(self._hw_poll(), dtype=bool)  # slowed by retries is not late news
                 elapsed = self._now() - t0
                 if done.all():
                     with self._io:
@@ -525,7 +526,7 @@ class PolledStage:
                     self._rest_deg = actual.copy()
                     status._finish(None)
                     return
-                if elapsed > timeout_s:
+                if asked > timeout_s:
                     raise MotionTimeout([self.names[i] for i in np.flatnonzero(~done)], timeout_s)
                 if status.expected_s > 0:
                     status._progress(min(elapsed / status.expected_s, 0.99))

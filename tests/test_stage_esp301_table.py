@@ -5,7 +5,7 @@ import pytest
 
 from drivers.errors import AxisError, DeviceTimeout, LimitError, NotReadyError, PositionLost, ProtocolError
 from drivers.esp301 import COMMANDS, NO_ERROR, Esp301Stage, render
-from drivers.stage import AxisLimits
+from drivers.stage import AxisLimits, MotionSettings
 from stage_fakes import ScriptedPort
 
 OK = "0, 451322, NO ERROR DETECTED\r\n"
@@ -339,6 +339,21 @@ def test_error_seen_while_polling_fails_the_move_and_stops_every_axis():
         st.wait(5)
     assert (ei.value.axis, ei.value.code) == ("Y", 205)
     assert port.done()
+
+
+
+def test_a_poll_slowed_by_retries_past_the_motion_timeout_is_not_a_stall():
+    # the poll goes out in time; its garbled MD? is asked again only after a resync that takes 0.5 s
+    # (past the move's 0.2 s timeout) and says "not done": that is news from before the deadline, so
+    # the watcher polls again (and the move is done) instead of calling the axis stalled
+    one = dict(axis_numbers=(1,), names=("X",), limits=[AxisLimits(-5, 5)], velocity_deg_s=[10],
+               acceleration_deg_s2=[100], settings=MotionSettings(timeout_margin_s=0.2, poll_interval_s=0.001))
+    stage, port = make([("1TP?;1MO?\r", "0.0000\r\n1\r\n"), ("1PA0.0100;TB?\r", OK),
+                        ("1MD?;TB?\r", b"\xb0\r\n" + OK.encode()), ("VE?\r", ""), RESYNC, ("1MD?\r", "0\r\n"),
+                        ("1MD?;TB?\r", "1\r\n" + OK), ("1TP?\r", "0.0100\r\n")], **one)
+    st = stage.move([0.01])
+    st.wait(5)
+    assert st.success and port.done()
 
 
 # ------------------------------------------------------------------ power states (docs/protocols.md section 2)
