@@ -18,7 +18,13 @@ retries = 3
 driver = "sim"
 timeout_s = 0.3
 retries = 3
+[sim]
+velocity_deg_s = 360.0
+acceleration_deg_s2 = 3600.0
+settle_s = 0.0
 """
+# The table at the fastest the configuration allows: the moves are real time on the wire, and what
+# these surveys test (faults on both links, a sensor that goes away) does not depend on their length.
 
 
 def wire_rig(fault_rate=0.0, wire="pty"):
@@ -28,7 +34,7 @@ def wire_rig(fault_rate=0.0, wire="pty"):
 @pytest.mark.parametrize("wire", ["pty", "tcp"])
 def test_survey_with_faults_on_both_links_completes_and_records_retries(tmp_path, wire):
     rig = wire_rig(fault_rate=0.04, wire=wire)
-    plan = ring_survey(n=24, n_rings=4, settle_s=0.0)
+    plan = ring_survey(n=16, n_rings=4, settle_s=0.0)
     writer = create_run(tmp_path / "run.h5", rig, plan, RigOptions(wire=wire))
     try:
         engine = make_engine(rig, plan, writer)
@@ -38,7 +44,7 @@ def test_survey_with_faults_on_both_links_completes_and_records_retries(tmp_path
         rig.close()
     assert summary.state is State.FINISHED, summary.message
     run = read_run(tmp_path / "run.h5")
-    assert run.n == 24 and sorted(run.extra["point"]) == list(range(24))
+    assert run.n == 16 and sorted(run.extra["point"]) == list(range(16))
     injected = rig.emulators["esp301"].faults.injected + sum(rig.emulators["ss330"].stats.injected.values())
     assert injected > 0
     assert run.extra["retries"].sum() == summary.retries > 0
