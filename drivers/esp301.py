@@ -361,8 +361,9 @@ class Esp301Stage(PolledStage):
         next entry, and a 0 there says nothing about these commands).  A resync follows: its
         ``VE?`` answered, the controller has read the line (it works in order), and the state the
         commands set is read back (``verify`` in ``COMMANDS``; a move's or a home's outcome is the
-        move watcher's to check: motion done, position at target).  ``VE?`` unanswered too, the
-        link is down: ``DeviceTimeout`` (a failed stop is then followed by an abort)."""
+        move watcher's to check: motion done, position at target).  ``VE?`` unanswered
+        ``retries + 1`` times too, the link is down: ``DeviceTimeout`` (a failed stop is then
+        followed by an abort)."""
         parts = [render(name, n, v) for name, n, v in cmds]
         check = any(COMMANDS[name].can_fail for name, _, _ in cmds)
         with self._io:
@@ -376,9 +377,10 @@ class Esp301Stage(PolledStage):
             if err is _BAD:
                 self.retry_count += 1
                 self.lost_error_reports += 1
-                if not self._resync():
-                    raise DeviceTimeout(f"no answer to {line!r}, nor to VE? after it within "
-                                        f"{self.resync_window_s:g} s (the link is down?)")
+                tries = self.retries + 1  # a VE? answer lost too is no proof the link is down
+                if not any(self._resync() for _ in range(tries)):
+                    raise DeviceTimeout(f"no answer to {line!r}, nor to {tries} VE? after it "
+                                        f"({self.resync_window_s:g} s each; the link is down?)")
                 self._verify(cmds)
                 return
         self._raise_error(err)

@@ -250,11 +250,16 @@ def test_lost_error_report_of_motor_on_is_checked_by_reading_the_motors():
     assert ei.value.axis == "Y" and port.done()
 
 
-def test_lost_error_report_and_no_answer_to_the_resync_is_a_link_down():
-    stage, port = make([("1PA1.0000;TB?\r", ""), ("VE?\r", "")], axis_numbers=(1,), names=("X",))
-    with pytest.raises(DeviceTimeout, match="link is down"):
+def test_lost_error_report_and_no_answer_to_the_resyncs_is_a_link_down():
+    # retries=1: two VE? unanswered after the lost report (found at 5 %: one lost VE? is no proof)
+    stage, port = make([("1PA1.0000;TB?\r", ""), ("VE?\r", ""), ("VE?\r", "")], axis_numbers=(1,),
+                       names=("X",), retries=1)
+    with pytest.raises(DeviceTimeout, match=r"nor to 2 VE\? after it .*link is down"):
         stage.command([("move_abs", 1, 1.0)])
     assert port.done() and [s for s in port.sent if b"PA" in s] == [b"1PA1.0000;TB?\r"]
+    stage, port = make([("1PA1.0000;TB?\r", ""), ("VE?\r", ""), RESYNC], axis_numbers=(1,), names=("X",), retries=1)
+    stage.command([("move_abs", 1, 1.0)])  # the second VE? answered: in step (the watcher checks the move)
+    assert port.done() and stage.lost_error_reports == 1
 
 
 def test_read_errors_goes_on_past_a_lost_entry():
