@@ -14,9 +14,12 @@ descriptor of its own, a blocking one (in a helper thread, given up after
 ``wait_s``), which the kernel grants the moment the last reader closes.
 Retrying HDF5's open instead (as before) only samples the readers' duty cycle,
 every 20 ms, and a poller that holds the file most of the time wins nearly
-every sample.  Holding the lock it opens the file with HDF5's locking off (the
-lock already excludes every reader and writer that locks, exactly as HDF5's
-would), switches to SWMR mode and lets go, as HDF5 does at that point.  A
+every sample.  Granted, it lets go and opens the file at once with HDF5's own
+locking (a moment later, before a reader's next poll; one that opens in that
+moment sends it back to wait), and switches to SWMR mode, when HDF5 lets go.
+HDF5's locking stays on: a process that has the file open twice (the window
+reads the run its survey writes) must open it with the same locking flags
+("file locking flag values don't match" otherwise).  A
 reader that keeps the file open for the whole wait (an HDF5 viewer) is a
 refusal: ``HDF5LockBusy``, an ``OSError`` that ``hdf5_lock_error`` recognises.
 Two readers whose opens overlap without a pause look like one viewer.
@@ -28,6 +31,7 @@ import errno
 import fcntl
 import os
 import threading
+import time
 
 import h5py
 
@@ -88,25 +92,33 @@ def open_swmr_append(path, wait_s: float = WRITER_WAIT_S, **kw) -> h5py.File:
     Raises ``HDF5LockBusy`` if a reader held the file for the whole wait, and what ``h5py.File``
     raises otherwise (the file's lock released in every case)."""
     path = os.fspath(path)
-    fd = os.open(path, os.O_RDWR | os.O_CLOEXEC)  # RDWR: flock is a write lock on NFS
-    try:
+    deadline = time.monotonic() + wait_s
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CLOEXEC)  # RDWR: flock is a write lock on NFS
         try:
-            held = flock_within(fd, wait_s)
+            held = flock_within(fd, max(0.0, deadline - time.monotonic()))
         except OSError as exc:
             if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
                 raise
-            # No flock on this file system: HDF5 decides, with its own locking, as it would alone.
-            f = h5py.File(path, "a", **kw)
-            _start_swmr(f)
-            return f
+            held = True  # no flock on this file system: HDF5 decides, with its own locking, as alone
+        finally:
+            os.close(fd)  # lets go: HDF5's open takes the same lock a moment later
         if not held:
             raise HDF5LockBusy(errno.EAGAIN, f"unable to lock file: another program kept it open for "
                                              f"{wait_s:g} s (HDF5's file lock)", path)
-        f = h5py.File(path, "a", locking=False, **kw)
+        try:  # HDF5's own locking, as every reader's in this process (flags must match there)
+            f = h5py.File(path, "a", **kw)
+        except OSError as exc:
+            if _lock_refused(exc) and time.monotonic() < deadline:
+                continue  # a reader opened it in that moment: wait for it to close again
+            raise
         _start_swmr(f)
         return f
-    finally:
-        os.close(fd)  # lets go of the lock: the writer is in SWMR mode (or failed)
+
+
+def _lock_refused(exc: OSError) -> bool:
+    text = str(exc).lower()
+    return "unable to lock file" in text
 
 
 def _start_swmr(f: h5py.File) -> None:

@@ -443,6 +443,19 @@ def test_writer_gets_in_between_a_busy_pollers_reads(tmp_path):
     assert read_run(path).n == 4
 
 
+
+def test_the_writers_own_process_reads_the_run_it_writes(tmp_path):
+    # the window reads the run its survey writes, in one process: HDF5 wants the same locking flags
+    # for the two opens ("file locking flag values don't match" when the writer opened without)
+    grid = ring_grid()
+    path = tmp_path / "run.h5"
+    with RunWriter.create(path, rings=rings_of(grid)) as w:
+        w.append(sample(0, grid))
+        assert read_run(path).n == 1
+    with RunWriter.reopen(path) as w:
+        w.append(sample(1, grid))
+        assert read_run(path).n == 2
+
 def test_a_lock_wait_given_up_leaves_no_lock_behind(tmp_path):
     import fcntl
 
