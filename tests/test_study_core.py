@@ -116,3 +116,56 @@ def test_output_extension_chooses_the_format(tmp_path, capsys):
     assert main(["study", "estimators", "--directions", "10", "--noise", "0.01", "--out",
                  str(tmp_path / "nowhere" / "s.nc")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_sub_batches_do_not_change_a_block(monkeypatch):
+    """A block is estimated in sub-batches of CHUNK directions: the same per-direction results
+    as one batch (counts and histogram exactly; sums to rounding)."""
+    import sail_rig.study.estimators as est
+
+    spec = EstimatorStudy(n_directions=600, noise=(0.005, 0.02), methods=("centroid", "linear_phase", "nlsq"),
+                          block_size=600, seed=4)
+    monkeypatch.setattr(est, "CHUNK", 10**6)
+    whole = run_block(spec, 0)
+    monkeypatch.setattr(est, "CHUNK", 64)
+    parts = run_block(spec, 0)
+    np.testing.assert_array_equal(whole.errors.hist, parts.errors.hist)
+    np.testing.assert_array_equal(whole.errors.n_valid, parts.errors.n_valid)
+    np.testing.assert_allclose(whole.errors.sum, parts.errors.sum, rtol=1e-12)
+    np.testing.assert_allclose(whole.crlb_rms2_sum, parts.crlb_rms2_sum, rtol=1e-12)
+
+
+FAULTS_SCRIPT = """
+from sail_rig.study.estimators import EstimatorStudy, run_block
+spec = EstimatorStudy(n_directions=3072, noise=(0.01,), methods=("linear_phase", "nlsq"), block_size=1024, seed=1)
+r = [run_block(spec, b) for b in range(3)]
+print(r[-1].minor_faults, r[-1].allocator)
+"""
+
+
+def test_allocator_keeps_a_block_free_of_page_faults_where_a_dask_nanny_set_malloc_trim():
+    """A Dask nanny starts its worker with MALLOC_TRIM_THRESHOLD_=65536, which makes glibc mmap
+    and unmap every temporary above 128 KiB: 5-7x the page faults and 1.5x the CPU per block
+    (issue 15).  The study's own allocator settings keep a block (after the first) at almost
+    none, in such a process as in any other; without them (SAIL_RIG_STUDY_MALLOC=off) it takes
+    tens of thousands."""
+    import os
+    import subprocess
+    import sys
+
+    from sail_rig.study import malloc
+
+    if malloc._libc() is None:
+        pytest.skip("glibc's mallopt only")
+
+    def faults(**env):
+        e = {k: v for k, v in os.environ.items() if k != "SAIL_RIG_STUDY_MALLOC"}
+        out = subprocess.run([sys.executable, "-c", FAULTS_SCRIPT], env={**e, "MALLOC_TRIM_THRESHOLD_": "65536", **env},
+                             capture_output=True, text=True, check=True).stdout.split(maxsplit=1)
+        return int(out[0]), out[1]
+
+    tuned, text = faults()
+    untuned, text_off = faults(SAIL_RIG_STUDY_MALLOC="off")
+    assert "mallopt" in text and "unchanged" in text_off
+    assert untuned > 20_000, untuned  # the effect is there to remove (the test can fail)
+    assert tuned < 1_000, (tuned, untuned)

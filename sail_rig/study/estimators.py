@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -27,6 +28,7 @@ import numpy as np
 from ..optics import angle_between, forward_peaks, peaks_on_array, render_peaks_fast
 from ..ppe import METHODS, REASONS, crlb, estimate_batch
 from .directions import STREAM_DIRECTIONS, STREAM_NOISE, block_ranges, stream, uniform_directions
+from .malloc import tune_allocator
 from .reduce import BIN_RATIO, BINS_PER_DECADE, ErrorAccumulator, p99_bin_edges_deg
 from .runner import Progress, RunInfo, run_blocks
 from .units import StudyUnit
@@ -34,6 +36,7 @@ from .units import StudyUnit
 DEG = 180.0 / math.pi
 PAPER_METHODS = ("peak", "centroid", "linear_phase", "nlsq")
 DEFAULT_BLOCK = 4096
+CHUNK = 512  # directions per sub-batch inside a block (temporaries of a few MiB: see malloc.py)
 ZETA_BIN_DEG = 5.0
 MAX_DIRECTIONS = 10**9
 
@@ -90,7 +93,11 @@ class BlockResult:
     crlb_n: np.ndarray  # (unit,) directions with a finite bound
     crlb_mean_sum: np.ndarray  # (unit,) sum of the expected mean angle error at sigma_G = 1, deg
     crlb_rms2_sum: np.ndarray  # (unit,) sum of the squared rms angle error at sigma_G = 1, deg^2
-    seconds: float = 0.0
+    seconds: float = 0.0  # wall time of the block where it ran
+    cpu_s: float = 0.0  # CPU time of the thread that ran it (time.thread_time: what load does not change)
+    minor_faults: int = 0  # page faults the process took meanwhile
+    pid: int = 0  # the process that ran it
+    allocator: str = ""  # malloc.tune_allocator's description there
 
 
 _REASON_INDEX = {r: i for i, r in enumerate(REASONS)}
@@ -121,9 +128,24 @@ def _bound(params, s0):
     return mean, rms
 
 
+def _minor_faults() -> int:
+    try:
+        import resource
+    except ImportError:  # not POSIX
+        return 0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+
 def run_block(spec: EstimatorStudy, b: int) -> BlockResult:
-    """Block ``b`` of ``spec``: its directions, images, estimates and their reduction."""
-    t0 = time.perf_counter()
+    """Block ``b`` of ``spec``: its directions, images, estimates and their reduction.
+
+    The block's random numbers are drawn whole (they depend on the seed and the block
+    index only); the images are rendered, estimated and reduced in sub-batches of
+    ``CHUNK`` directions, whose temporaries stay a few MiB, with the allocator set by
+    ``malloc.tune_allocator``: the same cost in the loop and in any Dask worker.
+    """
+    alloc = tune_allocator()
+    t0, c0, f0 = time.perf_counter(), time.thread_time(), _minor_faults()
     start, stop = spec.blocks[b]
     n = stop - start
     s0 = uniform_directions(stream(spec.seed, STREAM_DIRECTIONS, b), n, spec.zeta_max_deg)
@@ -133,21 +155,29 @@ def run_block(spec: EstimatorStudy, b: int) -> BlockResult:
     acc = ErrorAccumulator.empty((nu, nm, nl), N_REASONS, spec.n_zeta_bins)
     cn, cmean, crms2 = np.zeros(nu, dtype=np.int64), np.zeros(nu), np.zeros(nu)
     for u, unit in enumerate(spec.units):
-        clean = render_peaks_fast(unit.params, forward_peaks(unit.params, s0), amplitudes=np.asarray(unit.amplitudes))
-        z = stream(spec.seed, STREAM_NOISE, b, u).standard_normal(clean.shape)
+        n_px = int(np.diff(unit.params.pixel_range)[0])
+        z = stream(spec.seed, STREAM_NOISE, b, u).standard_normal((n, n_px))
         est_params = unit.estimator_params(spec.knows)
-        for j, sigma in enumerate(spec.noise):
-            img = clean + sigma * z
-            for i, method in enumerate(spec.methods):
-                r = estimate_batch(img, est_params, method)
-                ok = np.asarray(r.valid, dtype=bool)
-                err = np.where(ok, angle_between(np.where(ok[:, None], r.sun_vector, s0), s0) * DEG, np.nan)
-                acc.add((u, i, j), err, ok, _reason_codes(r.reason), zbin)
-        mean, rms = _bound(unit.params, s0)
-        fin = np.isfinite(mean) & np.isfinite(rms)
-        cn[u], cmean[u], crms2[u] = fin.sum(), mean[fin].sum(), np.dot(rms[fin], rms[fin])
+        amps = np.asarray(unit.amplitudes)
+        for lo in range(0, n, CHUNK):
+            part = slice(lo, min(n, lo + CHUNK))
+            s, zb = s0[part], zbin[part]
+            clean = render_peaks_fast(unit.params, forward_peaks(unit.params, s), amplitudes=amps)
+            for j, sigma in enumerate(spec.noise):
+                img = clean + sigma * z[part]
+                for i, method in enumerate(spec.methods):
+                    r = estimate_batch(img, est_params, method)
+                    ok = np.asarray(r.valid, dtype=bool)
+                    err = np.where(ok, angle_between(np.where(ok[:, None], r.sun_vector, s), s) * DEG, np.nan)
+                    acc.add((u, i, j), err, ok, _reason_codes(r.reason), zb)
+            mean, rms = _bound(unit.params, s)
+            fin = np.isfinite(mean) & np.isfinite(rms)
+            cn[u] += fin.sum()
+            cmean[u] += mean[fin].sum()
+            crms2[u] += np.dot(rms[fin], rms[fin])
     return BlockResult(block=b, n=n, errors=acc, crlb_n=cn, crlb_mean_sum=cmean, crlb_rms2_sum=crms2,
-                       seconds=time.perf_counter() - t0)
+                       seconds=time.perf_counter() - t0, cpu_s=time.thread_time() - c0,
+                       minor_faults=_minor_faults() - f0, pid=os.getpid(), allocator=alloc)
 
 
 @dataclass
@@ -158,7 +188,11 @@ class EstimatorStudyResult:
     crlb_mean_sum: np.ndarray
     crlb_rms2_sum: np.ndarray
     info: RunInfo = field(default_factory=lambda: RunInfo("loop"))
-    block_seconds: float = 0.0  # sum of the blocks' own compute times
+    block_seconds: float = 0.0  # sum of the blocks' own wall times where they ran
+    block_cpu_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per block: thread CPU time
+    block_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per block: wall time where it ran
+    block_faults: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    allocator: str = ""
 
     @classmethod
     def from_blocks(cls, spec, blocks, info) -> "EstimatorStudyResult":
@@ -169,7 +203,10 @@ class EstimatorStudyResult:
                    crlb_n=np.sum([r.crlb_n for r in blocks], axis=0),
                    crlb_mean_sum=np.sum([r.crlb_mean_sum for r in blocks], axis=0),
                    crlb_rms2_sum=np.sum([r.crlb_rms2_sum for r in blocks], axis=0),
-                   info=info, block_seconds=float(sum(r.seconds for r in blocks)))
+                   info=info, block_seconds=float(sum(r.seconds for r in blocks)),
+                   block_cpu_s=np.array([r.cpu_s for r in blocks]), block_wall_s=np.array([r.seconds for r in blocks]),
+                   block_faults=np.array([r.minor_faults for r in blocks], dtype=np.int64),
+                   allocator=blocks[0].allocator)
 
     # CRLB (unit, noise), deg
     def crlb_mean(self) -> np.ndarray:
@@ -268,7 +305,8 @@ class EstimatorStudyResult:
                             "standard-normal draw per block and unit, scaled to each sigma_G"),
             "p99_bins": f"log10 bins of 1/{BINS_PER_DECADE} decade from 1e-7 to 1e3 deg",
             "run": self.info.describe(), "wall_time_s": self.info.wall_s,
-            "block_compute_s": self.block_seconds,
+            "block_compute_s": self.block_seconds, "block_cpu_s": float(np.sum(self.block_cpu_s)),
+            "allocator": self.allocator or "unchanged",
         })
         return ds
 
