@@ -119,7 +119,7 @@ def run(args) -> int:
         raise UserError("name a study: `sail-rig study estimators ...` or `sail-rig study calibration ...`")
     where = _where(args)
     _check_out(args.out, args.overwrite)
-    from sail_rig.study.runner import StudyError
+    from sail_rig.study.runner import StudyError, StudyInterrupted
 
     try:
         if args.study == "estimators":
@@ -127,10 +127,43 @@ def run(args) -> int:
         return _calibration(args, where)
     except StudyError as exc:
         raise UserError(str(exc)) from None
+    except StudyInterrupted as exc:
+        return _interrupted(args, exc)
+    except KeyboardInterrupt:  # before the blocks were handed out (the calibration study's predictions)
+        print(f"sail-rig study: interrupted before the study started; nothing written ({args.out} not created)",
+              file=sys.stderr)
+        return 130
+
+
+def _interrupted(args, exc) -> int:
+    """Ctrl-C: one line saying what was written: nothing, or the finished part, marked incomplete."""
+    from sail_rig.study.estimators import interrupted_path, write_dataset
+    from sail_rig.study.runner import sigint_held
+
+    part = getattr(exc, "partial", None)
+    total, unit = getattr(exc, "total", len(exc.results)), getattr(exc, "unit", "blocks")
+    if exc.info.mode != "loop" and exc.info.start_s == 0.0:
+        when = "while the cluster was starting"
+    else:
+        when = f"after {len(exc.done)} of {total} {unit}"
+    if part is None:
+        print(f"sail-rig study: interrupted {when}; nothing written ({args.out} not created)", file=sys.stderr)
+        return 130
+    path = interrupted_path(args.out)
+    with sigint_held(discard=True):  # the partial results are written whole, whatever else is pressed
+        print(part.table())
+        kind = write_dataset(part.to_dataset(), path, overwrite=True)
+        if hasattr(part, "spec") and args.study == "calibration":
+            from sail_rig.study.calibration import plot_study
+            plot_study(part, os.path.splitext(path.rstrip("/"))[0] + ".png")
+    print(f"sail-rig study: interrupted {when}; wrote those to {path} ({kind}, marked incomplete: attribute "
+          f"status = {part.status()!r}); {args.out} not created", file=sys.stderr)
+    return 130
 
 
 def _estimators(args, where) -> int:
     from sail_rig.study.estimators import EstimatorStudy, run_estimator_study, write_dataset
+    from sail_rig.study.runner import sigint_held
     from sail_rig.study.units import study_units
 
     noise = _floats(args.noise, "--noise")
@@ -152,7 +185,8 @@ def _estimators(args, where) -> int:
           f"{len(spec.blocks)} block(s) of {spec.block_size}", flush=True)
     res = run_estimator_study(spec, scheduler=where, n_workers=args.workers, quiet=args.quiet)
     print(res.table())
-    kind = write_dataset(res.to_dataset(), args.out, overwrite=args.overwrite)
+    with sigint_held(discard=True):  # the study is done: a Ctrl-C now cannot leave half a file
+        kind = write_dataset(res.to_dataset(), args.out, overwrite=args.overwrite)
     print(f"wrote {args.out} ({kind})")
     return 0
 
@@ -160,6 +194,7 @@ def _estimators(args, where) -> int:
 def _calibration(args, where) -> int:
     from sail_rig.study.calibration import (CalibrationStudy, parse_plan, plot_study, run_calibration_study)
     from sail_rig.study.estimators import write_dataset
+    from sail_rig.study.runner import sigint_held
 
     if args.units < 1:
         raise UserError(f"--units must be >= 1, got {args.units}")
@@ -178,8 +213,9 @@ def _calibration(args, where) -> int:
           f"model error over {args.field:g} deg", flush=True)
     res = run_calibration_study(spec, scheduler=where, n_workers=args.workers, quiet=args.quiet)
     print(res.table())
-    kind = write_dataset(res.to_dataset(), args.out, overwrite=args.overwrite)
     png = os.path.splitext(args.out.rstrip("/"))[0] + ".png"
-    plot_study(res, png)
+    with sigint_held(discard=True):  # the study is done: a Ctrl-C now cannot leave half a file
+        kind = write_dataset(res.to_dataset(), args.out, overwrite=args.overwrite)
+        plot_study(res, png)
     print(f"wrote {args.out} ({kind}) and {png}")
     return 0 if res.all_ok else 1

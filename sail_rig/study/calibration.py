@@ -29,7 +29,7 @@ import numpy as np
 from ..calibration import PARAM_NAMES, CalibrationError, calibrate, params_vector
 from ..predicted_accuracy import model_error_deg, predict_for_plan
 from .directions import stream
-from .runner import Progress, RunInfo, run_blocks
+from .runner import Progress, RunInfo, StudyInterrupted, run_blocks
 from .units import StudyUnit, study_units
 
 DEG = 180.0 / math.pi
@@ -280,6 +280,16 @@ class CalibrationStudyResult:
     predicted_crlb: list  # PredictedAccuracy per plan (CRLB x efficiency)
     noise_deg: np.ndarray  # (plan,) the measured per-sample figure
     info: RunInfo = field(default_factory=lambda: RunInfo("loop"))
+    tasks_done: int | None = None  # tasks that ran (None: all of them)
+
+    @property
+    def complete(self) -> bool:
+        return self.tasks_done is None or self.tasks_done == len(self.outcomes)
+
+    def status(self) -> str:
+        if self.complete:
+            return "complete"
+        return f"INTERRUPTED: {self.tasks_done} of {len(self.outcomes)} (plan, unit) tasks ran"
 
     def _grid(self, attr) -> np.ndarray:
         k, u = len(self.spec.plans), self.spec.n_units
@@ -305,7 +315,8 @@ class CalibrationStudyResult:
 
     def table(self) -> str:
         med, p90 = self.achieved()
-        lines = [f"Calibration study: {self.spec.n_units} unit(s) per plan, peaks by {self.spec.method}; model error "
+        lines = ([] if self.complete else [f"{self.status()} (the others are rows marked 'not run')"]) + [
+                 f"Calibration study: {self.spec.n_units} unit(s) per plan, peaks by {self.spec.method}; model error "
                  f"= angle from the true s0 of the calibrated sensor model, rms over the {self.spec.field_deg:g} deg "
                  f"field; {self.info.describe()}, {self.info.wall_s:.0f} s; time = `sail-rig plan`'s estimate for """
                  f"{self.spec.timing_config or 'the simulated rig'}",
@@ -320,9 +331,12 @@ class CalibrationStudyResult:
                          f"{med[k] * math.sqrt(mins):13.4f} {fails:6d}")
         lines.append("  (deg; predicted from the per-sample noise measured on the "
                      "simulator's images: " + ", ".join(f"{x:.4f}" for x in self.noise_deg) + " deg)")
+        not_run = [o for o in self.outcomes if o.error.startswith("not run")]
         for o in self.outcomes:
-            if o.error:
+            if o.error and not o.error.startswith("not run"):
                 lines.append(f"  plan {o.plan} unit {o.unit}: {o.error}")
+        if not_run:
+            lines.append(f"  {len(not_run)} (plan, unit) task(s) not run: the study was interrupted")
         return "\n".join(lines)
 
     def to_dataset(self):
@@ -364,6 +378,7 @@ class CalibrationStudyResult:
                                   "noiseless peaks, rms over a ring grid of the field with Eq. 48 weights",
                    "stderr_units": "SI (m, rad, lamp distances)",
                    "planned_time": f"sail-rig plan's estimate for {spec.timing_config or 'the simulated rig'}", "run": self.info.describe(),
+                   "status": self.status(),
                    "wall_time_s": self.info.wall_s})
         for k in ds.data_vars:
             if k.endswith("_deg"):
@@ -387,11 +402,23 @@ def run_calibration_study(spec: CalibrationStudy, scheduler: str | None = None, 
             print(f"{ps.label}: {pa.lines()[0]}", flush=True)
     n_tasks = len(plans) * spec.n_units
     prog = Progress(n_tasks, lambda b: 1, unit="units", what="tasks", quiet=quiet)
-    outcomes, info = run_blocks(survey_and_calibrate, spec, n_tasks, scheduler=scheduler, n_workers=n_workers,
-                                progress=prog)
-    return CalibrationStudyResult(spec=spec, outcomes=outcomes, planned_s=planned,
-                                  n_points=np.array([p.n for p in plans]), predicted=predicted,
-                                  predicted_crlb=predicted_crlb, noise_deg=noise, info=info)
+    def result(outcomes, info, done=None):
+        return CalibrationStudyResult(spec=spec, outcomes=outcomes, planned_s=planned,
+                                      n_points=np.array([p.n for p in plans]), predicted=predicted,
+                                      predicted_crlb=predicted_crlb, noise_deg=noise, info=info, tasks_done=done)
+
+    try:
+        outcomes, info = run_blocks(survey_and_calibrate, spec, n_tasks, scheduler=scheduler, n_workers=n_workers,
+                                    progress=prog)
+    except StudyInterrupted as exc:
+        done = exc.done
+        if done:
+            filled = [r if r is not None else UnitOutcome(*spec.task(b), error="not run (study interrupted)")
+                      for b, r in enumerate(exc.results)]
+            exc.partial = result(filled, exc.info, len(done))
+        exc.total, exc.unit = n_tasks, "(plan, unit) tasks"
+        raise
+    return result(outcomes, info)
 
 
 def plot_study(res: CalibrationStudyResult, path) -> None:

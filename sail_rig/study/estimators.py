@@ -30,7 +30,7 @@ from ..ppe import METHODS, REASONS, crlb, estimate_batch
 from .directions import STREAM_DIRECTIONS, STREAM_NOISE, block_ranges, stream, uniform_directions
 from .malloc import tune_allocator
 from .reduce import BIN_RATIO, BINS_PER_DECADE, ErrorAccumulator, p99_bin_edges_deg
-from .runner import Progress, RunInfo, run_blocks
+from .runner import Progress, RunInfo, StudyInterrupted, run_blocks
 from .units import StudyUnit
 
 DEG = 180.0 / math.pi
@@ -192,12 +192,25 @@ class EstimatorStudyResult:
     block_cpu_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per block: thread CPU time
     block_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per block: wall time where it ran
     block_faults: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    blocks_done: tuple = ()  # the blocks combined (all of them unless the study was interrupted)
     allocator: str = ""
 
+    @property
+    def complete(self) -> bool:
+        return len(self.blocks_done) == len(self.spec.blocks)
+
+    @property
+    def n_directions_done(self) -> int:
+        return int(sum(self.spec.blocks[b][1] - self.spec.blocks[b][0] for b in self.blocks_done))
+
     @classmethod
-    def from_blocks(cls, spec, blocks, info) -> "EstimatorStudyResult":
+    def from_blocks(cls, spec, blocks, info, partial: bool = False) -> "EstimatorStudyResult":
+        """Combine block results (in block order).  ``partial``: a subset of the blocks (an
+        interrupted study); each block is a uniform sample of its own, so the subset is a
+        smaller study of the same kind, marked incomplete."""
         blocks = sorted(blocks, key=lambda r: r.block)
-        if [r.block for r in blocks] != list(range(len(spec.blocks))):
+        idx = [r.block for r in blocks]
+        if not blocks or len(set(idx)) != len(idx) or (not partial and idx != list(range(len(spec.blocks)))):
             raise ValueError("blocks missing or repeated")
         return cls(spec=spec, errors=ErrorAccumulator.combine(r.errors for r in blocks),
                    crlb_n=np.sum([r.crlb_n for r in blocks], axis=0),
@@ -206,7 +219,13 @@ class EstimatorStudyResult:
                    info=info, block_seconds=float(sum(r.seconds for r in blocks)),
                    block_cpu_s=np.array([r.cpu_s for r in blocks]), block_wall_s=np.array([r.seconds for r in blocks]),
                    block_faults=np.array([r.minor_faults for r in blocks], dtype=np.int64),
-                   allocator=blocks[0].allocator)
+                   blocks_done=tuple(idx), allocator=blocks[0].allocator)
+
+    def status(self) -> str:
+        if self.complete:
+            return "complete"
+        return (f"INTERRUPTED: {len(self.blocks_done)} of {len(self.spec.blocks)} blocks, "
+                f"{self.n_directions_done:,} of {self.spec.n_directions:,} directions")
 
     # CRLB (unit, noise), deg
     def crlb_mean(self) -> np.ndarray:
@@ -307,7 +326,10 @@ class EstimatorStudyResult:
             "run": self.info.describe(), "wall_time_s": self.info.wall_s,
             "block_compute_s": self.block_seconds, "block_cpu_s": float(np.sum(self.block_cpu_s)),
             "allocator": self.allocator or "unchanged",
+            "status": self.status(), "n_directions_done": self.n_directions_done,
         })
+        if not self.complete:
+            ds.attrs["blocks_done"] = np.asarray(self.blocks_done, dtype=np.int64)
         return ds
 
     def pooled(self) -> ErrorAccumulator:
@@ -323,7 +345,8 @@ class EstimatorStudyResult:
         k = len(spec.units)
         crlb_mean = np.nanmean(self.crlb_mean(), axis=0)
         crlb_rms = np.sqrt(np.nanmean(self.crlb_rms() ** 2, axis=0))
-        head = (f"Estimator study: {spec.n_directions:,} directions uniform in solid angle to "
+        head = ("" if self.complete else f"{self.status()} (the statistics are of those directions only)\n") + (
+                f"Estimator study: {self.n_directions_done:,} directions uniform in solid angle to "
                 f"{spec.zeta_max_deg:g} deg, " + (f"{k} units drawn with tolerances" if spec.unit_draws
                                                    else "Table 1 unit") + f", seed {spec.seed}; "
                 f"{self.info.describe()}, {self.info.wall_s:.1f} s")
@@ -347,8 +370,14 @@ def run_estimator_study(spec: EstimatorStudy, scheduler: str | None = None, n_wo
     """Run every block of ``spec`` (LocalCluster, ``scheduler`` address, or "loop") and combine them."""
     ranges = spec.blocks
     prog = Progress(len(ranges), lambda b: ranges[b][1] - ranges[b][0], quiet=quiet)
-    blocks, info = run_blocks(run_block, spec, len(ranges), scheduler=scheduler, n_workers=n_workers,
-                              progress=prog)
+    try:
+        blocks, info = run_blocks(run_block, spec, len(ranges), scheduler=scheduler, n_workers=n_workers,
+                                  progress=prog)
+    except StudyInterrupted as exc:
+        done = [r for r in exc.results if r is not None]
+        exc.partial = EstimatorStudyResult.from_blocks(spec, done, exc.info, partial=True) if done else None
+        exc.total, exc.unit = len(ranges), "blocks"
+        raise
     return EstimatorStudyResult.from_blocks(spec, blocks, info)
 
 
@@ -379,6 +408,13 @@ def write_dataset(ds, path, overwrite: bool = False) -> str:
         os.remove(path)
     os.replace(tmp, path)
     return kind
+
+
+def interrupted_path(path) -> str:
+    """Where an interrupted study's partial results go: ``S.nc`` -> ``S.interrupted.nc`` (zarr alike)."""
+    p = str(path).rstrip("/")
+    stem, ext = os.path.splitext(p)
+    return f"{stem}.interrupted{ext}"
 
 
 def output_kind(path) -> str:
