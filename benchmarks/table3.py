@@ -2,8 +2,21 @@
 beside this implementation's enhanced ones, with the CRLB.
 
 On 400-point ring surveys (Eqs. 48-50) of paper-model images (Table 1, sigma_G = 0.01,
-several noise seeds), for every algorithm: the solid-angle-weighted mean angle error, its rms,
-the max over all seeds and the valid count.
+several noise seeds), for every algorithm: the solid-angle-weighted mean angle error with its
+standard error over the surveys, its rms, the max over all seeds and the valid count.
+
+The surveys (``--grid``): by default ("fixed") the paper's ring survey itself on two grids
+(azimuth offsets 0 and 1/2) reused over the seeds: its standard error holds the noise only
+(the grid's quadrature error, about -4 % on NLSQ's mean, is the same in every seed).
+"stratified" draws each of a survey's 400 directions uniformly in solid angle within that
+point's own cell of the ring grid (its ring's zeta band times its azimuth step; Eq. 48's
+weight is the cell's solid angle), a fresh draw per seed: each survey is then an unbiased
+estimate of the field's mean, the spread over the surveys holds the quadrature error as well
+as the noise (a complete standard error), and the mean is comparable with a Monte Carlo over
+the field (``sail-rig study estimators``; benchmarks/study.py uses it).  "rotated" keeps the
+rings and turns each by a random fraction of its step (the zeta quadrature of the ring
+centres stays: about -1 % on NLSQ's mean).  Random directions reach the rare one where peak
+detection finds no valid result (1 in ~8000), which the "every image valid" verdict counts.
 
 The paper's algorithms, as written (labelled "paper"):
   * linear phase: one pass of Eq. 31 (no refinement), overlapping peaks ignored in three-peak
@@ -22,7 +35,7 @@ valid LP/NLSQ result off by more than 0.1 deg, none of peak/centroid by more tha
 image valid.  The paper's variants are reported against the paper's 0.021 / 0.025 (no target:
 what they show is how much of the paper's figure its own algorithms explain).
 
-    python benchmarks/table3.py [--seeds 5] [--json]
+    python benchmarks/table3.py [--seeds 5] [--grid fixed|stratified|rotated] [--json]
 """
 
 from __future__ import annotations
@@ -37,6 +50,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from sail_rig.optics import SensorParams, angle_between, render  # noqa: E402
+from sail_rig.optics.geometry import sun_from_angles  # noqa: E402
 from sail_rig.ppe import crlb, estimate_batch  # noqa: E402
 from sail_rig.ppe.nlsq import gaussian_sigma  # noqa: E402
 from sail_rig.survey import ring_grid, weighted_stats  # noqa: E402
@@ -59,15 +73,36 @@ def variants(p: SensorParams) -> dict:
     }
 
 
-def run(seeds: int, first_seed: int = 1):
+GRIDS = ("fixed", "stratified", "rotated")
+
+
+def survey_directions(k: int, grid: str = "fixed", first_seed: int = 1):
+    """Survey ``k``'s sun vectors (400, 3) and Eq. 48 weights: see the module for ``grid``."""
+    if grid not in GRIDS:
+        raise ValueError(f"grid must be one of {', '.join(GRIDS)}, got {grid!r}")
+    if grid == "fixed":
+        g = ring_grid(400, az_offset=0.5 * (k % 2))
+        return g.sun_vectors, g.weights
+    g = ring_grid(400)
+    rng = np.random.default_rng([first_seed, k, 48])  # the directions' own stream (noise: first_seed + k)
+    step = 2 * np.pi / g.count[g.ring]
+    if grid == "rotated":
+        az = g.az + step * rng.random(g.zeta_lo.size)[g.ring]
+        return sun_from_angles(g.zeta, az), g.weights
+    c_lo, c_hi = np.cos(g.zeta_lo[g.ring]), np.cos(g.zeta_hi[g.ring])
+    zeta = np.arccos(c_lo - rng.random(g.n) * (c_lo - c_hi))  # uniform in solid angle within the band
+    az = g.az + step * rng.random(g.n)  # within the point's own azimuth step
+    return sun_from_angles(zeta, az), g.weights
+
+
+def run(seeds: int, first_seed: int = 1, grid: str = "fixed"):
     p = SensorParams()
     table = variants(p)
-    grids = [ring_grid(400, az_offset=0.5 * (k % 2)) for k in range(seeds)]
+    surveys = [survey_directions(k, grid, first_seed) for k in range(seeds)]
     out = {k: {"mean": [], "rms2": [], "max": 0.0, "n_valid": 0, "n": 0} for k in table}
     bound = {"mean": [], "rms2": []}
     known = {"mean": [], "rms2": []}
-    for k, g in enumerate(grids):
-        s0, w = g.sun_vectors, g.weights
+    for k, (s0, w) in enumerate(surveys):
         imgs = render(p, s0, np.random.default_rng(first_seed + k))
         for name, (method, opts, *_rest) in table.items():
             r = estimate_batch(imgs, p, method, **opts)
@@ -85,27 +120,38 @@ def run(seeds: int, first_seed: int = 1):
         ck = crlb(p, s0, amplitudes="known")
         known["mean"].append(weighted_stats(np.degrees(ck.angle_mean), w).mean)
         known["rms2"].append(weighted_stats(np.degrees(ck.angle_rms), w).rms ** 2)
-    res = {k: {"mean_error_deg": float(np.mean(o["mean"])), "rms_error_deg": float(np.sqrt(np.mean(o["rms2"]))),
+    res = {k: {"mean_error_deg": float(np.mean(o["mean"])), "mean_error_stderr_deg": stderr(o["mean"]),
+               "rms_error_deg": float(np.sqrt(np.mean(o["rms2"]))),
                "max_error_deg": float(o["max"]), "n_valid": o["n_valid"], "n": o["n"],
                "mean_error_deg_per_seed": [float(v) for v in o["mean"]], "label": table[k][2],
                "paper_mean_error_deg": table[k][3], "options": {a: b for a, b in table[k][1].items()}}
            for k, o in out.items()}
-    res["crlb"] = {"mean_error_deg": float(np.mean(bound["mean"])), "rms_error_deg": float(np.sqrt(np.mean(bound["rms2"])))}
+    res["crlb"] = {"mean_error_deg": float(np.mean(bound["mean"])), "mean_error_stderr_deg": stderr(bound["mean"]),
+                   "rms_error_deg": float(np.sqrt(np.mean(bound["rms2"])))}
     res["crlb_known_amplitudes"] = {"mean_error_deg": float(np.mean(known["mean"])),
+                                    "mean_error_stderr_deg": stderr(known["mean"]),
                                     "rms_error_deg": float(np.sqrt(np.mean(known["rms2"])))}
+    res["grid"] = grid
+    res["seeds"] = seeds
     res["paper_sigma_px"] = float(gaussian_sigma(p, how="fit"))
     res["enhanced_sigma_px"] = float(gaussian_sigma(p))
-    res["ablation"] = ablation(p, grids[0], first_seed)
+    res["ablation"] = ablation(p, surveys[0], first_seed)
     return res
+
+
+def stderr(per_survey) -> float:
+    """Standard error of the mean over independent surveys (NaN for one survey)."""
+    v = np.asarray(per_survey, dtype=float)
+    return float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
 
 
 SIGMA_FACTORS = (0.8, 1.0, 1.25, 1.5, 1.65, 1.8, 2.0)
 
 
-def ablation(p: SensorParams, grid, seed: int) -> dict:
-    """On one survey: the paper's NLSQ against the Gaussian's width, and linear phase with and
-    without the enhanced variant's two changes (refinement passes, partial overlaps set aside)."""
-    s0, w = grid.sun_vectors, grid.weights
+def ablation(p: SensorParams, survey, seed: int) -> dict:
+    """On one survey (sun vectors, weights): the paper's NLSQ against the Gaussian's width, and linear
+    phase with and without the enhanced variant's two changes (refinement passes, partial overlaps set aside)."""
+    s0, w = survey
     imgs = render(p, s0, np.random.default_rng(seed))
 
     def mean(method, **opts):
@@ -167,29 +213,42 @@ fully specified by it."""
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=5, help="noise seeds (400-point surveys)")
+    ap.add_argument("--seeds", type=int, default=5, help="surveys (400 points each, a noise seed each)")
+    ap.add_argument("--grid", choices=GRIDS, default="fixed",
+                    help="each survey's directions: the two fixed ring grids (the paper's survey), a random "
+                         "point in every cell of the ring grid (complete standard error), or rings rotated at random")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    res = run(args.seeds)
+    if args.seeds < 2:
+        ap.error("--seeds: at least 2 surveys (the standard error is their spread)")
+    res = run(args.seeds, grid=args.grid)
     v = verdicts(res)
     if args.json:
         print(json.dumps({"results": res, "verdicts": v}, indent=2))
         return
-    print(f"Table 3, synthetic images: {args.seeds} x 400-point ring surveys, sigma_G = 0.01, Table 1 parameters")
-    print("solid-angle-weighted (Eq. 50), mean over seeds; rms pooled; max over all images\n")
-    print(f"{'algorithm':30s} {'paper':>7s} {'mean':>8s} {'rms':>8s} {'max':>8s} {'valid':>10s}  target")
+    grid_text = {"stratified": "each direction random in its cell of the ring grid",
+                 "rotated": "each ring rotated at random", "fixed": "two fixed ring grids"}[args.grid]
+    print(f"Table 3, synthetic images: {args.seeds} x 400-point ring surveys ({grid_text}), sigma_G = 0.01, "
+          "Table 1 parameters")
+    print("solid-angle-weighted (Eq. 50), mean over surveys +- its standard error"
+          + (" (noise only: the fixed grids' quadrature error is not in it)" if args.grid == "fixed" else "")
+          + "; rms pooled; max over all images\n")
+    print(f"{'algorithm':30s} {'paper':>7s} {'mean':>8s} {'+-':>8s} {'rms':>8s} {'max':>8s} {'valid':>10s}  target")
     for name in variants(SensorParams()):
         r = res[name]
         paper = f"{r['paper_mean_error_deg']:.3f}" if r["paper_mean_error_deg"] else "-"
         ok = v[name]
         flag = "PASS" if ok["mean_ok"] and ok["max_ok"] and ok["all_valid"] else "FAIL"
         flag = "" if name.endswith("_paper") else flag
-        print(f"{r['label']:30s} {paper:>7s} {r['mean_error_deg']:8.4f} {r['rms_error_deg']:8.4f} "
+        print(f"{r['label']:30s} {paper:>7s} {r['mean_error_deg']:8.4f} {r['mean_error_stderr_deg']:8.5f} "
+              f"{r['rms_error_deg']:8.4f} "
               f"{r['max_error_deg']:8.4f} {r['n_valid']:>5d}/{r['n']:<4d}  {ok['target']} {flag}")
     c = res["crlb"]
-    print(f"{'CRLB (amplitudes free)':30s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['rms_error_deg']:8.4f}")
+    print(f"{'CRLB (amplitudes free)':30s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['mean_error_stderr_deg']:8.5f} "
+          f"{c['rms_error_deg']:8.4f}")
     c = res["crlb_known_amplitudes"]
-    print(f"{'CRLB (amplitudes known)':30s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['rms_error_deg']:8.4f}")
+    print(f"{'CRLB (amplitudes known)':30s} {'-':>7s} {c['mean_error_deg']:8.4f} {c['mean_error_stderr_deg']:8.5f} "
+          f"{c['rms_error_deg']:8.4f}")
     print("\n(deg; CRLB mean = expected mean angle error of the bound's 2-D Gaussian, rms = sqrt(trace))\n")
     ab = res["ablation"]
     print("Ablation (first survey): the paper's NLSQ against the Gaussian width (x the least-squares sigma)")
