@@ -128,11 +128,24 @@ def run(args) -> int:
     except StudyError as exc:
         raise UserError(str(exc)) from None
     except StudyInterrupted as exc:
-        return _interrupted(args, exc)
+        rc = _interrupted(args, exc)
     except KeyboardInterrupt:  # before the blocks were handed out (the calibration study's predictions)
         print(f"sail-rig study: interrupted before the study started; nothing written ({args.out} not created)",
               file=sys.stderr)
-        return 130
+        rc = 130
+    _ignore_further_ctrl_c()
+    return rc
+
+
+def _ignore_further_ctrl_c() -> None:
+    """The interrupted study is over and said so: a SIGINT that reaches the process once Python
+    shuts down (and has put SIGINT back to its default action, after dask's own exit handlers)
+    must not turn exit status 130 into death by signal.  Registered at exit only, so that a
+    caller of ``cli.main`` in the same process keeps its Ctrl-C."""
+    import atexit
+    import signal
+
+    atexit.register(signal.signal, signal.SIGINT, signal.SIG_IGN)  # LIFO: before dask's handlers
 
 
 def _interrupted(args, exc) -> int:
