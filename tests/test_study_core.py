@@ -99,6 +99,9 @@ def test_drawn_units_are_reproducible_and_differ():
     (["--noise", "0.01", "--directions", "0"], "--directions must be >= 1, got 0"),
     (["--noise", "0.01", "--zeta-max", "95"], "the field's limit must be in (0, 90) deg, got 95.0"),
     (["--noise", "0.01", "--in-process", "--scheduler", "tcp://127.0.0.1:1"], "exclude each other"),
+    (["--noise", "0.01", "--lamp-radius-deg", "0.26,7"], "lamp radius 7.0 deg must be in (0, 5) deg"),
+    (["--noise", "0.01", "--lamp-radius-deg", "0.3,0.3"], "lamp radii repeat"),
+    (["--noise", "0.01", "--lamp-radius-deg", "big"], "--lamp-radius-deg: expected comma-separated numbers"),
 ])
 def test_bad_options_are_one_line_errors(argv, message, tmp_path, capsys):
     base = ["study", "estimators", "--directions", "10", "--out", str(tmp_path / "s.nc")]
@@ -169,3 +172,40 @@ def test_allocator_keeps_a_block_free_of_page_faults_where_a_dask_nanny_set_mall
     assert "mallopt" in text and "unchanged" in text_off
     assert untuned > 20_000, untuned  # the effect is there to remove (the test can fail)
     assert tuned < 1_000, (tuned, untuned)
+
+
+def test_lamp_sizes_are_a_dimension_and_the_suns_equals_the_plain_study():
+    """--lamp-radius-deg: a lamp_radius dimension; Table 1's own source radius (0.26 deg) gives
+    the study without the dimension exactly (the same directions and noise); a larger lamp
+    widens the peaks, which raises the CRLB and NLSQ's error."""
+    base = dict(n_directions=240, noise=(0.01, 0.02), methods=("linear_phase", "nlsq"), block_size=120, seed=3)
+    plain = run_estimator_study(EstimatorStudy(**base), scheduler="loop", quiet=True).to_dataset()
+    lamps = run_estimator_study(EstimatorStudy(**base, lamp_radius_deg=(0.26, 1.0)), scheduler="loop",
+                                quiet=True)
+    ds = lamps.to_dataset()
+    assert ds["mean_error_deg"].dims == ("method", "noise", "lamp_radius")
+    assert ds["crlb_rms_error_deg"].dims == ("noise", "lamp_radius")
+    assert list(ds["lamp_radius"].values) == [0.26, 1.0]
+    sun = ds.sel(lamp_radius=0.26)
+    for k in ("mean_error_deg", "rms_error_deg", "error_histogram", "crlb_rms_error_deg", "invalid_count"):
+        np.testing.assert_array_equal(sun[k].values, plain[k].values, err_msg=k)
+    big = ds.sel(lamp_radius=1.0)
+    assert np.all(big["crlb_rms_error_deg"].values > 1.05 * sun["crlb_rms_error_deg"].values)  # x1.14
+    cell = {"method": "nlsq", "noise": 0.02}  # a dict: sel(method=...) is xarray's own keyword
+    assert float(big["rms_error_deg"].sel(cell)) > float(sun["rms_error_deg"].sel(cell))
+    table = lamps.table()
+    assert "lamp" in table.splitlines()[2] and " 1.000 " in table
+
+
+def test_lamp_sizes_through_the_command_line(tmp_path, capsys):
+    import xarray as xr
+
+    out = tmp_path / "lamps.nc"
+    assert main(["study", "estimators", "--directions", "40", "--noise", "0.01", "--methods", "nlsq",
+                 "--lamp-radius-deg", "0.26,0.5", "--tolerance-draws", "2", "--in-process", "--quiet",
+                 "--out", str(out)]) == 0
+    assert "x 2 lamp size(s) x 2 unit(s)" in capsys.readouterr().out
+    with xr.open_dataset(out) as ds:
+        assert ds["mean_error_deg"].dims == ("method", "noise", "lamp_radius", "unit")
+        assert ds["lamp_radius"].attrs["units"] == "deg"
+        assert int(ds["n_samples"].sum()) == 40 * 2 * 2

@@ -54,6 +54,10 @@ def add_arguments(parser):
                    help=f"estimators to run ({', '.join(METHODS)})")
     e.add_argument("--tolerance-draws", type=int, default=0, metavar="K",
                    help="K units drawn with the simulator's tolerances (0: the Table 1 unit)")
+    e.add_argument("--lamp-radius-deg", default=None, metavar="R,R,...",
+                   help="lamp sizes: the source's apparent radius in deg (the sun's is 0.26), a dimension "
+                        "lamp_radius of the dataset; images, estimator template and CRLB use each (default: "
+                        "the unit's own source)")
     e.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="the field's boresight-angle limit")
     e.add_argument("--block-size", type=int, default=4096, metavar="N",
                    help="directions per block (results depend on it, not on the number of workers)")
@@ -180,6 +184,7 @@ def _estimators(args, where) -> int:
     from sail_rig.study.units import study_units
 
     noise = _floats(args.noise, "--noise")
+    lamps = _floats(args.lamp_radius_deg, "--lamp-radius-deg") if args.lamp_radius_deg is not None else ()
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     if args.tolerance_draws < 0:
         raise UserError(f"--tolerance-draws must be >= 0, got {args.tolerance_draws}")
@@ -189,12 +194,13 @@ def _estimators(args, where) -> int:
         spec = EstimatorStudy(n_directions=args.directions, noise=noise, methods=methods,
                               units=tuple(study_units(args.seed, args.tolerance_draws)), seed=args.seed,
                               zeta_max_deg=args.zeta_max, block_size=args.block_size, knows=args.estimator_knows,
-                              unit_draws=args.tolerance_draws)
+                              unit_draws=args.tolerance_draws, lamp_radius_deg=lamps)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    n_cells = len(spec.units) * len(noise) * len(methods)
+    n_cells = len(spec.units) * len(spec.lamps) * len(noise) * len(methods)
+    lamp_text = f" x {len(lamps)} lamp size(s)" if lamps else ""
     print(f"estimator study: {spec.n_directions:,} directions x {len(methods)} method(s) x {len(noise)} noise "
-          f"level(s) x {len(spec.units)} unit(s) = {spec.n_directions * n_cells:,} estimates in "
+          f"level(s){lamp_text} x {len(spec.units)} unit(s) = {spec.n_directions * n_cells:,} estimates in "
           f"{len(spec.blocks)} block(s) of {spec.block_size}", flush=True)
     res = run_estimator_study(spec, scheduler=where, n_workers=args.workers, quiet=args.quiet)
     print(res.table())

@@ -54,6 +54,7 @@ class EstimatorStudy:
     block_size: int = DEFAULT_BLOCK
     knows: str = "construction"
     unit_draws: int = 0  # K of --tolerance-draws (0: the nominal unit)
+    lamp_radius_deg: tuple[float, ...] = ()  # the lamp's apparent radius (xi_max): () = each unit's own
 
     def __post_init__(self):
         if not (isinstance(self.n_directions, int) and 0 < self.n_directions <= MAX_DIRECTIONS):
@@ -75,6 +76,16 @@ class EstimatorStudy:
             raise ValueError(f"methods repeat: {self.methods}")
         if not 0 < self.zeta_max_deg < 90:
             raise ValueError(f"the field's limit must be in (0, 90) deg, got {self.zeta_max_deg}")
+        for r in self.lamp_radius_deg:
+            if not (math.isfinite(r) and 0 < r < 5):
+                raise ValueError(f"lamp radius {r!r} deg must be in (0, 5) deg (the sun's is 0.26)")
+        if len(set(self.lamp_radius_deg)) != len(self.lamp_radius_deg):
+            raise ValueError(f"lamp radii repeat: {self.lamp_radius_deg}")
+
+    @property
+    def lamps(self) -> tuple:
+        """The lamp axis: each radius in deg, or (None,) for each unit's own source radius."""
+        return tuple(self.lamp_radius_deg) or (None,)
 
     @property
     def blocks(self) -> list[tuple[int, int]]:
@@ -89,10 +100,10 @@ class EstimatorStudy:
 class BlockResult:
     block: int
     n: int
-    errors: ErrorAccumulator  # cells (unit, method, noise)
-    crlb_n: np.ndarray  # (unit,) directions with a finite bound
-    crlb_mean_sum: np.ndarray  # (unit,) sum of the expected mean angle error at sigma_G = 1, deg
-    crlb_rms2_sum: np.ndarray  # (unit,) sum of the squared rms angle error at sigma_G = 1, deg^2
+    errors: ErrorAccumulator  # cells (unit, lamp, method, noise)
+    crlb_n: np.ndarray  # (unit, lamp) directions with a finite bound
+    crlb_mean_sum: np.ndarray  # (unit, lamp) sum of the expected mean angle error at sigma_G = 1, deg
+    crlb_rms2_sum: np.ndarray  # (unit, lamp) sum of the squared rms angle error at sigma_G = 1, deg^2
     seconds: float = 0.0  # wall time of the block where it ran
     cpu_s: float = 0.0  # CPU time of the thread that ran it (time.thread_time: what load does not change)
     minor_faults: int = 0  # page faults the process took meanwhile
@@ -151,30 +162,36 @@ def run_block(spec: EstimatorStudy, b: int) -> BlockResult:
     s0 = uniform_directions(stream(spec.seed, STREAM_DIRECTIONS, b), n, spec.zeta_max_deg)
     zeta_deg = np.degrees(np.arccos(np.clip(-s0[:, 2], -1.0, 1.0)))
     zbin = np.minimum((zeta_deg // ZETA_BIN_DEG).astype(np.intp), spec.n_zeta_bins - 1)
-    nu, nm, nl = len(spec.units), len(spec.methods), len(spec.noise)
-    acc = ErrorAccumulator.empty((nu, nm, nl), N_REASONS, spec.n_zeta_bins)
-    cn, cmean, crms2 = np.zeros(nu, dtype=np.int64), np.zeros(nu), np.zeros(nu)
+    nu, na, nm, nl = len(spec.units), len(spec.lamps), len(spec.methods), len(spec.noise)
+    acc = ErrorAccumulator.empty((nu, na, nm, nl), N_REASONS, spec.n_zeta_bins)
+    cn, cmean, crms2 = np.zeros((nu, na), dtype=np.int64), np.zeros((nu, na)), np.zeros((nu, na))
     for u, unit in enumerate(spec.units):
         n_px = int(np.diff(unit.params.pixel_range)[0])
-        z = stream(spec.seed, STREAM_NOISE, b, u).standard_normal((n, n_px))
-        est_params = unit.estimator_params(spec.knows)
+        z = stream(spec.seed, STREAM_NOISE, b, u).standard_normal((n, n_px))  # the same for every lamp
         amps = np.asarray(unit.amplitudes)
-        for lo in range(0, n, CHUNK):
-            part = slice(lo, min(n, lo + CHUNK))
-            s, zb = s0[part], zbin[part]
-            clean = render_peaks_fast(unit.params, forward_peaks(unit.params, s), amplitudes=amps)
-            for j, sigma in enumerate(spec.noise):
-                img = clean + sigma * z[part]
-                for i, method in enumerate(spec.methods):
-                    r = estimate_batch(img, est_params, method)
-                    ok = np.asarray(r.valid, dtype=bool)
-                    err = np.where(ok, angle_between(np.where(ok[:, None], r.sun_vector, s), s) * DEG, np.nan)
-                    acc.add((u, i, j), err, ok, _reason_codes(r.reason), zb)
-            mean, rms = _bound(unit.params, s)
-            fin = np.isfinite(mean) & np.isfinite(rms)
-            cn[u] += fin.sum()
-            cmean[u] += mean[fin].sum()
-            crms2[u] += np.dot(rms[fin], rms[fin])
+        for a, lamp in enumerate(spec.lamps):
+            # a lamp of another size: the unit's images and the estimator's template both with it
+            # (the operator knows the iris setting), the CRLB too
+            true_p, est_params = unit.params, unit.estimator_params(spec.knows)
+            if lamp is not None:
+                true_p = true_p.replace(xi_max=math.radians(lamp))
+                est_params = est_params.replace(xi_max=math.radians(lamp))
+            for lo in range(0, n, CHUNK):
+                part = slice(lo, min(n, lo + CHUNK))
+                s, zb = s0[part], zbin[part]
+                clean = render_peaks_fast(true_p, forward_peaks(true_p, s), amplitudes=amps)
+                for j, sigma in enumerate(spec.noise):
+                    img = clean + sigma * z[part]
+                    for i, method in enumerate(spec.methods):
+                        r = estimate_batch(img, est_params, method)
+                        ok = np.asarray(r.valid, dtype=bool)
+                        err = np.where(ok, angle_between(np.where(ok[:, None], r.sun_vector, s), s) * DEG, np.nan)
+                        acc.add((u, a, i, j), err, ok, _reason_codes(r.reason), zb)
+                mean, rms = _bound(true_p, s)
+                fin = np.isfinite(mean) & np.isfinite(rms)
+                cn[u, a] += fin.sum()
+                cmean[u, a] += mean[fin].sum()
+                crms2[u, a] += np.dot(rms[fin], rms[fin])
     return BlockResult(block=b, n=n, errors=acc, crlb_n=cn, crlb_mean_sum=cmean, crlb_rms2_sum=crms2,
                        seconds=time.perf_counter() - t0, cpu_s=time.thread_time() - c0,
                        minor_faults=_minor_faults() - f0, pid=os.getpid(), allocator=alloc)
@@ -183,7 +200,7 @@ def run_block(spec: EstimatorStudy, b: int) -> BlockResult:
 @dataclass
 class EstimatorStudyResult:
     spec: EstimatorStudy
-    errors: ErrorAccumulator  # (unit, method, noise), all blocks
+    errors: ErrorAccumulator  # (unit, lamp, method, noise), all blocks
     crlb_n: np.ndarray
     crlb_mean_sum: np.ndarray
     crlb_rms2_sum: np.ndarray
@@ -227,38 +244,47 @@ class EstimatorStudyResult:
         return (f"INTERRUPTED: {len(self.blocks_done)} of {len(self.spec.blocks)} blocks, "
                 f"{self.n_directions_done:,} of {self.spec.n_directions:,} directions")
 
-    # CRLB (unit, noise), deg
+    # CRLB (unit, lamp, noise), deg
     def crlb_mean(self) -> np.ndarray:
         per = np.divide(self.crlb_mean_sum, self.crlb_n, out=np.full(self.crlb_n.shape, np.nan), where=self.crlb_n > 0)
-        return per[:, None] * np.asarray(self.spec.noise)[None, :]
+        return per[..., None] * np.asarray(self.spec.noise)
 
     def crlb_rms(self) -> np.ndarray:
         per = np.sqrt(np.divide(self.crlb_rms2_sum, self.crlb_n, out=np.full(self.crlb_n.shape, np.nan),
                                 where=self.crlb_n > 0))
-        return per[:, None] * np.asarray(self.spec.noise)[None, :]
+        return per[..., None] * np.asarray(self.spec.noise)
 
     def to_dataset(self):
-        """The xarray Dataset: dimensions method, noise (and unit when K > 1)."""
+        """The xarray Dataset: dimensions method, noise (and lamp_radius with lamp radii given,
+        unit when K > 1)."""
         import xarray as xr
 
         import sail_rig
 
         spec, a = self.spec, self.errors
         squeeze = len(spec.units) == 1
-        dims = ("method", "noise") if squeeze else ("method", "noise", "unit")
+        lamps = bool(spec.lamp_radius_deg)
+        dims = ("method", "noise") + (("lamp_radius",) if lamps else ()) + (() if squeeze else ("unit",))
 
-        def cells(x, *extra):  # (unit, method, noise, *extra) -> dims order
-            x = np.moveaxis(np.asarray(x), 0, 2)
-            return (dims + extra, x[:, :, 0] if squeeze else x)
-
-        def by_unit_noise(x):  # (unit, noise) -> (noise[, unit])
+        def order(x, lead):  # (unit, lamp, *lead, *extra) -> (*lead, [lamp,] [unit,] *extra)
             x = np.asarray(x)
-            return (("noise",), x[0]) if squeeze else (("noise", "unit"), x.T)
+            x = np.moveaxis(x, (0, 1), (lead + 1, lead))  # (*lead, lamp, unit, *extra)
+            if squeeze:
+                x = np.take(x, 0, axis=lead + 1)
+            if not lamps:
+                x = np.take(x, 0, axis=lead)
+            return x
+
+        def cells(x, *extra):  # (unit, lamp, method, noise, *extra) -> dims order
+            return (dims + extra, order(x, 2))
+
+        def by_unit_noise(x):  # (unit, lamp, noise) -> (noise[, lamp][, unit])
+            return (("noise",) + dims[2:], order(x, 1))
 
         crlb_rms = self.crlb_rms()
         rms = a.rms
-        ratio = np.divide(rms, crlb_rms[:, None, :], out=np.full(rms.shape, np.nan),
-                          where=crlb_rms[:, None, :] > 0)
+        ratio = np.divide(rms, crlb_rms[:, :, None, :], out=np.full(rms.shape, np.nan),
+                          where=crlb_rms[:, :, None, :] > 0)
         edges = p99_bin_edges_deg()
         zeta_edges = np.minimum(np.arange(spec.n_zeta_bins + 1) * ZETA_BIN_DEG, spec.zeta_max_deg)
         data = {
@@ -293,6 +319,9 @@ class EstimatorStudyResult:
             "error_lo_deg": ("error_bin", edges[:-1]),
             "error_hi_deg": ("error_bin", edges[1:]),
         }
+        if lamps:
+            coords["lamp_radius"] = ("lamp_radius", np.asarray(spec.lamp_radius_deg, dtype=float),
+                                     {"long_name": "the lamp's apparent radius (xi_max)", "units": "deg"})
         if squeeze:
             for k, v in spec.units[0].describe().items():
                 data[k] = ((), v)
@@ -333,7 +362,7 @@ class EstimatorStudyResult:
         return ds
 
     def pooled(self) -> ErrorAccumulator:
-        """The errors of every unit together (cells (1, method, noise))."""
+        """The errors of every unit together (cells (1, lamp, method, noise))."""
         a = self.errors
         return ErrorAccumulator(**{f: (getattr(a, f).max(axis=0, keepdims=True) if f == "max"
                                        else getattr(a, f).sum(axis=0, keepdims=True))
@@ -343,25 +372,29 @@ class EstimatorStudyResult:
         spec = self.spec
         p = self.pooled()
         k = len(spec.units)
-        crlb_mean = np.nanmean(self.crlb_mean(), axis=0)
+        crlb_mean = np.nanmean(self.crlb_mean(), axis=0)  # (lamp, noise)
         crlb_rms = np.sqrt(np.nanmean(self.crlb_rms() ** 2, axis=0))
         head = ("" if self.complete else f"{self.status()} (the statistics are of those directions only)\n") + (
                 f"Estimator study: {self.n_directions_done:,} directions uniform in solid angle to "
                 f"{spec.zeta_max_deg:g} deg, " + (f"{k} units drawn with tolerances" if spec.unit_draws
                                                    else "Table 1 unit") + f", seed {spec.seed}; "
                 f"{self.info.describe()}, {self.info.wall_s:.1f} s")
+        lamp_col = f"{'lamp':>6s} " if spec.lamp_radius_deg else ""
         lines = [head, "(deg; mean = solid-angle weighted, Eq. 50; p99 within 1.2 %; CRLB amplitudes free"
-                 + ("; all units pooled" if k > 1 else "") + ")",
-                 f"  {'sigma_G':>8s} {'method':14s} {'mean':>9s} {'+-':>8s} {'rms':>9s} {'p99':>9s} "
+                 + ("; all units pooled" if k > 1 else "") + ("; lamp = apparent radius" if lamp_col else "") + ")",
+                 f"  {lamp_col}{'sigma_G':>8s} {'method':14s} {'mean':>9s} {'+-':>8s} {'rms':>9s} {'p99':>9s} "
                  f"{'max':>8s} {'valid':>8s} {'rms/CRLB':>8s}"]
-        for j, s in enumerate(spec.noise):
-            for i, m in enumerate(spec.methods):
-                vf = p.valid_fraction[0, i, j]
-                ratio = p.rms[0, i, j] / crlb_rms[j] if crlb_rms[j] > 0 else float("nan")
-                lines.append(f"  {s:8.4f} {m:14s} {p.mean[0, i, j]:9.5f} {p.mean_stderr[0, i, j]:8.1e} "
-                             f"{p.rms[0, i, j]:9.5f} {p.quantile(0.99)[0, i, j]:9.5f} {p.maximum[0, i, j]:8.4f} "
-                             f"{100 * vf:7.3f}% {ratio:8.3f}")
-            lines.append(f"  {s:8.4f} {'CRLB':14s} {crlb_mean[j]:9.5f} {'':8s} {crlb_rms[j]:9.5f}")
+        q99, vfs = p.quantile(0.99), p.valid_fraction
+        for a, lamp in enumerate(spec.lamps):
+            lc = f"{lamp:6.3f} " if lamp_col else ""
+            for j, s in enumerate(spec.noise):
+                for i, m in enumerate(spec.methods):
+                    c = (0, a, i, j)
+                    ratio = p.rms[c] / crlb_rms[a, j] if crlb_rms[a, j] > 0 else float("nan")
+                    lines.append(f"  {lc}{s:8.4f} {m:14s} {p.mean[c]:9.5f} {p.mean_stderr[c]:8.1e} "
+                                 f"{p.rms[c]:9.5f} {q99[c]:9.5f} {p.maximum[c]:8.4f} "
+                                 f"{100 * vfs[c]:7.3f}% {ratio:8.3f}")
+                lines.append(f"  {lc}{s:8.4f} {'CRLB':14s} {crlb_mean[a, j]:9.5f} {'':8s} {crlb_rms[a, j]:9.5f}")
         return "\n".join(lines)
 
 
