@@ -89,11 +89,14 @@ def run(args) -> int:
 
     from ._common import dumps, load_calibration, load_run, recorded_on, refuse_overwrite
 
-    refuse_overwrite(args.out, args.overwrite, "calibration")
+    refuse_overwrite(args.out, args.overwrite, "calibration", inputs=(args.run, args.prior))
     fixed = [n.strip() for item in args.fix for n in item.split(",") if n.strip()]
     unknown = [n for n in fixed if n not in PARAM_NAMES]
     if unknown:
         raise UserError(f"--fix: unknown parameter(s) {', '.join(unknown)} (choose from {', '.join(PARAM_NAMES)})")
+    if set(fixed) >= set(PARAM_NAMES):
+        raise UserError("--fix holds every one of the 12 parameters fixed: nothing to calibrate "
+                        "(leave at least one free)")
     run_data = load_run(args.run)
     base, lab = SensorParams(), LabParams()
     if args.prior:
