@@ -185,7 +185,7 @@ def calibration_part(plans, units: int, workers: int, seed: int) -> dict:
                      "planned_min": float(res.planned_s[k] / 60),
                      "failed": sum(1 for o in res.outcomes if o.plan == k and o.error)})
     return {"units": units, "wall_s": res.info.wall_s, "plans": rows, "table": res.table(),
-            "unit_source": spec.units[0].source if spec.units else "Table 1"}
+            "unit_source": spec.units()[0].source}
 
 
 def main():
