@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3  # 3: the Results sky map has a tab of its own
 ORGANISATION, APPLICATION = "sail-rig", "gui"
 
 
@@ -55,6 +55,7 @@ def save_state(window, s: QtCore.QSettings) -> None:
     for name, sp in window.splitters().items():
         s.setValue(f"layout/{name}", sp.saveState())
     s.setValue("layout/tab", window.tabs.currentIndex())
+    s.setValue("layout/results_view", window.results.views.currentIndex())
     s.setValue("plot/live_view", window.live.mode.currentText())
     s.setValue("plot/results_view", window.results.mode.currentText())
     s.setValue("plot/estimator", window.live.method.currentText())
@@ -65,6 +66,8 @@ def save_state(window, s: QtCore.QSettings) -> None:
     s.setValue("survey/pattern", sp.pattern.text())
     for key, f in zip(("n", "rings", "zeta_max_deg", "settle_s"), sp.plan_fields):
         s.setValue(f"survey/{key}", f.text())
+    s.setValue("survey/order", sp.order.currentData() or "tour")
+    s.setValue("survey/home_first", sp.home_first.isChecked())
     s.setValue("results/follow", window.results.follow.isChecked())
     s.setValue("results/recent", window.results.recent_paths())
     s.setValue("messages/filter", window.messages.level_filter.currentText())
@@ -99,12 +102,13 @@ def restore_state(window, s: QtCore.QSettings) -> list[str]:
                 if not sp.restoreState(st) or (sp.count() and min(sp.sizes()) == 0 and sum(sp.sizes()) > 0):
                     sp.restoreState(before)
                     notes.append(f"saved pane sizes ({name}) ignored: they would hide a pane")
-        tab = s.value("layout/tab")
-        try:
-            if tab is not None and 0 <= int(tab) < window.tabs.count():
-                window.tabs.setCurrentIndex(int(tab))
-        except (TypeError, ValueError):
-            pass
+        for key, tabs in (("layout/tab", window.tabs), ("layout/results_view", window.results.views)):
+            tab = s.value(key)
+            try:
+                if tab is not None and 0 <= int(tab) < tabs.count():
+                    tabs.setCurrentIndex(int(tab))
+            except (TypeError, ValueError):
+                pass
 
     def combo(box: QtWidgets.QComboBox, key: str):
         v = s.value(key)
@@ -129,6 +133,10 @@ def restore_state(window, s: QtCore.QSettings) -> list[str]:
         v = s.value(f"survey/{key}")
         if isinstance(v, str) and v:
             f.setText(v)
+    order = s.value("survey/order")
+    if isinstance(order, str) and sp.order.findData(order) >= 0:
+        sp.order.setCurrentIndex(sp.order.findData(order))
+    sp.home_first.setChecked(_bool(s.value("survey/home_first"), False))
     window.results.follow.setChecked(_bool(s.value("results/follow"), False))
     recent = s.value("results/recent")
     if isinstance(recent, str):
