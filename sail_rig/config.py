@@ -261,6 +261,8 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
             raise r.error(f"sensor.{k}", "must be 0..255")
     _check_ranges(r, sensor, "sensor", SENSOR_RANGES)
     sim = _parse_sim(r, data.get("sim", {}))
+    if not 0 <= sim.seed <= 2**32 - 1:  # a negative seed was a numpy traceback when the rig opened
+        raise r.error("sim.seed", f"must be an integer from 0 to 4294967295, got {sim.seed}")
     for k, mk in (("velocity_deg_s", "max_velocity_deg_s"), ("acceleration_deg_s2", "max_acceleration_deg_s2")):
         v = getattr(sim, k)
         if v is not None and not v > 0:
@@ -269,6 +271,8 @@ def parse_config(text: str, path: str | None = None) -> RigConfig:
             top = min(getattr(a, mk) for a in stage.axes)
             if v > top:
                 raise r.error(f"sim.{k}", f"{v:g} is above the stage's maximum {top:g} (stage.axes.*.{mk})")
+    if sim.settle_s is not None and not 0 <= sim.settle_s <= 600:  # NaN and inf were taken
+        raise r.error("sim.settle_s", f"must be at least 0 and at most 600 s, got {sim.settle_s!r}")
     return RigConfig(stage=stage, sensor=sensor, sim=sim, path=path)
 
 
@@ -348,7 +352,8 @@ STAGE_RANGES = (("baudrate", 1, 4_000_000, False), ("timeout_s", 0, 3600, True),
                 ("home_mode", 0, 6, False))  # ESP301 nOR modes 0..6
 SENSOR_RANGES = (("baudrate", 1, 4_000_000, False), ("timeout_s", 0, 3600, True), ("retries", 0, 10, False))
 # [sim]: a key left out (None) keeps the simulator's default; the speeds are checked against the stage's maximum
-SIM_RANGES = (("seed", 0, 2**63 - 1, False), ("unit_seed", 0, 2**63 - 1, False), ("settle_s", 0, 3600, False),
+# (seed and settle_s: parse_config's own checks)
+SIM_RANGES = (("unit_seed", 0, 2**32 - 1, False),
               ("lamp_radius_deg", 0, 5, True),  # deg: the sun is 0.26
               ("sigma_g", 0, 1, True),  # fraction of the auto-exposure target
               ("read_noise_counts", 0, 4095, False))  # counts rms (12-bit)

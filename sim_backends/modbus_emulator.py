@@ -118,6 +118,7 @@ class AzEmulator:
         self.faults = faults or WireFaults()
         self.steps_per_deg = float(steps_per_deg)
         self.stations = tuple(stations)
+        self.unanswered = 0  # requests to a station not on the line (left unanswered)
         self.replies_sent = 0
         self.requests: list[tuple[int, int, int, list | None]] = []  # (station, fc, address, values)
         self.keep_log = keep_log
@@ -237,6 +238,12 @@ class AzEmulator:
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
         if not sending or not data:
             return data
+        # A station that is not on the line does not answer (pymodbus would send exception 4,
+        # SERVER DEVICE FAILURE, from a drive that does not exist): the client times out.
+        station = data[0] if self._transport == "rtu" else (data[6] if len(data) > 6 else None)
+        if station not in self.stations:
+            self.unanswered += 1
+            return b""
         self.replies_sent += 1
         k = self.replies_sent
         if k in self.faults.delay:
@@ -291,12 +298,12 @@ class AzEmulator:
             self._server = ModbusSerialServer(self._devices(), framer=FramerType.RTU,
                                               port=self._bridge.server_path, baudrate=19200,
                                               bytesize=8, parity="N", stopbits=1,
-                                              trace_packet=self._trace_packet)
+                                              trace_packet=self._trace_packet, broadcast_enable=True)
             await self._server.serve_forever(background=True)
             self.url = self._bridge.url
         else:
             self._server = ModbusTcpServer(self._devices(), address=(host, port),
-                                           trace_packet=self._trace_packet)
+                                           trace_packet=self._trace_packet, broadcast_enable=True)
             await self._server.serve_forever(background=True)
             h, p = self._server.transport.sockets[0].getsockname()[:2]
             self.url = f"tcp://{h}:{p}"
@@ -320,13 +327,18 @@ class AzEmulator:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from sim_backends.esp301_emulator import add_arguments as esp_args
 
-    esp_args(parser)  # the same fault and motion options (axis = station 1..3)
-    parser.add_argument("--steps-per-deg", type=float, default=100.0, metavar="STEPS", help="motor steps per degree")
+    from sail_rig.commands._common import number
+
+    esp_args(parser, axes="station (1..3)")  # the same fault and motion options (axis = station 1..3)
+    # Positions are 32-bit signed steps: the emulator's +-190 deg must fit (2**31 / 190 is 1.1e7).
+    parser.add_argument("--steps-per-deg", type=number(0, 1e6, lo_open=True, unit="steps/deg"), default=100.0,
+                        metavar="STEPS", help="motor steps per degree")
 
 
 def serve(args, transport: str, host: str, port: int, announce) -> None:
-    from sim_backends.esp301_emulator import model_from_args
+    from sim_backends.esp301_emulator import check_args, model_from_args
 
+    check_args(args)
     faults = WireFaults(set(args.drop_reply), set(args.garble_reply), set(args.delay_reply), args.delay_s,
                         drop_p=args.drop_p, garble_p=args.garble_p, seed=args.seed)
     emu = AzEmulator(model_from_args(args), faults, steps_per_deg=args.steps_per_deg, keep_log=False,

@@ -250,15 +250,15 @@ def test_sim_unit_keys():
     ("slit_width_rel = 0.0", "slit_width_rel = 0.6", "sim.tolerances.slit_width_rel", 13, "below 0.5"),
     ("unit_seed = 12\n", "", "sim.tolerances", 9, "sim.unit_seed"),
     ("unit_seed = 12", "unit_seed = 1.5", "sim.unit_seed", 6, "integer"),
-    ("unit_seed = 12", "unit_seed = -3", "sim.unit_seed", 6, "at least 0"),
+    ("unit_seed = 12", "unit_seed = -3", "sim.unit_seed", 6, "at least 0 and at most 4294967295"),
     ("lamp_radius_deg = 0.3", "lamp_radius_deg = 0", "sim.lamp_radius_deg", 7, "above 0 and at most 5"),
     ("read_noise_counts = 20", "read_noise_counts = -1", "sim.read_noise_counts", 8, "at least 0 and at most 4095"),
     ("electrons_per_count = inf", "electrons_per_count = 0", "sim.electrons_per_count", 9, "above 0"),
     ("read_noise_counts = 20", "sigma_g = 0.01", "sim.electrons_per_count", 9, "not both"),
     ("read_noise_counts = 20\nelectrons_per_count = inf", "sigma_g = 1.5", "sim.sigma_g", 8, "above 0 and at most 1"),
     ("lamp_radius_deg = 0.3", "paper_model = 1", "sim.paper_model", 7, "true or false"),
-    ("lamp_radius_deg = 0.3", "settle_s = nan", "sim.settle_s", 7, "at least 0 and at most 3600"),  # NaN passed "< 0"
-    ("unit_seed = 12", "seed = -1", "sim.seed", 6, "at least 0"),
+    ("lamp_radius_deg = 0.3", "settle_s = nan", "sim.settle_s", 7, "at least 0 and at most 600 s"),  # NaN passed "< 0"
+    ("lamp_radius_deg = 0.3", "seed = -1", "sim.seed", 7, "from 0 to 4294967295"),
     ("[sim.tolerances]\nn_glass = 1e-4\nw_rel = 0.01\nslit_width_rel = 0.0\n", "tolerances = 3\n", "sim.tolerances",
      10, "table"),
 ])

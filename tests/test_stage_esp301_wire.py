@@ -68,6 +68,14 @@ def test_emulator_answers_clients_in_the_wild():
     ("2PA1", 213),      # power-up: every motor off
     ("3OR0", 313),      # a home search too
     ("1ST", 113),       # and a stop (docs/protocols.md section 2)
+    # accepted before the qa round (the controller refuses them; stricter where unsure):
+    ("1VA1e300", 7),    # faster than the controller's 360 deg/s (was taken, and read back)
+    ("1AC3600.5", 7),   # its 3600 deg/s^2
+    ("1ACinf", 38),     # Python's "inf", "nan", "1_0", "0x10" are no numbers to the controller
+    ("1SRnan", 38),
+    ("1MO;1PA1_0", 38), # (was a move to 10 deg)
+    ("1MO;1PA1e400", 7),
+    ("1MO;1OR99", 7),   # home modes are 0..6 (was a home search)
 ])
 def test_emulator_errors(line, code):
     emu = Esp301Emulator(MotionModel(clock=SimClock()))
@@ -312,3 +320,49 @@ def test_close_during_move_stops_it(rig):
     with pytest.raises(MoveCancelled):
         status.wait(5)
     assert any("ST" in l for l in emu.received[-3:])
+
+
+def test_moves_on_a_noisy_line_complete_and_no_move_is_sent_twice():
+    # 5 % of reply lines dropped or garbled (seed 3: the survey that failed with whole-line retries,
+    # four attempts of a 4-line poll in a row each losing a line); retries = 3 per reply
+    from sim_backends.esp301_emulator import WireFaults
+
+    emu = Esp301Emulator(fast_model(), faults=WireFaults(drop_p=0.025, garble_p=0.025, seed=3))
+    targets = [[5.0 * k, -3.0 * k, 2.0 * k] for k in range(1, 13)]
+    with PtyServer(emu) as server:
+        st = Esp301Stage(server.url, timeout_s=0.15, retries=3, velocity_deg_s=[100] * 3,
+                         acceleration_deg_s2=[400] * 3, settle_s=0.0, limits=[AxisLimits(-170, 170)] * 3,
+                         settings=MotionSettings(poll_interval_s=0.02, timeout_margin_s=2.0))
+        try:
+            st.enable()
+            n0 = len(emu.received)
+            for t in targets:
+                status = st.move(t)
+                status.wait(10)
+                assert status.success
+                np.testing.assert_allclose(emu.model.actual_deg() - emu.zero, t, atol=0.05)
+        finally:
+            st.close()
+    moves = [line for line in emu.received[n0:] if "PA" in line]
+    assert len(moves) == len(targets)  # never re-sent, whatever was lost
+    assert emu.faults.injected >= 10 and st.retry_count > 0
+
+
+def test_writes_whose_thread_wakes_late_are_not_write_failures(monkeypatch):
+    # every write returns 0.2 s after its bytes went out (longer than the 0.15 s timeout): pyserial's
+    # own write raised 'Write timeout' there, a PortError 'write failed' for a move the controller got
+    from drivers import serialio
+    from stage_fakes import LateOs
+
+    emu = Esp301Emulator(fast_model())
+    with PtyServer(emu) as server:
+        st = connect(server.url)
+        try:
+            monkeypatch.setattr(serialio, "os", LateOs())
+            n = st.retry_count
+            st.move([1, 0, 0]).wait(10)
+            np.testing.assert_allclose(st.actual_deg(), [1, 0, 0], atol=0.01)
+            assert st.retry_count == n and sum("PA" in line for line in emu.received) == 1
+        finally:
+            monkeypatch.undo()
+            st.close()

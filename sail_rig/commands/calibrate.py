@@ -49,9 +49,9 @@ def add_arguments(parser):
     from sail_rig.calibration import PARAM_NAMES
     from sail_rig.ppe import METHODS
 
-    from ._common import add_overwrite, input_file, integer, number, output_file
+    from ._common import add_overwrite, input_file, integer, number, output_file, run_file
 
-    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="survey run file")
+    parser.add_argument("run", metavar="RUN.h5", type=run_file, help="survey run file")
     parser.add_argument("--json", action="store_true", help="print the result as JSON (format: docs/conventions.md)")
     parser.add_argument("--out", metavar="CAL", type=output_file, help="write the calibration file (JSON) here")
     add_overwrite(parser, "replace an existing --out file")
@@ -93,6 +93,8 @@ def run(args) -> int:
 
     refuse_overwrite(args.out, args.overwrite, "calibration", inputs=(args.run, args.prior))
     fixed = [n.strip() for item in args.fix for n in item.split(",") if n.strip()]
+    if args.fix and not fixed:  # --fix "" (an empty shell variable): held nothing, silently
+        raise UserError(f"--fix {args.fix[0]!r} names no parameter (choose from {', '.join(PARAM_NAMES)})")
     unknown = [n for n in fixed if n not in PARAM_NAMES]
     if unknown:
         raise UserError(f"--fix: unknown parameter(s) {', '.join(unknown)} (choose from {', '.join(PARAM_NAMES)})")

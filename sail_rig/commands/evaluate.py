@@ -38,12 +38,14 @@ def parse_methods(text):
     from sail_rig.cli import UserError
     from sail_rig.ppe import METHODS
 
-    if not text:
+    if text is None:  # not given: all (an empty --methods "" names none, and is refused below)
         return None
     methods = [m.strip() for m in text.split(",") if m.strip()]
+    if not methods:
+        raise UserError(f"--methods {text!r} names no method (choose from {', '.join(METHODS)})")
     bad = [m for m in methods if m not in METHODS]
-    if bad or not methods:
-        raise UserError(f"--methods: unknown method(s) {', '.join(bad) or repr(text)} "
+    if bad:
+        raise UserError(f"--methods: unknown method(s) {', '.join(bad)} "
                         f"(choose from {', '.join(METHODS)})")
     return methods
 
@@ -69,9 +71,9 @@ def usable_evaluation(args, run_data, cal):
 
 
 def add_arguments(parser):
-    from ._common import input_file, seed
+    from ._common import input_file, run_file, seed
 
-    parser.add_argument("run", metavar="RUN.h5", type=input_file, help="evaluation run file")
+    parser.add_argument("run", metavar="RUN.h5", type=run_file, help="evaluation run file")
     parser.add_argument("--cal", required=True, metavar="CAL", type=input_file,
                         help="calibration file (from calibrate --out)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON (format: docs/conventions.md)")

@@ -54,6 +54,10 @@ def add_arguments(parser):
                    help=f"estimators to run ({', '.join(METHODS)})")
     e.add_argument("--tolerance-draws", type=int, default=0, metavar="K",
                    help="K units drawn with the simulator's tolerances (0: the Table 1 unit)")
+    e.add_argument("--lamp-radius-deg", default=None, metavar="R,R,...",
+                   help="lamp sizes: the source's apparent radius in deg (the sun's is 0.26), a dimension "
+                        "lamp_radius of the dataset; images, estimator template and CRLB use each (default: "
+                        "the unit's own source)")
     e.add_argument("--zeta-max", type=float, default=70.0, metavar="DEG", help="the field's boresight-angle limit")
     e.add_argument("--block-size", type=int, default=4096, metavar="N",
                    help="directions per block (results depend on it, not on the number of workers)")
@@ -124,7 +128,7 @@ def run(args) -> int:
         raise UserError("name a study: `sail-rig study estimators ...` or `sail-rig study calibration ...`")
     where = _where(args)
     _check_out(args.out, args.overwrite)
-    from sail_rig.study.runner import StudyError
+    from sail_rig.study.runner import StudyError, StudyInterrupted
 
     try:
         if args.study == "estimators":
@@ -132,13 +136,60 @@ def run(args) -> int:
         return _calibration(args, where)
     except StudyError as exc:
         raise UserError(str(exc)) from None
+    except StudyInterrupted as exc:
+        rc = _interrupted(args, exc)
+    except KeyboardInterrupt:  # before the blocks were handed out (the calibration study's predictions)
+        print(f"sail-rig study: interrupted before the study started; nothing written ({args.out} not created)",
+              file=sys.stderr)
+        rc = 130
+    _ignore_further_ctrl_c()
+    return rc
+
+
+def _ignore_further_ctrl_c() -> None:
+    """The interrupted study is over and said so: a SIGINT that reaches the process once Python
+    shuts down (and has put SIGINT back to its default action, after dask's own exit handlers)
+    must not turn exit status 130 into death by signal.  Registered at exit only, so that a
+    caller of ``cli.main`` in the same process keeps its Ctrl-C."""
+    import atexit
+    import signal
+
+    atexit.register(signal.signal, signal.SIGINT, signal.SIG_IGN)  # LIFO: before dask's handlers
+
+
+def _interrupted(args, exc) -> int:
+    """Ctrl-C: one line saying what was written: nothing, or the finished part, marked incomplete."""
+    from sail_rig.study.estimators import interrupted_path, write_dataset
+    from sail_rig.study.runner import sigint_held
+
+    part = getattr(exc, "partial", None)
+    total, unit = getattr(exc, "total", len(exc.results)), getattr(exc, "unit", "blocks")
+    if exc.info.mode != "loop" and exc.info.start_s == 0.0:
+        when = "while the cluster was starting"
+    else:
+        when = f"after {len(exc.done)} of {total} {unit}"
+    if part is None:
+        print(f"sail-rig study: interrupted {when}; nothing written ({args.out} not created)", file=sys.stderr)
+        return 130
+    path = interrupted_path(args.out)
+    with sigint_held(discard=True):  # the partial results are written whole, whatever else is pressed
+        print(part.table())
+        kind = write_dataset(part.to_dataset(), path, overwrite=True)
+        if hasattr(part, "spec") and args.study == "calibration":
+            from sail_rig.study.calibration import plot_study
+            plot_study(part, os.path.splitext(path.rstrip("/"))[0] + ".png")
+    print(f"sail-rig study: interrupted {when}; wrote those to {path} ({kind}, marked incomplete: attribute "
+          f"status = {part.status()!r}); {args.out} not created", file=sys.stderr)
+    return 130
 
 
 def _estimators(args, where) -> int:
     from sail_rig.study.estimators import EstimatorStudy, run_estimator_study, write_dataset
+    from sail_rig.study.runner import sigint_held
     from sail_rig.study.units import study_units
 
     noise = _floats(args.noise, "--noise")
+    lamps = _floats(args.lamp_radius_deg, "--lamp-radius-deg") if args.lamp_radius_deg is not None else ()
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     if args.tolerance_draws < 0:
         raise UserError(f"--tolerance-draws must be >= 0, got {args.tolerance_draws}")
@@ -148,16 +199,18 @@ def _estimators(args, where) -> int:
         spec = EstimatorStudy(n_directions=args.directions, noise=noise, methods=methods,
                               units=tuple(study_units(args.seed, args.tolerance_draws)), seed=args.seed,
                               zeta_max_deg=args.zeta_max, block_size=args.block_size, knows=args.estimator_knows,
-                              unit_draws=args.tolerance_draws)
+                              unit_draws=args.tolerance_draws, lamp_radius_deg=lamps)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    n_cells = len(spec.units) * len(noise) * len(methods)
+    n_cells = len(spec.units) * len(spec.lamps) * len(noise) * len(methods)
+    lamp_text = f" x {len(lamps)} lamp size(s)" if lamps else ""
     print(f"estimator study: {spec.n_directions:,} directions x {len(methods)} method(s) x {len(noise)} noise "
-          f"level(s) x {len(spec.units)} unit(s) = {spec.n_directions * n_cells:,} estimates in "
+          f"level(s){lamp_text} x {len(spec.units)} unit(s) = {spec.n_directions * n_cells:,} estimates in "
           f"{len(spec.blocks)} block(s) of {spec.block_size}", flush=True)
     res = run_estimator_study(spec, scheduler=where, n_workers=args.workers, quiet=args.quiet)
     print(res.table())
-    kind = write_dataset(res.to_dataset(), args.out, overwrite=args.overwrite)
+    with sigint_held(discard=True):  # the study is done: a Ctrl-C now cannot leave half a file
+        kind = write_dataset(res.to_dataset(), args.out, overwrite=args.overwrite)
     print(f"wrote {args.out} ({kind})")
     return 0
 
@@ -165,6 +218,7 @@ def _estimators(args, where) -> int:
 def _calibration(args, where) -> int:
     from sail_rig.study.calibration import (CalibrationStudy, parse_plan, plot_study, run_calibration_study)
     from sail_rig.study.estimators import write_dataset
+    from sail_rig.study.runner import sigint_held
 
     if args.units < 1:
         raise UserError(f"--units must be >= 1, got {args.units}")
@@ -183,8 +237,9 @@ def _calibration(args, where) -> int:
           f"model error over {args.field:g} deg", flush=True)
     res = run_calibration_study(spec, scheduler=where, n_workers=args.workers, quiet=args.quiet)
     print(res.table())
-    kind = write_dataset(res.to_dataset(), args.out, overwrite=args.overwrite)
     png = os.path.splitext(args.out.rstrip("/"))[0] + ".png"
-    plot_study(res, png)
+    with sigint_held(discard=True):  # the study is done: a Ctrl-C now cannot leave half a file
+        kind = write_dataset(res.to_dataset(), args.out, overwrite=args.overwrite)
+        plot_study(res, png)
     print(f"wrote {args.out} ({kind}) and {png}")
     return 0 if res.all_ok else 1
