@@ -244,6 +244,7 @@ class Resumed:
     n_recorded: int
     last_time: float | None = None  # POSIX s of the latest sample recorded (modelled clock continues after it)
     attrs: dict = field(default_factory=dict)  # the run file's root attributes (the stage's reference, ...)
+    run: object = field(default=None, repr=False, compare=False)  # the samples as read (``read_run``)
 
 
 def read_resume_info(path) -> Resumed:
@@ -261,7 +262,7 @@ def read_resume_info(path) -> Resumed:
         raise RunFileError(path, f"its plan cannot be rebuilt: {exc}") from None
     truth = run.truth.parameters if run.truth is not None else None
     t = run.time[np.isfinite(run.time)]
-    return Resumed(config, options, plan, truth, run.n, float(t.max()) if t.size else None, dict(run.attrs))
+    return Resumed(config, options, plan, truth, run.n, float(t.max()) if t.size else None, dict(run.attrs), run)
 
 
 def _same(a, b) -> bool:

@@ -96,7 +96,18 @@ def test_resume_an_aborted_run_from_the_window(make_window, qtbot):
     _clean(_operator_texts(w))
 
 
-def test_resume_from_the_runs_tab_a_run_closed_mid_survey(make_window, qtbot):
+def test_resume_from_the_runs_tab_a_run_closed_mid_survey(make_window, qtbot, monkeypatch):
+    import threading
+
+    import sail_rig.runfile as runfile
+
+    opened_on = []  # which threads read a run file (the survey thread writes it meanwhile)
+    real_open = runfile._open_for_read
+
+    def recording_open(path):
+        opened_on.append(threading.current_thread().name)
+        return real_open(path)
+    monkeypatch.setattr(runfile, "_open_for_read", recording_open)
     w1 = make_window(n=30, rings=4)
     assert w1.start_survey()
     w1.pause_survey()
@@ -113,6 +124,11 @@ def test_resume_from_the_runs_tab_a_run_closed_mid_survey(make_window, qtbot):
     wait_finished(qtbot, w2)
     assert sorted(read_run(path).extra["point"].tolist()) == list(range(30))
     assert w2.skymap.state.sum() == 30  # the points recorded before are on the map too
+    qtbot.waitUntil(lambda: w2._fill_job is None, timeout=LONG)
+    assert np.isfinite(w2.skymap.error).sum() >= 25  # and coloured by their error (estimated in the background)
+    # ... from the samples the resume read before its writer reopened the file: no thread but the
+    # GUI's and the resume's own reads HDF5 while the survey writes (h5py issue 2019's deadlock)
+    assert "gui-fill-resumed" not in opened_on
 
 
 def test_resume_on_another_simulated_unit_asks_first(make_window, qtbot):

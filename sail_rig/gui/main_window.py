@@ -826,7 +826,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if p.resumed:
             self.hub.message("info", f"resuming {p.path}: {p.n_recorded} of {plan.n} points recorded; "
                              f"{plan.n - p.n_recorded} to do")
-            self._fill_recorded(p.path)
+            self._fill_recorded(p.prior_run)
             self.tabs.setCurrentWidget(self.live)
         else:
             self.hub.message("info", f"survey of {plan.n} points into {p.path}")
@@ -939,14 +939,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self.hub.message("info", f"the window now runs {rig.description} (the rig the run file names)")
         self._preview_key = None
 
-    def _fill_recorded(self, path: str) -> None:
-        """Colour the points a resumed run recorded before, estimated in the background."""
-        from sail_rig.runfile import read_run
+    def _fill_recorded(self, run) -> None:
+        """Colour the points a resumed run recorded before, estimated in the background.
 
+        ``run`` is the data the resume read before its writer reopened the file: the background
+        job touches no HDF5 object while the survey thread writes that file (h5py's global lock,
+        a garbage collection on another thread and a writer in the same process hung the window
+        once in a test run, in the manner of h5py issue 2019)."""
+        if run is None:
+            return
         est = self.estimator
 
         def work():
-            run = read_run(path)
             return run.extra.get("point"), an.run_errors(run, est.calibration, est.method or "nlsq")
         self._fill_job = Job(work, "gui-fill-resumed")
 

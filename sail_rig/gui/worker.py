@@ -259,6 +259,7 @@ class Prepared:
     resumed: bool = False
     checks: tuple = ()
     start_deg: object = None  # where the table stood when the estimate was made
+    prior_run: object = None  # a resumed run's samples, read before its writer reopened the file
 
 
 def _limit_refusal(rig, plan, where: str) -> None:
@@ -449,7 +450,7 @@ def prepare_resume(rig, path, *, hub: Hub, observers=(), reference: str | None =
             raise
         return Prepared(info.plan, engine, writer, str(path), n_recorded=writer.n_samples, recorded=recorded,
                         estimate=est, rig=target, options=options, resumed=True, checks=tuple(checks),
-                        start_deg=here)
+                        start_deg=here, prior_run=info.run)
     return prepare
 
 
