@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .calibration import FD_STEP, N_PARAMS, PARAM_NAMES, SCALE, Problem, params_vector
+from .calibration import FD_STEP, N_PARAMS, PARAM_NAMES, SCALE, Problem, display_unit, params_vector
 from .kinematics import LabParams, sun_vector_from_joints
 from .optics import SensorParams, forward_peaks, peaks_on_array
 from .survey import ring_grid
@@ -53,10 +53,9 @@ class PredictedAccuracy:
     field_rms_deg: np.ndarray = field(default=None, repr=False)
 
     def lines(self) -> list[str]:
-        units = {"h": ("um", 1e6), "rho_x": ("um", 1e6), "rho_y": ("um", 1e6), "psi": ("mrad", 1e3),
-                 "phi": ("mrad", 1e3), "eta1": ("mdeg", 1e3 * DEG), "eta2": ("mdeg", 1e3 * DEG)}
-        se = ", ".join(f"{k} {self.stderr[k] * units.get(k, ('1e-3', 1e3))[1]:.3g} "
-                       f"{units.get(k, ('1e-3', 1e3))[0]}" for k in PARAM_NAMES if k not in self.fixed)
+        # the calibrate summary's units (calibration.display_unit), so the two can be compared
+        se = ", ".join(f"{k} {self.stderr[k] * display_unit(k)[1]:.3g} {display_unit(k)[0]}"
+                       for k in PARAM_NAMES if k not in self.fixed)
         return [f"predicted calibration: model error {self.model_rms_deg:.4f} deg rms over the {self.field_deg:g} deg "
                 f"field (90% of directions below {self.model_p90_deg:.4f}, max {self.model_max_deg:.4f}); "
                 f"{self.n_samples} samples, per-sample noise {self.per_sample_rms_deg:.4f} deg rms ({self.noise})",
