@@ -124,20 +124,7 @@ def joints_for_sun(s0, lab: LabParams = LabParams(), theta1: float = 0.0, limits
     theta = nominal_joints(target, theta1)
     if limits_rad is not None:
         theta = _within_limits(theta, np.asarray(limits_rad, dtype=float))
-    eps = 1e-7
-    for _ in range(iterations):
-        f = sun_vector_from_joints(theta, lab)
-        r = f - target
-        if np.max(np.abs(r)) < 1e-14:
-            break
-        jac = np.empty(r.shape + (2,))
-        for col, k in enumerate((1, 2)):
-            d = np.zeros(3)
-            d[k] = eps
-            jac[..., col] = (sun_vector_from_joints(theta + d, lab) - f) / eps
-        jt = np.swapaxes(jac, -1, -2)
-        delta = np.linalg.solve(jt @ jac + 1e-18 * np.eye(2), jt @ (-r[..., None]))[..., 0]
-        theta[..., 1:] += delta
+    theta = refine_joints(theta, target, lab, free=(1, 2), iterations=iterations)
     if limits_rad is not None:
         lim = np.asarray(limits_rad, dtype=float)
         bad = np.any((theta < lim[:, 0] - 1e-9) | (theta > lim[:, 1] + 1e-9), axis=-1)

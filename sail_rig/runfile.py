@@ -49,7 +49,7 @@ from sail_rig import nexus
 from sail_rig.errors import RunFileError, RunFileLocked  # noqa: F401  (re-exported)
 from sail_rig.h5lock import WRITER_WAIT_S, open_swmr_append
 from sail_rig.runlock import WriterLock, current_holder, stale_lock
-from sail_rig.runrepair import hdf5_lock_error, open_h5
+from sail_rig.runrepair import fsync_path, hdf5_lock_error, open_h5
 
 FORMAT = "sail-rig-run"
 FORMAT_VERSION = 1
@@ -180,13 +180,13 @@ class RunWriter:
                                      chunks=(64,) + fld.shape, fillvalue=fld.fill)
             nexus.write_view(f)  # links and attributes: only possible before SWMR starts
             f.close()
-            _fsync(tmp)
+            fsync_path(tmp)
         except BaseException:
             f.close()
             tmp.unlink(missing_ok=True)
             raise
         os.replace(tmp, path)
-        _fsync(path.parent)
+        fsync_path(path.parent)
 
     @classmethod
     def _open_for_append(cls, path: Path, lock: WriterLock) -> "RunWriter":
@@ -301,14 +301,6 @@ def _common_rows(f: h5py.File) -> int:
     if "truth" in f:
         lengths += [ds.shape[0] for ds in f["truth"].values() if isinstance(ds, h5py.Dataset)]
     return min(lengths) if lengths else 0
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def recover(path, lock: WriterLock | None = None) -> bool:

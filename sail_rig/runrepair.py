@@ -193,7 +193,8 @@ def clear_status_flags(path) -> bool:
     return False
 
 
-def _fsync_path(path: Path) -> None:
+def fsync_path(path: Path) -> None:
+    """fsync a file or a folder by its path (a rename is durable once its folder is)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -259,9 +260,9 @@ def repair(path, lock: WriterLock | None = None) -> RepairReport:
             with src, h5py.File(tmp, "w", libver="latest") as dst:
                 _copy_tree(src, dst)
                 rows, dropped = trim_to_complete(dst)
-            _fsync_path(tmp)
+            fsync_path(tmp)
             os.replace(tmp, path)
-            _fsync_path(path.parent)
+            fsync_path(path.parent)
         finally:
             tmp.unlink(missing_ok=True)
             raw.unlink(missing_ok=True)

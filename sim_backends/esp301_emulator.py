@@ -120,11 +120,8 @@ class Esp301Emulator:
     def _power_up(self) -> None:
         m = self.model
         with m.lock:
-            m.abort()
-            self.zero = np.asarray(m.actual_deg(), dtype=float).copy()
+            self.zero = m.power_off()
             for i, (v, a) in enumerate(self._power_up_speeds):
-                m.set_enabled(i, False)
-                m.reset_alarm(i)
                 m.set_velocity(i, v)
                 m.set_acceleration(i, a)
         n = m.n_axes

@@ -137,11 +137,8 @@ class AzEmulator:
     def _power_up(self) -> None:
         m = self.model
         with m.lock:
-            m.abort()
-            self.zero = np.asarray(m.actual_deg(), dtype=float).copy()
+            self.zero = m.power_off()  # not excited
             for i in range(m.n_axes):
-                m.set_enabled(i, False)  # not excited
-                m.reset_alarm(i)
                 self.free[i] = False
                 self._clear_input[i] = True
 

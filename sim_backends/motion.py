@@ -341,6 +341,19 @@ class MotionModel:
             for k in range(self.n_axes) if i is None else [i]:
                 self._halt(k, t)
 
+    def power_off(self, reset_alarms: bool = True) -> np.ndarray:
+        """The drive loses power: every axis halts at once, its motor off (and its alarm cleared,
+        ``reset_alarms``).  Returns the encoder readings where the table stands, the zero a
+        controller's position counter restarts from (docs/protocols.md section 2)."""
+        with self.lock:
+            self.abort()
+            zero = np.asarray(self.actual_deg(), dtype=float).copy()
+            for i in range(self.n_axes):
+                self.set_enabled(i, False)
+                if reset_alarms:
+                    self.reset_alarm(i)
+            return zero
+
     def reset_alarm(self, i: int) -> None:
         with self.lock:
             ax = self.axes[i]

@@ -74,10 +74,7 @@ class SimStage(PolledStage):
     def _power_up(self) -> None:
         m = self.model
         with m.lock:
-            m.abort()
-            self.zero = np.asarray(m.actual_deg(), dtype=float).copy()
-            for i in range(m.n_axes):
-                m.set_enabled(i, False)
+            self.zero = m.power_off(reset_alarms=False)
 
     def power_cycle(self) -> None:
         """The simulated controller loses power and comes back (the in-process fault)."""
