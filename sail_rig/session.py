@@ -282,6 +282,12 @@ def resume_conflicts(info: Resumed, requested: dict) -> dict:
     stored = dict(info.plan.parameters)
     stored["plan"] = info.plan.name
     stored.update(info.options.as_dict())
+    # the unit as it was made: a rig file's [sim] unit_seed / paper_model count as the options would
+    # (sim_backends.unit.sim_unit reads them the same way)
+    sim = getattr(info.config, "sim", None)
+    if stored.get("unit_seed") is None:
+        stored["unit_seed"] = getattr(sim, "unit_seed", None)
+    stored["paper_model"] = bool(stored.get("paper_model") or getattr(sim, "paper_model", False))
     return {k: (v, stored.get(k)) for k, v in requested.items() if not _same(v, stored.get(k))}
 
 

@@ -217,3 +217,23 @@ def test_a_rig_toml_unit_is_in_the_run_files_truth_and_resumes():
         old = {k: v for k, v in truth.items() if k != "unit_origin"}
         info = type("Info", (), {"config": cfg, "truth": old})()
         assert resume_mismatch(info, again) == ""
+
+
+def test_resume_compares_a_unit_drawn_from_the_rig_files_sim_table():
+    """A run made from ``[sim] unit_seed = 12`` (options unit_seed None) resumes with
+    ``--unit-seed 12`` and refuses another seed; the same for ``paper_model``."""
+    from types import SimpleNamespace
+
+    from sail_rig.config import RigConfig, SimConfig, StageConfig, SensorConfig
+    from sail_rig.session import Resumed, RigOptions, resume_conflicts
+
+    plan = SimpleNamespace(parameters={"n": 40}, name="ring_survey")
+    cfg = RigConfig(stage=StageConfig(driver="sim"), sensor=SensorConfig(driver="sim"),
+                    sim=SimConfig(unit_seed=12, paper_model=True))
+    info = Resumed(cfg, RigOptions(), plan, None, 10)
+    assert resume_conflicts(info, {"unit_seed": 12, "paper_model": True}) == {}
+    assert resume_conflicts(info, {"unit_seed": 13}) == {"unit_seed": (13, 12)}
+    plain = Resumed(RigConfig(stage=StageConfig(driver="sim"), sensor=SensorConfig(driver="sim")),
+                    RigOptions(unit_seed=5), plan, None, 10)
+    assert resume_conflicts(plain, {"unit_seed": 5, "paper_model": False}) == {}
+    assert resume_conflicts(plain, {"paper_model": True}) == {"paper_model": (True, False)}
