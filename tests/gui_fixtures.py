@@ -4,6 +4,7 @@ folder, with its own temporary settings file (never the user's)."""
 from __future__ import annotations
 
 import dataclasses
+import gc
 import os
 
 import pytest
@@ -33,6 +34,12 @@ def temp_settings(path) -> QtCore.QSettings:
 
 @pytest.fixture
 def make_window(qtbot, tmp_path):
+    # The windows, rigs and run files of earlier tests are garbage in reference cycles: collect
+    # them now, while no survey, planner or monitor thread of this test runs.  Left to the cyclic
+    # collector they were finalised at a random moment on the GUI thread while this test's
+    # threads wrote a run file or waited for the planner, and twice in full-suite runs the GUI
+    # thread never came out of that collection (the hangs in the round-2 notes).
+    gc.collect()
     made = []
 
     def make(realtime=False, n=40, rings=5, settle=0.05, fast=True, settings=None, rig=None, **rig_kw):
@@ -59,6 +66,8 @@ def make_window(qtbot, tmp_path):
     for w in made:
         w.force_close()
         assert w._closed
+    made.clear()
+    gc.collect()
 
 
 def wait_finished(qtbot, w, timeout=LONG, state="finished"):

@@ -22,14 +22,19 @@ import atexit
 import logging
 import os
 import pickle
+import select
 import struct
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 log = logging.getLogger("sail_rig.gui")
 _HEADER = struct.Struct("<Q")
+# A reply later than this is a child gone wrong (a 400-point tour takes ~1 s, the 2000-point
+# largest ~30 s on a loaded machine): it is stopped and the plan made in process.
+REPLY_TIMEOUT_S = 120.0
 
 
 def _ring_plan(config, start_deg, limits_deg, values: dict):
@@ -40,19 +45,43 @@ def _ring_plan(config, start_deg, limits_deg, values: dict):
 
 def _send(stream, obj) -> None:
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(_HEADER.pack(len(data)) + data)
+    view = memoryview(_HEADER.pack(len(data)) + data)
+    while view:  # an unbuffered pipe may take part of it
+        n = stream.write(view)
+        view = view[len(view) if n is None else n:]
     stream.flush()
 
 
-def _receive(stream):
-    head = stream.read(_HEADER.size)
+def _receive(stream, timeout_s: float | None = None):
+    """One message; with ``timeout_s`` (the parent's side, an unbuffered pipe) ``TimeoutError``
+    when the whole message has not come within that time."""
+    read = stream.read if timeout_s is None else _reader(stream, time.monotonic() + timeout_s)
+    head = read(_HEADER.size)
     if len(head) < _HEADER.size:
         raise EOFError("the planner process closed its pipe")
     (n,) = _HEADER.unpack(head)
-    data = stream.read(n)
+    data = read(n)
     if len(data) < n:
         raise EOFError("the planner process closed its pipe mid-reply")
     return pickle.loads(data)
+
+
+def _reader(stream, deadline: float):
+    fd = stream.fileno()
+
+    def read(n: int) -> bytes:
+        parts, got = [], 0
+        while got < n:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                raise TimeoutError("no reply from the planner process")
+            chunk = os.read(fd, n - got)
+            if not chunk:
+                break
+            parts.append(chunk)
+            got += len(chunk)
+        return b"".join(parts)
+    return read
 
 
 class PlannerGone(RuntimeError):
@@ -67,6 +96,7 @@ class Planner:
         self._lock = threading.Lock()  # one request at a time
         self.fallback = ""  # why plans are made in process, if they are
         self.solved_in_child = 0
+        self.reply_timeout_s = REPLY_TIMEOUT_S
 
     def _child(self) -> subprocess.Popen | None:
         if self.fallback:
@@ -79,7 +109,7 @@ class Planner:
             "PYTHONPATH", "").split(os.pathsep) if x])}
         try:
             self._proc = subprocess.Popen([sys.executable, "-m", "sail_rig.gui.planner"], stdin=subprocess.PIPE,
-                                          stdout=subprocess.PIPE, env=env, close_fds=True)
+                                          stdout=subprocess.PIPE, env=env, close_fds=True, bufsize=0)
         except OSError as exc:
             self.fallback = f"no planner process ({exc})"
             log.warning("planning in process: %s", self.fallback)
@@ -102,8 +132,8 @@ class Planner:
             raise PlannerGone(self.fallback)
         try:
             _send(p.stdin, request)
-            return _receive(p.stdout)
-        except (OSError, EOFError, pickle.PickleError) as exc:
+            return _receive(p.stdout, self.reply_timeout_s)
+        except (OSError, EOFError, pickle.PickleError) as exc:  # TimeoutError is an OSError
             self._broken(exc)
             raise PlannerGone(self.fallback) from None
 
