@@ -72,3 +72,16 @@ def make_window(qtbot, tmp_path):
 
 def wait_finished(qtbot, w, timeout=LONG, state="finished"):
     qtbot.waitUntil(lambda: w.runner is None and w.survey_state == state, timeout=timeout)
+
+
+def interrupted_run(make_window, qtbot, **kw) -> tuple[str, int]:
+    """A survey started, paused and its window closed: (the run file, samples it holds)."""
+    from sail_rig.runfile import read_run
+
+    w = make_window(**kw)
+    assert w.start_survey()
+    w.pause_survey()
+    qtbot.waitUntil(lambda: w.survey_state == "paused", timeout=LONG)
+    path = w.run_path
+    w.force_close()
+    return path, read_run(path).n

@@ -24,7 +24,7 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 from PySide6 import QtCore  # noqa: E402
 
-from gui_fixtures import FAST, LONG, make_window, temp_settings, wait_finished  # noqa: E402,F401
+from gui_fixtures import FAST, LONG, interrupted_run, make_window, temp_settings, wait_finished  # noqa: E402,F401
 from sail_rig.config import AxisConfig, sim_config  # noqa: E402
 from sail_rig.gui.survey_panel import fmt_duration  # noqa: E402
 from sail_rig.rig import open_rig  # noqa: E402
@@ -325,13 +325,7 @@ def test_order_choice_reaches_the_run_file_and_is_kept(make_window, qtbot, tmp_p
 
 # ------------------------------------------------------------------ 4. a run from another simulated rig
 def test_resume_reopens_the_simulated_rig_the_file_names(make_window, qtbot):
-    w1 = make_window(n=20, rings=4, seed=5)
-    assert w1.start_survey()
-    w1.pause_survey()
-    qtbot.waitUntil(lambda: w1.survey_state == "paused", timeout=LONG)
-    path = w1.run_path
-    w1.force_close()
-    n = read_run(path).n
+    path, n = interrupted_run(make_window, qtbot, n=20, rings=4, seed=5)
     w2 = make_window(n=20, rings=4)  # seed 1
     old = w2.rig
     w2.ask_confirm = lambda title, text: True

@@ -17,7 +17,7 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 from PySide6 import QtCore  # noqa: E402
 
-from gui_fixtures import LONG, make_window, wait_finished  # noqa: E402,F401
+from gui_fixtures import LONG, interrupted_run, make_window, wait_finished  # noqa: E402,F401
 from sail_rig.gui.runs import RunNamer, describe_run, pattern_problem, unit_tag  # noqa: E402
 from sail_rig.gui.wording import describe_error, plain  # noqa: E402
 from sail_rig.runfile import read_run  # noqa: E402
@@ -132,13 +132,7 @@ def test_resume_from_the_runs_tab_a_run_closed_mid_survey(make_window, qtbot, mo
 
 
 def test_resume_on_another_simulated_unit_asks_first(make_window, qtbot):
-    w1 = make_window(n=20, rings=4, seed=5)
-    assert w1.start_survey()
-    w1.pause_survey()
-    qtbot.waitUntil(lambda: w1.survey_state == "paused", timeout=LONG)
-    path = w1.run_path
-    w1.force_close()
-    n = read_run(path).n
+    path, n = interrupted_run(make_window, qtbot, n=20, rings=4, seed=5)
     w2 = make_window(n=20, rings=4)  # seed 1: another unit
     asked = []
     w2.ask_confirm = lambda title, text: asked.append(text) or False  # "no": keep this window's rig

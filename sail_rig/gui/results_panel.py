@@ -27,6 +27,17 @@ SAMPLE_COLUMNS = ("estimator", "x1 (px)", "x2 (px)", "y1 (px)", "y2 (px)", "zeta
                   "result")
 
 
+def _text_label(text: str = "", colour: str | None = None, selectable: bool = True) -> QtWidgets.QLabel:
+    """A wrapped label of the panel (selectable text, so a value can be copied; ``colour`` for notes)."""
+    label = QtWidgets.QLabel(text)
+    label.setWordWrap(True)
+    if colour:
+        label.setStyleSheet(f"color: {colour}")
+    if selectable:
+        label.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+    return label
+
+
 class Job:
     """A computation on a thread of its own; the GUI polls ``done`` and reads ``result``/``error``."""
 
@@ -124,9 +135,7 @@ class ResultsPanel(QtWidgets.QWidget):
         top.addWidget(self.note_button)
         top.addStretch(1)
         lay.addLayout(top)
-        self.file_label = QtWidgets.QLabel("no run file")
-        self.file_label.setWordWrap(True)
-        self.file_label.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.file_label = _text_label("no run file")
         lay.addWidget(self.file_label)
 
         vsplit = QtWidgets.QSplitter(QtCore.Qt.Orientation.Vertical)
@@ -185,13 +194,9 @@ class ResultsPanel(QtWidgets.QWidget):
         sample = QtWidgets.QWidget()
         sl = QtWidgets.QVBoxLayout(sample)
         sl.setContentsMargins(0, 0, 0, 0)
-        self.sample_label = QtWidgets.QLabel("")
-        self.sample_label.setWordWrap(True)
-        self.sample_label.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.sample_label = _text_label()
         sl.addWidget(self.sample_label)
-        self.table_caption = QtWidgets.QLabel("")
-        self.table_caption.setWordWrap(True)
-        self.table_caption.setStyleSheet("color: #555555")
+        self.table_caption = _text_label(colour="#555555", selectable=False)
         sl.addWidget(self.table_caption)
         self.sample_table = QtWidgets.QTableWidget(0, len(SAMPLE_COLUMNS))
         self.sample_table.setHorizontalHeaderLabels(list(SAMPLE_COLUMNS))
@@ -201,9 +206,7 @@ class ResultsPanel(QtWidgets.QWidget):
         self.sample_table.horizontalHeader().setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
         self.sample_table.setFont(QtGui.QFontDatabase.systemFont(QtGui.QFontDatabase.SystemFont.FixedFont))
         sl.addWidget(self.sample_table, 1)
-        self.invalid_label = QtWidgets.QLabel("")
-        self.invalid_label.setWordWrap(True)
-        self.invalid_label.setStyleSheet("color: #c00000")
+        self.invalid_label = _text_label(colour="#c00000", selectable=False)
         sl.addWidget(self.invalid_label)
         crow = QtWidgets.QHBoxLayout()
         self.copy_button = QtWidgets.QPushButton("Copy table")
@@ -246,14 +249,9 @@ class ResultsPanel(QtWidgets.QWidget):
         side = QtWidgets.QWidget()
         sd = QtWidgets.QVBoxLayout(side)
         sd.setContentsMargins(6, 0, 0, 0)
-        self.sky_summary = QtWidgets.QLabel("no run file")
-        self.sky_summary.setWordWrap(True)
-        self.sky_summary.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.sky_summary = _text_label("no run file")
         sd.addWidget(self.sky_summary)
-        self.sky_point = QtWidgets.QLabel("click a point on the map to see its sample")
-        self.sky_point.setWordWrap(True)
-        self.sky_point.setStyleSheet("color: #555555")
-        self.sky_point.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.sky_point = _text_label("click a point on the map to see its sample", colour="#555555")
         sd.addWidget(self.sky_point)
         self.sky_show = QtWidgets.QPushButton("Show this sample")
         self.sky_show.setToolTip("the sample clicked on the map, in the Sample and calibration tab")
